@@ -1,0 +1,91 @@
+//! Arrow IPC stream encoding of messages. A payload is one IPC stream holding one record batch.
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+
+use arrow_array::RecordBatch;
+use arrow_buffer::Buffer;
+use arrow_ipc::reader::StreamDecoder;
+use arrow_ipc::writer::StreamWriter;
+
+use crate::{Message, MessageKind};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    #[error("not a valid Arrow IPC stream: {0}")]
+    Ipc(String),
+    #[error("the Arrow IPC stream holds no record batch")]
+    Empty,
+    #[error("the Arrow IPC stream holds more than one record batch")]
+    TrailingData,
+    #[error("the schema carries no `gasflow.kind` metadata naming a known message kind")]
+    UnknownKind,
+    #[error("expected a {expected} message, found a {found} message")]
+    WrongKind { expected: MessageKind, found: MessageKind },
+    #[error("the schema does not match a {expected} message: found {found}")]
+    Schema { expected: MessageKind, found: String },
+    #[error("a message is one row, found {0}")]
+    Rows(usize),
+    #[error("field `{field}` {what}")]
+    Field { field: String, what: String },
+}
+
+/// Encodes a record batch as an Arrow IPC stream.
+pub fn encode_batch(batch: &RecordBatch) -> Vec<u8> {
+    let size = batch.get_array_memory_size() + 4096;
+    let mut writer = StreamWriter::try_new(Vec::with_capacity(size), &batch.schema())
+        .expect("writing to a Vec cannot fail");
+    writer.write(batch).expect("writing to a Vec cannot fail");
+    writer.into_inner().expect("writing to a Vec cannot fail")
+}
+
+/// Encodes a message as an Arrow IPC stream.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    encode_batch(&message.to_batch())
+}
+
+/// Decodes an Arrow IPC stream holding exactly one record batch. Arrays share `bytes`.
+pub fn decode_batch(bytes: Buffer) -> Result<RecordBatch, DecodeError> {
+    // arrow validates what it decodes; the guard turns any panic it might still have on
+    // adversarial input into an error instead of taking the node down.
+    catch_unwind(AssertUnwindSafe(|| decode_batch_unguarded(bytes)))
+        .unwrap_or_else(|_| Err(DecodeError::Ipc("the decoder rejected malformed input".into())))
+}
+
+fn decode_batch_unguarded(mut bytes: Buffer) -> Result<RecordBatch, DecodeError> {
+    let mut decoder = StreamDecoder::new();
+    let mut batch = None;
+    while !bytes.is_empty() {
+        let before = bytes.len();
+        match decoder.decode(&mut bytes).map_err(|e| DecodeError::Ipc(e.to_string()))? {
+            Some(b) if batch.is_none() => batch = Some(b),
+            Some(_) => return Err(DecodeError::TrailingData),
+            None if bytes.len() == before => break,
+            None => {}
+        }
+    }
+    decoder.finish().map_err(|e| DecodeError::Ipc(e.to_string()))?;
+    let batch = batch.ok_or(DecodeError::Empty)?;
+    // A fully validated batch: offsets in bounds, lengths consistent.
+    batch.columns().iter().try_for_each(|c| c.to_data().validate_full()).map_err(|e| DecodeError::Ipc(e.to_string()))?;
+    Ok(batch)
+}
+
+/// The message kind a decoded batch declares in its schema metadata.
+pub fn kind_of(batch: &RecordBatch) -> Result<MessageKind, DecodeError> {
+    batch
+        .schema()
+        .metadata()
+        .get("gasflow.kind")
+        .and_then(|k| MessageKind::from_name(k))
+        .ok_or(DecodeError::UnknownKind)
+}
+
+/// Decodes a message of type `M` from an Arrow IPC stream.
+pub fn decode<M: Message>(bytes: Buffer) -> Result<M, DecodeError> {
+    let batch = decode_batch(bytes)?;
+    let found = kind_of(&batch)?;
+    if found != M::KIND {
+        return Err(DecodeError::WrongKind { expected: M::KIND, found });
+    }
+    M::from_batch(&batch)
+}
