@@ -1,1 +1,202 @@
-fn main() {}
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use gasflow::dataflow::{self, Dataflow};
+use gasflow::runtime::{self, Ending, RunOptions};
+use gasflow::{bench_transport, graph, registry};
+
+/// Teach a robot where to grasp with a few clicks: few-shot grasp-area segmentation and
+/// grasp planning, as YAML dataflows of operators over Zenoh.
+#[derive(Parser)]
+#[command(name = "gasflow", version, propagate_version = true, after_help = "\
+Examples:
+  gasflow check dataflows/replay.yaml          validate a dataflow, errors as FILE:LINE:COL
+  gasflow run dataflows/replay.yaml            run every node in this process
+  gasflow run teach.yaml --machine edge        run only the nodes placed on machine `edge`
+  gasflow graph dataflows/replay.yaml          print the dataflow as a Mermaid flowchart
+  gasflow operators                            list the operators, their ports and params
+
+The dataflow format is described in docs/dataflow.md.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate dataflow files: exit 0 when valid, else print `FILE:LINE:COL: message` lines.
+    #[command(after_help = "\
+Checks: YAML syntax, unknown fields, unknown operators, unknown / missing / mistyped params,
+inputs wired to a missing node or output, connected ports whose message kinds differ,
+duplicate node ids, and nodes placed on undeclared machines.
+
+Example:
+  gasflow check dataflows/replay.yaml dataflows/replay-two-machines.yaml")]
+    Check {
+        /// The dataflow files (YAML).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Run a dataflow: the nodes of one machine, or all nodes in this process.
+    #[command(after_help = "\
+Without --machine every node runs in this process on the embedded default Zenoh session
+(peer mode, listening on 127.0.0.1 only, no multicast scouting). With --machine NAME only the
+nodes placed on NAME run, with that machine's Zenoh configuration; start one `gasflow run`
+per machine. Sources start once every node of the dataflow is alive; a finite source ends
+the dataflow when drained. Ctrl-C (or SIGTERM) stops every node cleanly.
+Relative paths in the dataflow (params, Zenoh files) are relative to the working directory.
+
+Examples:
+  gasflow run dataflows/replay.yaml
+  gasflow run dataflows/replay-two-machines.yaml --machine compute &
+  gasflow run dataflows/replay-two-machines.yaml --machine edge")]
+    Run {
+        /// The dataflow file (YAML).
+        file: PathBuf,
+        /// Run only the nodes placed on this machine.
+        #[arg(long)]
+        machine: Option<String>,
+        /// Seconds to wait for every node of the dataflow to come up (default: the
+        /// dataflow's `startup_timeout_s`, else 30).
+        #[arg(long)]
+        startup_timeout: Option<f64>,
+        /// Seconds to wait, once this machine's nodes are done, for consumers on other
+        /// machines to finish with their data.
+        #[arg(long, default_value_t = 30.0)]
+        linger: f64,
+    },
+    /// Print a dataflow as a Mermaid flowchart (paste it into any Mermaid viewer) or DOT.
+    #[command(after_help = "\
+Examples:
+  gasflow graph dataflows/replay.yaml > replay.mmd
+  gasflow graph dataflows/replay.yaml --format dot | dot -Tpng > replay.png")]
+    Graph {
+        file: PathBuf,
+        #[arg(long, value_enum, default_value_t = graph::Format::Mermaid)]
+        format: graph::Format,
+    },
+    /// List the operators a dataflow can use, with their ports and params.
+    Operators {
+        /// Show only this operator (e.g. camera/graspnet).
+        name: Option<String>,
+    },
+    /// Benchmarks that print ratios against a baseline measured in the same run.
+    #[command(subcommand)]
+    Bench(Bench),
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// Frame latency between two processes: the gasflow runtime against raw Zenoh.
+    #[command(after_help = "\
+Example:
+  gasflow bench transport --rounds 200 --json out/bench-transport.json")]
+    Transport(bench_transport::TransportArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match dispatch(cli.command) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn load(file: &PathBuf) -> anyhow::Result<Dataflow> {
+    dataflow::load(file, registry::OPERATORS).map_err(|d| anyhow::anyhow!("{d}"))
+}
+
+fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")
+}
+
+fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
+        Command::Check { files } => {
+            let mut ok = true;
+            for file in &files {
+                match dataflow::load(file, registry::OPERATORS) {
+                    Ok(d) => println!("{}: ok (dataflow `{}`, {} nodes)", file.display(), d.name, d.nodes.len()),
+                    Err(diagnostics) => {
+                        ok = false;
+                        eprintln!("{diagnostics}");
+                    }
+                }
+            }
+            Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        }
+        Command::Run { file, machine, startup_timeout, linger } => {
+            let d = load(&file)?;
+            let startup_timeout = match startup_timeout {
+                Some(s) if s > 0.0 && s.is_finite() => Duration::from_secs_f64(s),
+                Some(s) => anyhow::bail!("--startup-timeout must be a positive number of seconds, got {s}"),
+                None => d.startup_timeout.unwrap_or(runtime::DEFAULT_STARTUP_TIMEOUT),
+            };
+            let options = RunOptions { machine, startup_timeout, linger: Duration::from_secs_f64(linger.max(0.0)) };
+            match tokio_runtime()?.block_on(runtime::run(&d, &options))? {
+                Ending::Finished => Ok(ExitCode::SUCCESS),
+                Ending::Interrupted => Ok(ExitCode::from(130)),
+            }
+        }
+        Command::Graph { file, format } => {
+            print!("{}", graph::render(&load(&file)?, format));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Operators { name } => {
+            let specs: Vec<_> = registry::OPERATORS.iter().filter(|s| name.as_deref().is_none_or(|n| s.name == n)).collect();
+            if specs.is_empty() {
+                anyhow::bail!("no operator `{}` (known: {})", name.unwrap_or_default(), registry::names());
+            }
+            for s in specs {
+                print_operator(s);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Transport(args)) => {
+            let report = tokio_runtime()?.block_on(bench_transport::run(&args))?;
+            bench_transport::print(&report);
+            if let Some(path) = &args.json {
+                std::fs::write(path, serde_json::to_string_pretty(&report)?)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_operator(s: &gasflow_node::OperatorSpec) {
+    println!("{}{}", s.name, if s.source { "  (source)" } else { "" });
+    println!("  {}", s.summary);
+    match s.inputs {
+        gasflow_node::Ports::Any => println!("  inputs: any port name, any message kind"),
+        gasflow_node::Ports::Fixed { ports, required } => {
+            if ports.is_empty() {
+                println!("  inputs: none");
+            }
+            for p in ports {
+                let req = if required.contains(&p.name) { ", required" } else { "" };
+                println!("  input  {} ({}{req}): {}", p.name, p.kind, p.doc);
+            }
+        }
+    }
+    for p in s.outputs {
+        println!("  output {} ({}): {}", p.name, p.kind, p.doc);
+    }
+    println!("  params:");
+    for line in s.params_doc {
+        println!("    {line}");
+    }
+    println!();
+}

@@ -1,1 +1,3 @@
+//! Camera operators: sources of RGB-D frames.
 
+pub mod graspnet;

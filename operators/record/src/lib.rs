@@ -1,1 +1,3 @@
+//! Sink operators.
 
+pub mod files;

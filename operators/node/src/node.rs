@@ -1,0 +1,231 @@
+//! The operator's side of a node: receive inputs, send outputs.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use arrow_buffer::Buffer;
+use gasflow_schemas::{DecodeError, Header, Message, MessageKind, encode};
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+use zenoh::bytes::ZBytes;
+use zenoh::pubsub::Publisher;
+
+/// How long a vanished upstream's end-of-stream marker may still be in flight before its
+/// disappearance counts as a failure.
+pub(crate) const VANISH_GRACE: Duration = Duration::from_secs(2);
+
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error("node `{node}` has no output `{output}`")]
+    NoSuchOutput { node: String, output: String },
+    #[error("output `{output}` carries {expected} messages, not {found}")]
+    WrongKind { output: String, expected: MessageKind, found: MessageKind },
+    #[error("upstream node `{upstream}` disappeared before ending its stream to {ports} (did its process die?)")]
+    UpstreamVanished { upstream: String, ports: String },
+    #[error("publishing on `{key}` failed: {reason}")]
+    Publish { key: String, reason: String },
+    #[error("input `{port}`: {source}")]
+    Decode {
+        port: String,
+        #[source]
+        source: DecodeError,
+    },
+}
+
+/// One message received on an input port.
+#[derive(Clone, Debug)]
+pub struct Input {
+    pub port: String,
+    pub header: Header,
+    /// The Arrow IPC payload; [`Input::decode`] turns it into a message.
+    pub payload: Buffer,
+}
+
+impl Input {
+    pub fn decode<M: Message>(&self) -> Result<M, NodeError> {
+        gasflow_schemas::decode(self.payload.clone())
+            .map_err(|source| NodeError::Decode { port: self.port.clone(), source })
+    }
+}
+
+pub(crate) enum Event {
+    Data(Input),
+    End { port: String },
+    UpstreamGone { upstream: String },
+    UpstreamGoneConfirmed { upstream: String },
+}
+
+struct PortState {
+    upstream: String,
+    open: bool,
+}
+
+/// One output: a Zenoh publisher that stamps every message with a header.
+pub struct Output {
+    pub(crate) name: String,
+    pub(crate) key: String,
+    pub(crate) kind: MessageKind,
+    pub(crate) producer: String,
+    pub(crate) publisher: Publisher<'static>,
+    pub(crate) sequence: AtomicU64,
+}
+
+impl Output {
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn kind(&self) -> MessageKind {
+        self.kind
+    }
+
+    /// Sends a message; returns its sequence number.
+    pub async fn send<M: Message>(&self, message: &M, capture_time_ns: u64) -> Result<u64, NodeError> {
+        if M::KIND != self.kind {
+            return Err(NodeError::WrongKind { output: self.name.clone(), expected: self.kind, found: M::KIND });
+        }
+        self.put(Some(M::KIND), encode(message), capture_time_ns).await
+    }
+
+    /// Tells every consumer that nothing more will come on this output.
+    pub async fn close(&self) -> Result<(), NodeError> {
+        self.put(None, Vec::new(), crate::now_ns()).await.map(|_| ())
+    }
+
+    async fn put(&self, kind: Option<MessageKind>, payload: Vec<u8>, capture_time_ns: u64) -> Result<u64, NodeError> {
+        let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
+        let header =
+            Header { sequence, capture_time_ns, producer: self.producer.clone(), kind, end_of_stream: kind.is_none() };
+        self.publisher
+            .put(ZBytes::from(payload))
+            .attachment(header.to_bytes())
+            .await
+            .map_err(|e| NodeError::Publish { key: self.key.clone(), reason: e.to_string() })?;
+        Ok(sequence)
+    }
+}
+
+/// A node's outputs, shared between its operator and the runtime (which closes them when
+/// the operator returns).
+pub struct Outputs(HashMap<String, Output>);
+
+impl Outputs {
+    pub fn get(&self, name: &str) -> Option<&Output> {
+        self.0.get(name)
+    }
+
+    /// Closes every output (end of stream).
+    pub async fn close_all(&self) -> Result<(), NodeError> {
+        for output in self.0.values() {
+            output.close().await?;
+        }
+        Ok(())
+    }
+}
+
+/// A running node, as its operator sees it.
+pub struct Node {
+    id: String,
+    dataflow: String,
+    events: mpsc::Receiver<Event>,
+    events_tx: mpsc::Sender<Event>,
+    ports: HashMap<String, PortState>,
+    outputs: Arc<Outputs>,
+    pub(crate) tasks: Vec<JoinHandle<()>>,
+}
+
+impl Node {
+    pub(crate) fn new(
+        id: String,
+        dataflow: String,
+        inputs: impl IntoIterator<Item = (String, String)>,
+        outputs: HashMap<String, Output>,
+        events: (mpsc::Sender<Event>, mpsc::Receiver<Event>),
+    ) -> Self {
+        let ports = inputs.into_iter().map(|(port, upstream)| (port, PortState { upstream, open: true })).collect();
+        let outputs = Arc::new(Outputs(outputs));
+        Self { id, dataflow, events: events.1, events_tx: events.0, ports, outputs, tasks: Vec::new() }
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    pub fn dataflow(&self) -> &str {
+        &self.dataflow
+    }
+
+    /// The names of the wired input ports.
+    pub fn input_ports(&self) -> impl Iterator<Item = &str> {
+        self.ports.keys().map(String::as_str)
+    }
+
+    /// The outputs, for the runtime to close after the operator returns.
+    pub fn outputs_handle(&self) -> Arc<Outputs> {
+        self.outputs.clone()
+    }
+
+    pub fn output(&self, name: &str) -> Result<&Output, NodeError> {
+        self.outputs
+            .get(name)
+            .ok_or_else(|| NodeError::NoSuchOutput { node: self.id.clone(), output: name.to_string() })
+    }
+
+    /// Sends `message` on output `name`.
+    pub async fn send<M: Message>(&self, name: &str, message: &M, capture_time_ns: u64) -> Result<u64, NodeError> {
+        self.output(name)?.send(message, capture_time_ns).await
+    }
+
+    /// The next input. `Ok(None)` once every input port is closed by its producer (at once
+    /// for a node without inputs); an error when a producer vanished without closing.
+    pub async fn recv(&mut self) -> Result<Option<Input>, NodeError> {
+        loop {
+            if self.ports.values().all(|p| !p.open) {
+                return Ok(None);
+            }
+            let Some(event) = self.events.recv().await else { return Ok(None) };
+            match event {
+                Event::Data(input) => {
+                    if self.ports.get(&input.port).is_some_and(|p| p.open) {
+                        return Ok(Some(input));
+                    }
+                }
+                Event::End { port } => {
+                    if let Some(p) = self.ports.get_mut(&port) {
+                        p.open = false;
+                    }
+                }
+                Event::UpstreamGone { upstream } => {
+                    let tx = self.events_tx.clone();
+                    tokio::spawn(async move {
+                        tokio::time::sleep(VANISH_GRACE).await;
+                        let _ = tx.send(Event::UpstreamGoneConfirmed { upstream }).await;
+                    });
+                }
+                Event::UpstreamGoneConfirmed { upstream } => {
+                    let mut open: Vec<&str> = self
+                        .ports
+                        .iter()
+                        .filter(|(_, p)| p.open && p.upstream == upstream)
+                        .map(|(name, _)| name.as_str())
+                        .collect();
+                    if !open.is_empty() {
+                        open.sort_unstable();
+                        let ports = open.iter().map(|p| format!("input `{p}`")).collect::<Vec<_>>().join(", ");
+                        return Err(NodeError::UpstreamVanished { upstream, ports });
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        for task in &self.tasks {
+            task.abort();
+        }
+    }
+}

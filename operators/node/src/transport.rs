@@ -1,0 +1,144 @@
+//! Carries a node over Zenoh: a publisher per output, a subscriber per input, a liveliness
+//! watch on its producers and the node's own liveliness token.
+
+use std::collections::HashMap;
+use std::ptr::NonNull;
+use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
+
+use arrow_buffer::Buffer;
+use gasflow_schemas::{Header, MessageKind, keys};
+use tokio::sync::mpsc;
+use zenoh::Session;
+use zenoh::bytes::ZBytes;
+use zenoh::handlers::FifoChannel;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+use crate::node::{Event, Input, Node, Output};
+
+/// Messages a subscriber buffers before it pushes back on the producer. Nothing is dropped:
+/// publishers use [`CongestionControl::Block`].
+const INPUT_QUEUE: usize = 16;
+
+/// An input port wired to a producer's output.
+#[derive(Clone, Debug)]
+pub struct WiredInput {
+    pub port: String,
+    pub upstream: String,
+    pub upstream_output: String,
+}
+
+/// Where a node sits in its dataflow.
+#[derive(Clone, Debug)]
+pub struct NodeWiring {
+    pub dataflow: String,
+    pub id: String,
+    pub inputs: Vec<WiredInput>,
+    pub outputs: Vec<(String, MessageKind)>,
+}
+
+/// Declares the node's publishers and subscribers on `session`, then its liveliness token
+/// (so that once the token is visible, the node is ready to receive). The caller keeps the
+/// token for as long as the node counts as alive.
+pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Result<(Node, LivelinessToken)> {
+    let mut outputs = HashMap::new();
+    for (name, kind) in &wiring.outputs {
+        let key = keys::output(&wiring.dataflow, &wiring.id, name);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::Data)
+            .express(true)
+            .await?;
+        outputs.insert(
+            name.clone(),
+            Output {
+                name: name.clone(),
+                key,
+                kind: *kind,
+                producer: wiring.id.clone(),
+                publisher,
+                sequence: AtomicU64::new(0),
+            },
+        );
+    }
+    let (tx, rx) = mpsc::channel(INPUT_QUEUE);
+    let ports = wiring.inputs.iter().map(|i| (i.port.clone(), i.upstream.clone()));
+    let mut node = Node::new(wiring.id.clone(), wiring.dataflow.clone(), ports, outputs, (tx.clone(), rx));
+
+    for input in &wiring.inputs {
+        let key = keys::output(&wiring.dataflow, &input.upstream, &input.upstream_output);
+        let subscriber = session.declare_subscriber(key.clone()).with(FifoChannel::new(INPUT_QUEUE)).await?;
+        let (tx, port) = (tx.clone(), input.port.clone());
+        node.tasks.push(tokio::spawn(async move {
+            while let Ok(sample) = subscriber.recv_async().await {
+                let header = match sample.attachment().map(|a| Header::from_bytes(&a.to_bytes())) {
+                    Some(Ok(h)) => h,
+                    Some(Err(e)) => {
+                        tracing::warn!(key = %key, "ignoring a sample with a malformed header: {e}");
+                        continue;
+                    }
+                    None => {
+                        tracing::warn!(key = %key, "ignoring a sample without a gasflow header");
+                        continue;
+                    }
+                };
+                let event = if header.end_of_stream {
+                    Event::End { port: port.clone() }
+                } else {
+                    let payload = payload_buffer(sample.payload().clone());
+                    Event::Data(Input { port: port.clone(), header, payload })
+                };
+                if tx.send(event).await.is_err() {
+                    break;
+                }
+            }
+        }));
+    }
+
+    if !wiring.inputs.is_empty() {
+        let upstreams: Vec<String> = wiring.inputs.iter().map(|i| i.upstream.clone()).collect();
+        let watch = session.liveliness().declare_subscriber(keys::liveliness_all(&wiring.dataflow)).await?;
+        let dataflow = wiring.dataflow.clone();
+        node.tasks.push(tokio::spawn(async move {
+            while let Ok(sample) = watch.recv_async().await {
+                if sample.kind() != SampleKind::Delete {
+                    continue;
+                }
+                let Some(id) = keys::node_of_liveliness(&dataflow, sample.key_expr().as_str()) else { continue };
+                if upstreams.iter().any(|u| u == id) {
+                    if tx.send(Event::UpstreamGone { upstream: id.to_string() }).await.is_err() {
+                        break;
+                    }
+                }
+            }
+        }));
+    }
+
+    let token = session.liveliness().declare_token(keys::liveliness(&wiring.dataflow, &wiring.id)).await?;
+    Ok((node, token))
+}
+
+/// Keeps a received payload alive for the Arrow buffers that point into it.
+struct PayloadOwner(#[allow(dead_code)] ZBytes);
+
+impl std::panic::RefUnwindSafe for PayloadOwner {}
+
+/// The payload as an Arrow buffer: shared, not copied, when Zenoh delivered it contiguous.
+fn payload_buffer(payload: ZBytes) -> Buffer {
+    let contiguous = {
+        let mut slices = payload.slices();
+        match (slices.next(), slices.next()) {
+            (Some(only), None) => NonNull::new(only.as_ptr() as *mut u8).map(|p| (p, only.len())),
+            _ => None,
+        }
+    };
+    match contiguous {
+        // SAFETY: the pointer and length describe the single slice of `payload`, which is
+        // immutable and is kept alive by the buffer's owner for as long as the buffer exists.
+        Some((ptr, len)) => unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(PayloadOwner(payload))) },
+        None => Buffer::from_vec(payload.to_bytes().into_owned()),
+    }
+}

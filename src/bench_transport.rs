@@ -1,0 +1,230 @@
+//! `gasflow bench transport`: one-way latency of RGB-D frames between two processes on
+//! loopback TCP, through the gasflow runtime (Arrow IPC encode, header, Zenoh, decode) and
+//! through raw Zenoh pub/sub of the same number of bytes, measured in the same run.
+//!
+//! This process publishes and times the round trip; a second `gasflow` process echoes every
+//! message back (raw: the same bytes; runtime: a decoded and re-sent `Frame`). One-way latency
+//! is half the round trip. Raw and runtime rounds alternate so that both see the same machine.
+
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use arrow_buffer::{Buffer, ScalarBuffer};
+use gasflow_node::{NodeWiring, WiredInput, declare_node, now_ns};
+use gasflow_schemas::{Frame, MessageKind, encode};
+use zenoh::Wait;
+use zenoh::bytes::ZBytes;
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+
+const DATAFLOW: &str = "bench";
+const RAW_PING: &str = "gasflow-bench/raw/ping";
+const RAW_PONG: &str = "gasflow-bench/raw/pong";
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct TransportArgs {
+    /// Measured round trips per path (after the warm-up).
+    #[arg(long, default_value_t = 200)]
+    pub rounds: usize,
+    /// Warm-up round trips per path, not measured.
+    #[arg(long, default_value_t = 20)]
+    pub warmup: usize,
+    /// Frame width in pixels (1280 x 720 RGB + 16-bit depth is about 4.6 MB).
+    #[arg(long, default_value_t = 1280)]
+    pub width: u32,
+    /// Frame height in pixels.
+    #[arg(long, default_value_t = 720)]
+    pub height: u32,
+    /// Write the figures as JSON to this file too.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+    /// Internal: run as the echoing peer, connecting to this endpoint.
+    #[arg(long, hide = true)]
+    pub echo: Option<String>,
+}
+
+/// Latency figures of one path, milliseconds one-way.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Latency {
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub mean_ms: f64,
+}
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Report {
+    pub payload_bytes: usize,
+    pub rounds: usize,
+    pub raw_zenoh: Latency,
+    pub runtime: Latency,
+    pub ratio_p50: f64,
+    pub ratio_p99: f64,
+}
+
+fn test_frame(width: u32, height: u32) -> Frame {
+    let n = (width * height) as usize;
+    Frame {
+        scene: "bench".into(),
+        camera: "kinect".into(),
+        index: 0,
+        width,
+        height,
+        rgb: Buffer::from_vec((0..n * 3).map(|i| (i * 7 % 251) as u8).collect::<Vec<u8>>()),
+        depth: ScalarBuffer::from((0..n).map(|i| (i % 3000) as u16 + 400).collect::<Vec<u16>>()),
+        depth_scale: 1000.0,
+        intrinsics: [631.55, 0.0, 638.43, 0.0, 631.21, 366.5, 0.0, 0.0, 1.0],
+        extrinsics: std::array::from_fn(|i| if i % 5 == 0 { 1.0 } else { 0.0 }),
+    }
+}
+
+fn session_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", serde_json::to_string(listen)?),
+        ("connect/endpoints", serde_json::to_string(connect)?),
+        ("scouting/multicast/enabled", "false".to_string()),
+    ] {
+        c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh setting {k}: {e}"))?;
+    }
+    Ok(c)
+}
+
+fn latency(mut rtts: Vec<Duration>) -> Latency {
+    rtts.sort_unstable();
+    let ms = |d: Duration| d.as_secs_f64() * 1e3 / 2.0;
+    let at = |q: f64| ms(rtts[((rtts.len() - 1) as f64 * q).round() as usize]);
+    Latency { p50_ms: at(0.5), p99_ms: at(0.99), mean_ms: rtts.iter().copied().map(ms).sum::<f64>() / rtts.len() as f64 }
+}
+
+fn z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// Runs the benchmark (spawning the echoing peer) and prints the figures.
+pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
+    if let Some(endpoint) = &args.echo {
+        echo(endpoint).await?;
+        bail!("echo peer finished");
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(session_config(&[endpoint.clone()], &[])?).await.map_err(z)?;
+
+    let raw_pub = session.declare_publisher(RAW_PING).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
+    let raw_sub = session.declare_subscriber(RAW_PONG).with(FifoChannel::new(16)).await.map_err(z)?;
+    let wiring = NodeWiring {
+        dataflow: DATAFLOW.into(),
+        id: "ping".into(),
+        inputs: vec![WiredInput { port: "frame".into(), upstream: "echo".into(), upstream_output: "frame".into() }],
+        outputs: vec![("frame".into(), MessageKind::Frame)],
+    };
+    let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
+    let echo_alive = session.liveliness().declare_subscriber(gasflow_schemas::keys::liveliness(DATAFLOW, "echo")).history(true).await.map_err(z)?;
+
+    let exe = std::env::current_exe().context("cannot find the gasflow executable")?;
+    let mut child = tokio::process::Command::new(exe)
+        .args(["bench", "transport", "--echo", &endpoint])
+        .stdin(Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .context("cannot start the echoing peer process")?;
+    tokio::time::timeout(Duration::from_secs(20), echo_alive.recv_async())
+        .await
+        .context("the echoing peer did not come up within 20 s")?
+        .map_err(z)?;
+
+    let frame = test_frame(args.width, args.height);
+    let raw_payload = ZBytes::from(encode(&frame));
+    let payload_bytes = raw_payload.len();
+    let (mut raw, mut runtime) = (Vec::new(), Vec::new());
+    let pb = indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message("round trips");
+    for round in 0..args.warmup + args.rounds {
+        let t = Instant::now();
+        raw_pub.put(raw_payload.clone()).await.map_err(z)?;
+        raw_sub.recv_async().await.map_err(z)?;
+        let raw_rtt = t.elapsed();
+
+        let t = Instant::now();
+        node.send("frame", &frame, now_ns()).await?;
+        let input = node.recv().await?.context("the echoing peer closed its output early")?;
+        let back: Frame = input.decode()?;
+        let runtime_rtt = t.elapsed();
+        if back.rgb.len() != frame.rgb.len() {
+            bail!("the echoed frame differs in size");
+        }
+        if round >= args.warmup {
+            raw.push(raw_rtt);
+            runtime.push(runtime_rtt);
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    raw_pub.put(ZBytes::new()).await.map_err(z)?;
+    node.outputs_handle().close_all().await?;
+    let status = tokio::time::timeout(Duration::from_secs(10), child.wait()).await.context("the echoing peer did not exit")??;
+    if !status.success() {
+        bail!("the echoing peer failed: {status}");
+    }
+    session.close().wait().map_err(z)?;
+
+    let (raw, runtime) = (latency(raw), latency(runtime));
+    Ok(Report {
+        payload_bytes,
+        rounds: args.rounds,
+        ratio_p50: runtime.p50_ms / raw.p50_ms,
+        ratio_p99: runtime.p99_ms / raw.p99_ms,
+        raw_zenoh: raw,
+        runtime,
+    })
+}
+
+/// The echoing peer: sends every raw message and every frame straight back.
+async fn echo(endpoint: &str) -> anyhow::Result<()> {
+    let session = zenoh::open(session_config(&[], &[endpoint.to_string()])?).await.map_err(z)?;
+    let raw_sub = session.declare_subscriber(RAW_PING).with(FifoChannel::new(16)).await.map_err(z)?;
+    let raw_pub = session.declare_publisher(RAW_PONG).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
+    let wiring = NodeWiring {
+        dataflow: DATAFLOW.into(),
+        id: "echo".into(),
+        inputs: vec![WiredInput { port: "frame".into(), upstream: "ping".into(), upstream_output: "frame".into() }],
+        outputs: vec![("frame".into(), MessageKind::Frame)],
+    };
+    let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
+    let raw = async {
+        while let Ok(sample) = raw_sub.recv_async().await {
+            if sample.payload().is_empty() {
+                break;
+            }
+            raw_pub.put(sample.payload().clone()).await.map_err(z)?;
+        }
+        anyhow::Ok(())
+    };
+    let runtime = async {
+        while let Some(input) = node.recv().await? {
+            let frame: Frame = input.decode()?;
+            node.send("frame", &frame, input.header.capture_time_ns).await?;
+        }
+        node.outputs_handle().close_all().await?;
+        anyhow::Ok(())
+    };
+    let (a, b) = tokio::join!(raw, runtime);
+    a?;
+    b?;
+    session.close().await.map_err(z)?;
+    std::process::exit(0);
+}
+
+pub fn print(report: &Report) {
+    println!(
+        "frames of {:.2} MB, {} round trips per path, two processes on loopback TCP (one-way = RTT / 2)",
+        report.payload_bytes as f64 / 1e6,
+        report.rounds
+    );
+    println!("{:<12} {:>10} {:>10} {:>10}", "path", "p50 ms", "p99 ms", "mean ms");
+    for (name, l) in [("raw zenoh", &report.raw_zenoh), ("gasflow", &report.runtime)] {
+        println!("{:<12} {:>10.3} {:>10.3} {:>10.3}", name, l.p50_ms, l.p99_ms, l.mean_ms);
+    }
+    println!("ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x)", report.ratio_p50, report.ratio_p99);
+}

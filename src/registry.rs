@@ -1,0 +1,13 @@
+//! Every operator gasflow knows, by the name a dataflow uses.
+
+use gasflow_node::OperatorSpec;
+
+pub const OPERATORS: &[&OperatorSpec] = &[&gasflow_camera::graspnet::SPEC, &gasflow_record::files::SPEC];
+
+pub fn find(name: &str) -> Option<&'static OperatorSpec> {
+    OPERATORS.iter().copied().find(|s| s.name == name)
+}
+
+pub fn names() -> String {
+    OPERATORS.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
+}

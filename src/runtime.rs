@@ -1,0 +1,249 @@
+//! `gasflow run`: starts the nodes of one machine (or all of them) on one Zenoh session,
+//! waits until every node of the dataflow is alive, runs the operators, and shuts down cleanly.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use gasflow_node::{NodeWiring, WiredInput, declare_node};
+use gasflow_schemas::keys;
+use tokio::task::JoinSet;
+use zenoh::Session;
+use zenoh::sample::SampleKind;
+
+use crate::dataflow::{Dataflow, ZenohSource};
+
+/// How `run` behaves; the defaults suit a laptop.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Run only the nodes placed on this machine; all nodes, in one process, when `None`.
+    pub machine: Option<String>,
+    /// How long to wait for every node of the dataflow to come up.
+    pub startup_timeout: Duration,
+    /// How long to wait, once local nodes are done, for consumers on other machines to finish.
+    pub linger: Duration,
+}
+
+pub const DEFAULT_STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Why a run ended without an error.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Ending {
+    /// Every node finished (a finite source was drained).
+    Finished,
+    /// Ctrl-C or SIGTERM stopped it.
+    Interrupted,
+}
+
+/// The embedded default: peer mode, listening on loopback only, no multicast scouting.
+pub fn default_zenoh_config() -> anyhow::Result<zenoh::Config> {
+    inline_config("peer", &["tcp/127.0.0.1:0".to_string()], &[], false)
+}
+
+fn inline_config(mode: &str, listen: &[String], connect: &[String], multicast: bool) -> anyhow::Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh setting `{key}` = {value}: {e}"))
+    };
+    set(&mut config, "mode", format!("{mode:?}"))?;
+    set(&mut config, "listen/endpoints", serde_json::to_string(listen)?)?;
+    set(&mut config, "connect/endpoints", serde_json::to_string(connect)?)?;
+    set(&mut config, "scouting/multicast/enabled", multicast.to_string())?;
+    Ok(config)
+}
+
+/// The Zenoh configuration a machine of `dataflow` runs with.
+pub fn zenoh_config(dataflow: &Dataflow, machine: Option<&str>) -> anyhow::Result<zenoh::Config> {
+    let Some(name) = machine else { return default_zenoh_config() };
+    let m = dataflow.machines.get(name).with_context(|| {
+        let declared = dataflow.machines.keys().cloned().collect::<Vec<_>>().join(", ");
+        format!("dataflow `{}` declares no machine `{name}` (machines: {declared})", dataflow.name)
+    })?;
+    match &m.zenoh {
+        ZenohSource::File(path) => zenoh::Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("machine `{name}`: cannot load the Zenoh configuration {}: {e}", path.display())),
+        ZenohSource::Inline { mode, listen, connect, multicast } => inline_config(mode, listen, connect, *multicast)
+            .with_context(|| format!("machine `{name}`: invalid zenoh settings")),
+    }
+}
+
+/// Runs the dataflow until it finishes, fails, or is interrupted.
+pub async fn run(dataflow: &Dataflow, options: &RunOptions) -> anyhow::Result<Ending> {
+    let local: Vec<_> = dataflow
+        .nodes
+        .iter()
+        .filter(|n| options.machine.is_none() || n.machine == options.machine)
+        .collect();
+    if let Some(m) = &options.machine {
+        if !dataflow.machines.contains_key(m) {
+            let declared = dataflow.machines.keys().cloned().collect::<Vec<_>>().join(", ");
+            bail!("dataflow `{}` declares no machine `{m}` (machines: {})", dataflow.name, if declared.is_empty() { "none".into() } else { declared });
+        }
+        if local.is_empty() {
+            bail!("no node of dataflow `{}` is placed on machine `{m}`", dataflow.name);
+        }
+    }
+    let config = zenoh_config(dataflow, options.machine.as_deref())?;
+    let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+    let result = run_on(&session, dataflow, &local, options).await;
+    session.close().await.map_err(|e| anyhow::anyhow!("closing the Zenoh session: {e}"))?;
+    result
+}
+
+async fn run_on(
+    session: &Session,
+    dataflow: &Dataflow,
+    local: &[&crate::dataflow::NodeDecl],
+    options: &RunOptions,
+) -> anyhow::Result<Ending> {
+    // Watch liveliness before declaring anything, so no appearance is missed.
+    let watch = session
+        .liveliness()
+        .declare_subscriber(keys::liveliness_all(&dataflow.name))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot watch node liveliness: {e}"))?;
+
+    let mut nodes = Vec::new();
+    let mut tokens = Vec::new();
+    for decl in local {
+        let operator = (decl.operator.build)(&decl.params).map_err(|e| anyhow::anyhow!("node `{}`: {}", decl.id, e.message))?;
+        let wiring = NodeWiring {
+            dataflow: dataflow.name.clone(),
+            id: decl.id.clone(),
+            inputs: decl
+                .inputs
+                .iter()
+                .map(|i| WiredInput { port: i.port.clone(), upstream: i.upstream.clone(), upstream_output: i.upstream_output.clone() })
+                .collect(),
+            outputs: decl.outputs.clone(),
+        };
+        let (node, token) = declare_node(session, &wiring)
+            .await
+            .map_err(|e| anyhow::anyhow!("node `{}`: cannot declare it on Zenoh: {e}", decl.id))?;
+        nodes.push((decl.id.clone(), operator, node));
+        tokens.push(token);
+    }
+
+    // Barrier: every node of the dataflow, on every machine, must be alive.
+    let expected: BTreeSet<&str> = dataflow.nodes.iter().map(|n| n.id.as_str()).collect();
+    let mut alive: BTreeSet<String> = BTreeSet::new();
+    let deadline = Instant::now() + options.startup_timeout;
+    while !expected.iter().all(|id| alive.contains(*id)) {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        match tokio::time::timeout(remaining, watch.recv_async()).await {
+            Ok(Ok(sample)) => {
+                if let Some(id) = keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str()) {
+                    match sample.kind() {
+                        SampleKind::Put => alive.insert(id.to_string()),
+                        SampleKind::Delete => alive.remove(id),
+                    };
+                }
+            }
+            Ok(Err(e)) => bail!("liveliness watch ended: {e}"),
+            Err(_) => {
+                let missing: Vec<String> = expected
+                    .iter()
+                    .filter(|id| !alive.contains(**id))
+                    .map(|id| match dataflow.node(id).and_then(|n| n.machine.as_deref()) {
+                        Some(m) => format!("`{id}` (machine `{m}`)"),
+                        None => format!("`{id}`"),
+                    })
+                    .collect();
+                let machines: BTreeSet<&str> =
+                    expected.iter().filter(|id| !alive.contains(**id)).filter_map(|id| dataflow.node(id)?.machine.as_deref()).collect();
+                let hint = if machines.is_empty() {
+                    String::new()
+                } else {
+                    let cmds: Vec<String> = machines
+                        .iter()
+                        .map(|m| format!("`gasflow run {} --machine {m}`", dataflow.file.display()))
+                        .collect();
+                    format!("; start {} and check that the machines' Zenoh endpoints reach each other", cmds.join(" and "))
+                };
+                bail!(
+                    "dataflow `{}`: timed out after {:.1} s waiting for node(s) {} to come up{hint}",
+                    dataflow.name,
+                    options.startup_timeout.as_secs_f64(),
+                    missing.join(", ")
+                );
+            }
+        }
+    }
+    tracing::info!(dataflow = %dataflow.name, nodes = local.len(), "all nodes alive, starting");
+
+    // Run the operators; the first failure stops the others.
+    let mut tasks = JoinSet::new();
+    for (id, operator, node) in nodes {
+        let closer = node.outputs_handle();
+        tasks.spawn(async move {
+            let result = operator.run(node).await;
+            // Consumers learn that nothing more comes, whether the operator ended or failed.
+            let closed = closer.close_all().await;
+            (id, result.and(closed.map_err(anyhow::Error::from)))
+        });
+    }
+    let ending = loop {
+        tokio::select! {
+            joined = tasks.join_next() => match joined {
+                None => break Ending::Finished,
+                Some(Ok((_, Ok(())))) => {}
+                Some(Ok((id, Err(e)))) => {
+                    tasks.shutdown().await;
+                    return Err(e.context(format!("node `{id}` failed")));
+                }
+                Some(Err(e)) => {
+                    tasks.shutdown().await;
+                    bail!("a node task panicked: {e}");
+                }
+            },
+            _ = shutdown_signal() => {
+                tracing::info!("interrupted: stopping {} node(s)", tasks.len());
+                tasks.shutdown().await;
+                return Ok(Ending::Interrupted);
+            }
+        }
+    };
+
+    // Stay (and keep our tokens) until consumers on other machines are done with our data.
+    let local_ids: BTreeSet<&str> = local.iter().map(|n| n.id.as_str()).collect();
+    let mut waiting: BTreeSet<&str> = dataflow
+        .nodes
+        .iter()
+        .filter(|n| !local_ids.contains(n.id.as_str()))
+        .filter(|n| n.inputs.iter().any(|i| local_ids.contains(i.upstream.as_str())))
+        .map(|n| n.id.as_str())
+        .filter(|id| alive.contains(*id))
+        .collect();
+    let deadline = Instant::now() + options.linger;
+    while !waiting.is_empty() {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        match tokio::time::timeout(remaining, watch.recv_async()).await {
+            Ok(Ok(sample)) if sample.kind() == SampleKind::Delete => {
+                if let Some(id) = keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str()) {
+                    waiting.remove(id);
+                }
+            }
+            Ok(Ok(_)) => {}
+            Ok(Err(_)) | Err(_) => {
+                tracing::warn!("consumers {waiting:?} still running after {:.0} s; leaving", options.linger.as_secs_f64());
+                break;
+            }
+        }
+    }
+    drop(tokens);
+    Ok(ending)
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = tokio::signal::ctrl_c().await;
+}
