@@ -19,7 +19,7 @@
 //!     params: { dir: out/frames }
 //! ```
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -326,6 +326,9 @@ impl Checker {
             outputs: Vec<(String, MessageKind)>,
         }
         let mut seen: HashMap<String, Pos> = HashMap::new();
+        // Nodes whose outputs are unknown (their operator is): inputs wired to them are not
+        // checked further, to report each mistake once.
+        let mut unresolved: HashSet<String> = HashSet::new();
         let mut partial = Vec::new();
         for n in seq.iter() {
             let Some(map) = self.mapping(n, "a node") else { continue };
@@ -336,6 +339,7 @@ impl Checker {
                     if let Some(id) = &id {
                         if let Some(first) = seen.get(id) {
                             self.error(idn.span(), format!("duplicate node id `{id}` (first defined at line {})", first.line));
+                            continue;
                         } else {
                             seen.insert(id.clone(), Pos::of(idn.span()));
                         }
@@ -361,7 +365,11 @@ impl Checker {
                     None
                 }
             };
-            let (Some(id), Some(spec)) = (id, spec) else { continue };
+            let Some(spec) = spec else {
+                unresolved.extend(id);
+                continue;
+            };
+            let Some(id) = id else { continue };
             let outputs = match map.get_node("outputs") {
                 None => spec.outputs.iter().map(|p| (p.name.to_string(), p.kind)).collect(),
                 Some(o) => self
@@ -412,7 +420,7 @@ impl Checker {
                 };
                 self.items.push(Diagnostic { pos, message: format!("node `{}` ({}): {}", p.id, p.spec.name, e.message) });
             }
-            let inputs = self.inputs(p.id.as_str(), p.spec, p.map, &outputs_of);
+            let inputs = self.inputs(p.id.as_str(), p.spec, p.map, &outputs_of, &unresolved);
             out.push(NodeDecl { id: p.id.clone(), operator: p.spec, machine, inputs, outputs: p.outputs.clone(), params });
         }
         out
@@ -424,6 +432,7 @@ impl Checker {
         spec: &OperatorSpec,
         map: &marked_yaml::types::MarkedMappingNode,
         outputs_of: &HashMap<&str, &Vec<(String, MessageKind)>>,
+        unresolved: &HashSet<String>,
     ) -> Vec<InputDecl> {
         let mut out = Vec::new();
         if let Some(inputs) = map.get_node("inputs") {
@@ -450,6 +459,9 @@ impl Checker {
                     self.error(source.span(), format!("input `{port}` must name `node/output`, got `{wire}`"));
                     continue;
                 };
+                if unresolved.contains(up) {
+                    continue;
+                }
                 let Some(up_outputs) = outputs_of.get(up) else {
                     let nodes = outputs_of.keys().copied().collect::<Vec<_>>();
                     self.error(source.span(), format!("input `{port}` is wired to `{wire}`, but there is no node `{up}` (nodes: {})", sorted(nodes)));

@@ -1,0 +1,171 @@
+//! `gasflow check`: one test per class of error, each asserting the exact
+//! `FILE:LINE:COL: message` that a user sees.
+
+mod common;
+
+use std::path::Path;
+
+use common::*;
+use gasflow_node::{Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports};
+use gasflow_schemas::MessageKind;
+
+/// Runs `gasflow check` on `yaml`; returns (success, output with the temp path replaced by FILE).
+fn check(yaml: &str) -> (bool, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("df.yaml");
+    std::fs::write(&file, yaml).unwrap();
+    let out = gasflow().arg("check").arg(&file).output().unwrap();
+    (out.status.success(), text(&out).replace(&file.display().to_string(), "FILE"))
+}
+
+fn assert_error(yaml: &str, expected: &str) {
+    let (ok, out) = check(yaml);
+    assert!(!ok, "accepted:\n{yaml}");
+    assert!(out.lines().any(|l| l == expected), "expected the line\n  {expected}\ngot\n{out}");
+}
+
+const VALID: &str = "name: replay
+nodes:
+  - id: camera
+    operator: camera/graspnet
+    params: { scene: data/scenes/scene_0000, rate_hz: 2 }
+  - id: record
+    operator: record/files
+    inputs: { frames: camera/frame }
+    params: { dir: out/recorded }
+";
+
+#[test]
+fn a_valid_dataflow_passes() {
+    let (ok, out) = check(VALID);
+    assert!(ok, "{out}");
+    assert!(out.contains("FILE: ok (dataflow `replay`, 2 nodes)"), "{out}");
+}
+
+#[test]
+fn shipped_dataflows_pass() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let files: Vec<_> = std::fs::read_dir(root.join("dataflows")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert!(!files.is_empty());
+    let out = gasflow().current_dir(root).arg("check").args(&files).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+#[test]
+fn yaml_syntax_error() {
+    assert_error("name: replay\nnodes:\n  - id: [camera\n", "FILE:4:1: YAML syntax error: while parsing a flow sequence, expected ',' or ']'");
+}
+
+#[test]
+fn unknown_operator() {
+    assert_error(
+        &VALID.replace("camera/graspnet", "camera/webcam"),
+        "FILE:4:15: unknown operator `camera/webcam` (known operators: camera/graspnet, record/files; see `gasflow operators`)",
+    );
+}
+
+#[test]
+fn unknown_param() {
+    assert_error(
+        &VALID.replace("rate_hz: 2", "rate: 2"),
+        "FILE:5:46: node `camera` (camera/graspnet): params: Unknown field `rate`, expected one of `scene`, `camera`, `rate_hz`, `loop`, or `frames`",
+    );
+}
+
+#[test]
+fn missing_param() {
+    assert_error(
+        &VALID.replace("{ dir: out/recorded }", "{ images: false }"),
+        "FILE:9:13: node `record` (record/files): params: missing field `dir`",
+    );
+}
+
+#[test]
+fn mistyped_param() {
+    assert_error(
+        &VALID.replace("rate_hz: 2", "rate_hz: fast"),
+        "FILE:5:55: node `camera` (camera/graspnet): params.rate_hz: invalid float literal",
+    );
+}
+
+#[test]
+fn input_wired_to_a_missing_node() {
+    assert_error(
+        &VALID.replace("camera/frame", "kamera/frame"),
+        "FILE:8:23: input `frames` is wired to `kamera/frame`, but there is no node `kamera` (nodes: camera, record)",
+    );
+}
+
+#[test]
+fn input_wired_to_a_missing_output() {
+    assert_error(
+        &VALID.replace("camera/frame", "camera/depth"),
+        "FILE:8:23: input `frames` is wired to `camera/depth`, but node `camera` has no output `depth` (outputs: frame)",
+    );
+}
+
+#[test]
+fn duplicate_node_id() {
+    assert_error(&VALID.replace("id: record", "id: camera"), "FILE:6:9: duplicate node id `camera` (first defined at line 3)");
+}
+
+#[test]
+fn node_on_an_undeclared_machine() {
+    let yaml = VALID
+        .replace("nodes:\n", "machines:\n  edge: { zenoh: { mode: peer } }\nnodes:\n")
+        .replace("    operator: camera/graspnet\n", "    operator: camera/graspnet\n    machine: edge\n")
+        .replace("    operator: record/files\n", "    operator: record/files\n    machine: cloud\n");
+    assert_error(&yaml, "FILE:11:14: node `record` is placed on undeclared machine `cloud` (declared machines: edge)");
+}
+
+#[test]
+fn unknown_field() {
+    assert_error(&VALID.replace("    inputs:", "    input:"), "FILE:8:5: unknown field `input` in a node (expected one of: id, operator, machine, inputs, outputs, params, description)");
+}
+
+// Connected ports whose message kinds differ: the shipped operators cannot yet be wired that
+// way (the only typed outputs are frames, and the only consumer takes anything), so this
+// check is exercised with an operator registered for the test.
+struct NeverRun;
+
+impl Operator for NeverRun {
+    fn run(self: Box<Self>, _node: gasflow_node::Node) -> OperatorFuture {
+        Box::pin(async { Ok(()) })
+    }
+}
+
+fn build_never_run(_: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
+    Ok(Box::new(NeverRun))
+}
+
+const MASK_CONSUMER: OperatorSpec = OperatorSpec {
+    name: "test/mask-consumer",
+    summary: "takes masks",
+    inputs: Ports::Fixed { ports: &[PortSpec { name: "mask", kind: MessageKind::Mask, doc: "" }], required: &["mask"] },
+    outputs: &[],
+    params_doc: &[],
+    source: false,
+    build: build_never_run,
+};
+
+#[test]
+fn connected_ports_with_different_schemas() {
+    let registry: &[&'static OperatorSpec] = &[&gasflow_camera::graspnet::SPEC, &MASK_CONSUMER];
+    let yaml = "name: x\nnodes:\n  - id: camera\n    operator: camera/graspnet\n    params: { scene: s }\n  - id: sink\n    operator: test/mask-consumer\n    inputs: { mask: camera/frame }\n";
+    let err = gasflow::dataflow::parse(Path::new("FILE"), yaml, registry).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "FILE:8:21: input `mask` of node `sink` takes mask messages, but `camera/frame` carries frame messages"
+    );
+    let unwired = yaml.replace("    inputs: { mask: camera/frame }\n", "");
+    let err = gasflow::dataflow::parse(Path::new("FILE"), &unwired, registry).unwrap_err();
+    assert_eq!(err.to_string(), "FILE:6:7: node `sink` (test/mask-consumer) needs its input `mask` wired");
+}
+
+#[test]
+fn all_errors_are_reported_at_once() {
+    let yaml = VALID.replace("camera/graspnet", "camera/webcam").replace("id: record", "id: camera");
+    let (ok, out) = check(&yaml);
+    assert!(!ok);
+    assert_eq!(out.lines().filter(|l| l.starts_with("FILE:")).count(), 2, "{out}");
+}
