@@ -3,8 +3,10 @@
 //! through raw Zenoh pub/sub of the same number of bytes, measured in the same run.
 //!
 //! This process publishes and times the round trip; a second `gasflow` process echoes every
-//! message back (raw: the same bytes; runtime: a decoded and re-sent `Frame`). One-way latency
-//! is half the round trip. Raw and runtime rounds alternate so that both see the same machine.
+//! message back (raw: the bytes it read; runtime: a decoded and re-sent `Frame`). One-way
+//! latency is half the round trip. Raw and runtime rounds alternate so that both see the same
+//! machine. Zenoh delivers a large payload in fragments; both paths read each message as one
+//! contiguous byte slice at each end, as any consumer of the data must.
 
 use std::process::Stdio;
 use std::time::{Duration, Instant};
@@ -143,8 +145,12 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     for round in 0..args.warmup + args.rounds {
         let t = Instant::now();
         raw_pub.put(raw_payload.clone()).await.map_err(z)?;
-        raw_sub.recv_async().await.map_err(z)?;
+        let pong = raw_sub.recv_async().await.map_err(z)?;
+        let raw_len = pong.payload().to_bytes().len();
         let raw_rtt = t.elapsed();
+        if raw_len != payload_bytes {
+            bail!("the echoed raw payload differs in size");
+        }
 
         let t = Instant::now();
         node.send("frame", &frame, now_ns()).await?;
@@ -197,7 +203,10 @@ async fn echo(endpoint: &str) -> anyhow::Result<()> {
             if sample.payload().is_empty() {
                 break;
             }
-            raw_pub.put(sample.payload().clone()).await.map_err(z)?;
+            // Like any consumer, read the message as one byte slice (Zenoh delivers a large
+            // payload in fragments), then send those bytes back.
+            let bytes = sample.payload().to_bytes().into_owned();
+            raw_pub.put(bytes).await.map_err(z)?;
         }
         anyhow::Ok(())
     };

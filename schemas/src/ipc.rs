@@ -5,7 +5,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use arrow_array::RecordBatch;
 use arrow_buffer::Buffer;
 use arrow_ipc::reader::StreamDecoder;
-use arrow_ipc::writer::StreamWriter;
+use arrow_ipc::writer::{StreamEncoder, StreamWriter};
 
 use crate::{Message, MessageKind};
 
@@ -41,6 +41,17 @@ pub fn encode_batch(batch: &RecordBatch) -> Vec<u8> {
 /// Encodes a message as an Arrow IPC stream.
 pub fn encode<M: Message>(message: &M) -> Vec<u8> {
     encode_batch(&message.to_batch())
+}
+
+/// Encodes a message as the segments of an Arrow IPC stream, without copying its buffers:
+/// the large arrays (pixels, depth) are shared with the message. Concatenated, the segments
+/// are exactly [`encode`]'s bytes.
+pub fn encode_segments<M: Message>(message: &M) -> Vec<Buffer> {
+    let batch = message.to_batch();
+    let mut encoder = StreamEncoder::try_new(&batch.schema()).expect("message schemas are IPC-compatible");
+    let mut segments = encoder.encode(&batch).expect("a message batch always encodes");
+    segments.extend(encoder.finish().expect("ending a stream cannot fail"));
+    segments
 }
 
 /// Decodes an Arrow IPC stream holding exactly one record batch. Arrays share `bytes`.

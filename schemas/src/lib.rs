@@ -12,7 +12,7 @@ pub mod keys;
 pub mod messages;
 
 pub use header::{Header, HeaderError};
-pub use ipc::{DecodeError, decode, decode_batch, encode, encode_batch, kind_of};
+pub use ipc::{DecodeError, decode, decode_batch, encode, encode_batch, encode_segments, kind_of};
 pub use messages::{
     Click, Clicks, Demonstration, ExecutionResult, Frame, GRASP_ARRAY_LEN, GraspSet, Mask, Message,
     MessageKind,

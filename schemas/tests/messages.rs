@@ -84,6 +84,13 @@ fn frame_round_trip_is_byte_exact() {
 }
 
 #[test]
+fn segments_concatenate_to_the_stream() {
+    let f = frame(32, 16);
+    let joined: Vec<u8> = encode_segments(&f).iter().flat_map(|b| b.as_slice().to_vec()).collect();
+    assert_eq!(joined, encode(&f));
+}
+
+#[test]
 fn every_kind_round_trips_and_declares_its_kind() {
     for (kind, bytes) in samples() {
         let batch = decode_batch(Buffer::from_vec(bytes.clone())).unwrap();

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use arrow_buffer::Buffer;
-use gasflow_schemas::{DecodeError, Header, Message, MessageKind, encode};
+use gasflow_schemas::{DecodeError, Header, Message, MessageKind, encode_segments};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 use zenoh::bytes::ZBytes;
@@ -86,20 +86,24 @@ impl Output {
         if M::KIND != self.kind {
             return Err(NodeError::WrongKind { output: self.name.clone(), expected: self.kind, found: M::KIND });
         }
-        self.put(Some(M::KIND), encode(message), capture_time_ns).await
+        let mut payload = ZBytes::writer();
+        for segment in encode_segments(message) {
+            payload.append(ZBytes::from(bytes::Bytes::from_owner(segment)));
+        }
+        self.put(Some(M::KIND), payload.finish(), capture_time_ns).await
     }
 
     /// Tells every consumer that nothing more will come on this output.
     pub async fn close(&self) -> Result<(), NodeError> {
-        self.put(None, Vec::new(), crate::now_ns()).await.map(|_| ())
+        self.put(None, ZBytes::new(), crate::now_ns()).await.map(|_| ())
     }
 
-    async fn put(&self, kind: Option<MessageKind>, payload: Vec<u8>, capture_time_ns: u64) -> Result<u64, NodeError> {
+    async fn put(&self, kind: Option<MessageKind>, payload: ZBytes, capture_time_ns: u64) -> Result<u64, NodeError> {
         let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
         let header =
             Header { sequence, capture_time_ns, producer: self.producer.clone(), kind, end_of_stream: kind.is_none() };
         self.publisher
-            .put(ZBytes::from(payload))
+            .put(payload)
             .attachment(header.to_bytes())
             .await
             .map_err(|e| NodeError::Publish { key: self.key.clone(), reason: e.to_string() })?;

@@ -139,6 +139,9 @@ fn payload_buffer(payload: ZBytes) -> Buffer {
         // SAFETY: the pointer and length describe the single slice of `payload`, which is
         // immutable and is kept alive by the buffer's owner for as long as the buffer exists.
         Some((ptr, len)) => unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(PayloadOwner(payload))) },
-        None => Buffer::from_vec(payload.to_bytes().into_owned()),
+        None => {
+            tracing::debug!(slices = payload.slices().count(), bytes = payload.len(), "payload arrived in pieces: copied");
+            Buffer::from_vec(payload.to_bytes().into_owned())
+        }
     }
 }
