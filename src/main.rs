@@ -95,6 +95,10 @@ enum Bench {
 Example:
   gasflow bench transport --rounds 200 --json out/bench-transport.json")]
     Transport(bench_transport::TransportArgs),
+    /// Click segmentation accuracy with the standard protocol (NoC@85 / NoC@90).
+    Clicks(gasflow_teach::cli::BenchClicksArgs),
+    /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
+    Grasp(gasflow_grasp::cli::BenchGraspArgs),
 }
 
 fn main() -> ExitCode {
@@ -162,6 +166,14 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             for s in specs {
                 print_operator(s);
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Clicks(args)) => {
+            gasflow_teach::cli::run_bench_clicks(args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Grasp(args)) => {
+            gasflow_grasp::cli::run_bench_grasp(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Transport(args)) => {

@@ -2,7 +2,11 @@
 
 use gasflow_node::OperatorSpec;
 
-pub const OPERATORS: &[&OperatorSpec] = &[&gasflow_camera::graspnet::SPEC, &gasflow_record::files::SPEC];
+pub const OPERATORS: &[&OperatorSpec] = &[
+    &gasflow_camera::graspnet::SPEC,
+    &gasflow_grasp::planner_operator::SPEC,
+    &gasflow_record::files::SPEC,
+];
 
 pub fn find(name: &str) -> Option<&'static OperatorSpec> {
     OPERATORS.iter().copied().find(|s| s.name == name)

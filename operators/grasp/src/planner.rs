@@ -1,0 +1,742 @@
+//! The grasp planner: depth + mask + intrinsics -> the best parallel-jaw grasps whose contacts
+//! lie on the masked area, checked against the whole scene.
+//!
+//! 1. Back-project the depth image, voxel-downsample (target = masked pixels, kept apart).
+//! 2. Sample grasp points on the target, one per `sample_spacing` cube, at most `num_samples`.
+//! 3. At each: PCA normal; approaches = the camera ray, GraspNet views within
+//!    `approach_cone_deg` of it, and the inverted normal; 12 in-plane angles; 4 depths.
+//! 4. Close the jaws on the cloud ([`crate::jaw_contacts`]): empty, too wide, contact off the
+//!    mask, finger collision, hand body / approach corridor collision (coarse cloud), force
+//!    closure over the friction ladder.
+//! 5. Rank, NMS (3 cm, 30 degrees), keep the top K, express in camera and robot base frames.
+
+use crate::candidates::{approach_basis, approach_directions, dot, fibonacci_views};
+use crate::frame::{DepthImage, Intrinsics, Mask};
+use crate::free_space::FreeSpace;
+use crate::friction::{MU_LADDER, ladder_mu, required_friction};
+use crate::grasp::{Grasp, IDENTITY_POSE, PandaPose, Pose4, is_rigid};
+use crate::jaw_contacts::{ClosingParams, LocalPoint, Rejection, body_collides, close_jaws};
+use crate::nms::non_maximum_suppression;
+use crate::normals::pca_normal;
+use crate::panda_hand::PandaHand;
+use crate::point_cloud::{CloudParams, SceneCloud, build_scene_cloud, downsample};
+use crate::voxel_grid::{CellMap, VoxelGrid, cell_key, cell_of};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+/// Every parameter of the planner. Defaults follow GraspNet (REFERENCE.md §2, §4) where it has
+/// a value: 300 views, 12 angles, depths 0.01..0.04 m, the friction ladder up to 1.2, empty
+/// below 10 points, NMS 3 cm / 30 degrees; the rest are this planner's own choices.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Voxel edge of the scene cloud, metres (0.004).
+    pub voxel_size: f32,
+    /// Voxel edge of the coarse cloud checked against the hand body, metres (0.01).
+    pub coarse_voxel_size: f32,
+    /// Depth readings outside [min_depth, max_depth] metres are ignored (0.1, 2.5).
+    pub min_depth: f32,
+    pub max_depth: f32,
+    /// Back-project every n-th pixel in each direction (1).
+    pub pixel_stride: u32,
+    /// Neighbourhood radius of the PCA normals, metres (0.012).
+    pub normal_radius: f32,
+    /// Fewest neighbours for a normal (6).
+    pub normal_min_neighbours: usize,
+    /// Grasp points: at most this many target points (128) ...
+    pub num_samples: usize,
+    /// ... at most one per cube of this edge, metres (0.01).
+    pub sample_spacing: f32,
+    /// Seed of the sample choice (0).
+    pub seed: u64,
+    /// GraspNet views on the Fibonacci sphere (300).
+    pub num_views: usize,
+    /// Approaches within this angle of the camera ray, degrees (30).
+    pub approach_cone_deg: f32,
+    /// The inverted normal is tried when within this angle of the camera ray, degrees (60).
+    pub normal_cone_deg: f32,
+    /// In-plane angles k pi / n (12).
+    pub num_angles: usize,
+    /// Fingertip depths beyond the grasp point, metres (0.01, 0.02, 0.03, 0.04).
+    pub depths: Vec<f32>,
+    /// A contact's own observed normal replaces the swept envelope's when it is within this
+    /// angle of the finger's outward direction, degrees (75).
+    pub contact_facing_deg: f32,
+    /// A hand point this far behind the observed surface is in unseen space, metres (0.01).
+    pub occlusion_margin: f32,
+    /// The fingers are grown by this on every side for the collision test, metres (0.003).
+    pub collision_margin: f32,
+    /// Contacts may lie up to this many pixels outside the mask, for masks (predicted ones)
+    /// that stop short of the object's outline where the jaws touch (0: strictly inside).
+    pub mask_tolerance_px: u32,
+    /// Free space each finger needs beside the object, metres (0.005).
+    pub clearance: f32,
+    /// Fewer points between the fingers is an empty grasp (10, graspnetAPI).
+    pub empty_threshold: usize,
+    /// Candidates needing more friction than this are dropped (1.2, the ladder's top).
+    pub max_friction: f32,
+    /// NMS translation threshold, metres (0.03).
+    pub nms_translation: f32,
+    /// NMS rotation threshold, degrees (30).
+    pub nms_rotation_deg: f32,
+    /// Grasps returned (50: GraspNet's AP looks at the top 50).
+    pub top_k: usize,
+    /// Hand-eye calibration: the camera frame in the robot base frame, row-major 4x4 (identity).
+    pub base_from_camera: Pose4,
+    /// The hand.
+    pub hand: PandaHand,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        PlannerConfig {
+            voxel_size: 0.004,
+            coarse_voxel_size: 0.01,
+            min_depth: 0.1,
+            max_depth: 2.5,
+            pixel_stride: 1,
+            normal_radius: 0.012,
+            normal_min_neighbours: 6,
+            num_samples: 128,
+            sample_spacing: 0.01,
+            seed: 0,
+            num_views: 300,
+            approach_cone_deg: 30.0,
+            normal_cone_deg: 60.0,
+            num_angles: 12,
+            depths: vec![0.01, 0.02, 0.03, 0.04],
+            contact_facing_deg: 75.0,
+            occlusion_margin: 0.01,
+            collision_margin: 0.003,
+            mask_tolerance_px: 0,
+            clearance: 0.005,
+            empty_threshold: 10,
+            max_friction: 1.2,
+            nms_translation: 0.03,
+            nms_rotation_deg: 30.0,
+            top_k: 50,
+            base_from_camera: IDENTITY_POSE,
+            hand: PandaHand::default(),
+        }
+    }
+}
+
+/// Why no grasp came back.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error(
+        "mask is {mask_width}x{mask_height} but the depth image is {depth_width}x{depth_height}"
+    )]
+    SizeMismatch {
+        mask_width: u32,
+        mask_height: u32,
+        depth_width: u32,
+        depth_height: u32,
+    },
+    #[error("{what} holds {len} values, expected width x height = {expected}")]
+    BadBuffer {
+        what: &'static str,
+        len: usize,
+        expected: usize,
+    },
+    #[error("intrinsics are not usable (fx, fy must be finite and positive): {0:?}")]
+    BadIntrinsics(Intrinsics),
+    #[error("invalid configuration: {0}")]
+    BadConfig(String),
+    #[error("the mask is empty: no grasp area was given")]
+    EmptyMask,
+    #[error("the depth image has no reading within {min_depth}..{max_depth} m")]
+    NoDepth { min_depth: f32, max_depth: f32 },
+    #[error("no valid depth inside the mask ({mask_pixels} masked pixels, none with depth)")]
+    NoDepthInMask { mask_pixels: usize },
+    #[error("no valid grasp: {0}")]
+    NoValidCandidate(RejectionCounts),
+}
+
+/// How many candidates each test dropped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RejectionCounts {
+    pub samples: usize,
+    pub no_normal: usize,
+    pub candidates: usize,
+    pub empty: usize,
+    pub too_wide: usize,
+    pub off_target: usize,
+    pub collision: usize,
+    pub no_force_closure: usize,
+    pub occluded: usize,
+    pub valid: usize,
+}
+
+impl std::fmt::Display for RejectionCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} candidates at {} grasp points ({} without a normal): {} empty, {} wider than the \
+             gripper, {} with a contact off the mask, {} in collision, {} not in force closure, {} reaching into unseen space",
+            self.candidates,
+            self.samples,
+            self.no_normal,
+            self.empty,
+            self.too_wide,
+            self.off_target,
+            self.collision,
+            self.no_force_closure,
+            self.occluded
+        )
+    }
+}
+
+impl RejectionCounts {
+    fn add(&mut self, o: &RejectionCounts) {
+        self.samples += o.samples;
+        self.no_normal += o.no_normal;
+        self.candidates += o.candidates;
+        self.empty += o.empty;
+        self.too_wide += o.too_wide;
+        self.off_target += o.off_target;
+        self.collision += o.collision;
+        self.no_force_closure += o.no_force_closure;
+        self.occluded += o.occluded;
+        self.valid += o.valid;
+    }
+    fn count(&mut self, r: Rejection) {
+        match r {
+            Rejection::Empty => self.empty += 1,
+            Rejection::TooWide => self.too_wide += 1,
+            Rejection::OffTarget => self.off_target += 1,
+            Rejection::Collision => self.collision += 1,
+            Rejection::NoForceClosure => self.no_force_closure += 1,
+        }
+    }
+}
+
+/// One returned grasp in both frames and both conventions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannedGrasp {
+    /// GraspNet convention, camera frame.
+    pub camera: Grasp,
+    /// GraspNet convention, robot base frame (`base_from_camera * camera`).
+    pub base: Grasp,
+    /// Panda convention, camera frame.
+    pub panda_camera: PandaPose,
+    /// Panda convention, robot base frame.
+    pub panda_base: PandaPose,
+}
+
+/// Time spent per stage, seconds.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PlanTimings {
+    pub cloud: f64,
+    pub candidates: f64,
+    pub nms: f64,
+    pub total: f64,
+}
+
+/// The planner's answer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GraspSet {
+    /// Best first, at most `top_k`.
+    pub grasps: Vec<PlannedGrasp>,
+    pub counts: RejectionCounts,
+    pub cloud_points: usize,
+    pub target_points: usize,
+    pub timings: PlanTimings,
+}
+
+impl GraspSet {
+    /// The camera-frame grasps as GraspNet arrays (N x 17).
+    pub fn graspnet_arrays(&self) -> Vec<[f32; 17]> {
+        self.grasps
+            .iter()
+            .map(|g| g.camera.to_graspnet_array())
+            .collect()
+    }
+}
+
+fn validate(
+    depth: &DepthImage,
+    mask: &Mask,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+) -> Result<(), PlanError> {
+    if mask.width != depth.width || mask.height != depth.height {
+        return Err(PlanError::SizeMismatch {
+            mask_width: mask.width,
+            mask_height: mask.height,
+            depth_width: depth.width,
+            depth_height: depth.height,
+        });
+    }
+    let expected = depth.width as usize * depth.height as usize;
+    if depth.data.len() != expected {
+        return Err(PlanError::BadBuffer {
+            what: "depth",
+            len: depth.data.len(),
+            expected,
+        });
+    }
+    if mask.data.len() != expected {
+        return Err(PlanError::BadBuffer {
+            what: "mask",
+            len: mask.data.len(),
+            expected,
+        });
+    }
+    if !k.is_valid() {
+        return Err(PlanError::BadIntrinsics(*k));
+    }
+    let positive = |v: f32| v.is_finite() && v > 0.0;
+    let bad = |s: &str| Err(PlanError::BadConfig(s.to_string()));
+    if !positive(cfg.voxel_size) || !positive(cfg.coarse_voxel_size) {
+        return bad("voxel_size and coarse_voxel_size must be positive");
+    }
+    if !positive(cfg.sample_spacing) || !positive(cfg.normal_radius) {
+        return bad("sample_spacing and normal_radius must be positive");
+    }
+    if !(cfg.min_depth >= 0.0 && cfg.max_depth > cfg.min_depth) {
+        return bad("need 0 <= min_depth < max_depth");
+    }
+    if cfg.depths.is_empty() || cfg.depths.iter().any(|&d| !d.is_finite()) {
+        return bad("depths must be a non-empty list of finite values");
+    }
+    if cfg.num_angles == 0 || cfg.top_k == 0 || cfg.num_samples == 0 {
+        return bad("num_angles, num_samples and top_k must be at least 1");
+    }
+    if !is_rigid(&cfg.base_from_camera) {
+        return bad("base_from_camera must be a rigid 4x4 transform (last row 0 0 0 1)");
+    }
+    let h = &cfg.hand;
+    let dims = [
+        h.max_opening,
+        h.finger_length,
+        h.finger_thickness,
+        h.finger_height,
+        h.pad_length,
+        h.body_length,
+        h.body_width,
+        h.body_height,
+        h.approach_distance,
+        h.tcp_offset,
+    ];
+    if !(positive(h.max_opening) && positive(h.finger_length) && positive(h.finger_height))
+        || dims.iter().any(|&v| !(0.0..=0.5).contains(&v))
+    {
+        return bad("hand dimensions must lie in 0..0.5 m (opening, finger length and height > 0)");
+    }
+    // Bounds that keep the neighbour searches finite.
+    if cfg.depths.iter().any(|d| d.abs() > 0.2) || cfg.normal_radius > 0.1 || cfg.voxel_size > 0.05
+    {
+        return bad(
+            "depths must lie within 0.2 m, normal_radius within 0.1 m, voxel_size within 0.05 m",
+        );
+    }
+    if cfg.mask_tolerance_px > 50 {
+        return bad("mask_tolerance_px must be at most 50");
+    }
+    if cfg.num_angles > 360 || cfg.num_views > 100_000 || cfg.num_samples > 1_000_000 {
+        return bad("num_angles <= 360, num_views <= 100000, num_samples <= 1000000");
+    }
+    Ok(())
+}
+
+/// Plans grasps on the masked area of a depth image. Both contacts of every returned grasp
+/// project onto a masked pixel (of the mask grown by `mask_tolerance_px`, 0 by default). Never
+/// panics on bad input: every failure is a [`PlanError`] that says why.
+pub fn plan_grasps(
+    depth: &DepthImage,
+    mask: &Mask,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+) -> Result<GraspSet, PlanError> {
+    let t0 = Instant::now();
+    validate(depth, mask, k, cfg)?;
+    let mask_pixels = mask.area();
+    if mask_pixels == 0 {
+        return Err(PlanError::EmptyMask);
+    }
+    // The area contacts must lie in: the mask, grown by the tolerance.
+    let grown;
+    let mask = if cfg.mask_tolerance_px > 0 {
+        grown = mask.grown(cfg.mask_tolerance_px as i32);
+        &grown
+    } else {
+        mask
+    };
+    let cloud = build_scene_cloud(
+        depth,
+        mask,
+        k,
+        &CloudParams {
+            voxel_size: cfg.voxel_size,
+            min_depth: cfg.min_depth,
+            max_depth: cfg.max_depth,
+            pixel_stride: cfg.pixel_stride,
+        },
+    );
+    if cloud.is_empty() {
+        return Err(PlanError::NoDepth {
+            min_depth: cfg.min_depth,
+            max_depth: cfg.max_depth,
+        });
+    }
+    let target_points = cloud.target_count();
+    if target_points == 0 {
+        return Err(PlanError::NoDepthInMask { mask_pixels });
+    }
+    let t_cloud = t0.elapsed().as_secs_f64();
+
+    let free_space = FreeSpace::new(depth, k, cfg.occlusion_margin);
+    let candidates = plan_on_cloud(&cloud, Some(&free_space), cfg);
+    let t_cand = t0.elapsed().as_secs_f64();
+    let (grasps, counts) = candidates;
+
+    // The guarantee: both contacts project onto masked pixels (holds by construction; checked).
+    let grasps: Vec<Grasp> = grasps
+        .into_iter()
+        .filter(|g| g.contacts.iter().all(|&c| k.projects_into(c, mask)))
+        .collect();
+    let kept = non_maximum_suppression(
+        grasps,
+        cfg.nms_translation,
+        cfg.nms_rotation_deg.to_radians(),
+        cfg.top_k,
+    );
+    if kept.is_empty() {
+        return Err(PlanError::NoValidCandidate(counts));
+    }
+    let planned = kept
+        .into_iter()
+        .map(|g| {
+            let base = g.transformed(&cfg.base_from_camera);
+            PlannedGrasp {
+                panda_camera: g.panda_pose(&cfg.hand),
+                panda_base: base.panda_pose(&cfg.hand),
+                camera: g,
+                base,
+            }
+        })
+        .collect();
+    let total = t0.elapsed().as_secs_f64();
+    Ok(GraspSet {
+        grasps: planned,
+        counts,
+        cloud_points: cloud.len(),
+        target_points,
+        timings: PlanTimings {
+            cloud: t_cloud,
+            candidates: t_cand - t_cloud,
+            nms: total - t_cand,
+            total,
+        },
+    })
+}
+
+/// Grasp points: target points, at most one per `sample_spacing` cube, a seeded random choice
+/// of at most `num_samples` of them. A small target that yields fewer than half of
+/// `num_samples` cubes is sampled per voxel instead, so thin parts (a handle) get enough.
+pub fn sample_grasp_points(cloud: &SceneCloud, cfg: &PlannerConfig) -> Vec<usize> {
+    let mut seen: CellMap<()> = CellMap::default();
+    let mut picks = Vec::new();
+    for (i, p) in cloud.points.iter().enumerate() {
+        if cloud.is_target[i] {
+            let c = cell_of(*p, cfg.sample_spacing);
+            if seen.insert(cell_key(c[0], c[1], c[2]), ()).is_none() {
+                picks.push(i);
+            }
+        }
+    }
+    if picks.len() < cfg.num_samples / 2 {
+        picks = (0..cloud.len()).filter(|&i| cloud.is_target[i]).collect();
+    }
+    let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
+    picks.shuffle(&mut rng);
+    picks.truncate(cfg.num_samples);
+    picks.sort_unstable();
+    picks
+}
+
+/// Candidates on a ready cloud (camera frame): every valid candidate (before NMS) and the
+/// rejection counts. With `free_space`, hand points hidden behind observed surfaces are
+/// refused.
+pub fn plan_on_cloud(
+    cloud: &SceneCloud,
+    free_space: Option<&FreeSpace>,
+    cfg: &PlannerConfig,
+) -> (Vec<Grasp>, RejectionCounts) {
+    let hand = &cfg.hand;
+    let grid = VoxelGrid::new(&cloud.points, cfg.normal_radius.max(0.02));
+    let coarse = downsample(&cloud.points, cfg.coarse_voxel_size);
+    let coarse_grid = VoxelGrid::new(&coarse, 0.05);
+    let normals: Vec<OnceLock<Option<[f32; 3]>>> =
+        (0..cloud.len()).map(|_| OnceLock::new()).collect();
+    let normal_of = |i: usize| {
+        *normals[i].get_or_init(|| {
+            pca_normal(
+                &cloud.points,
+                &grid,
+                i,
+                cfg.normal_radius,
+                cfg.normal_min_neighbours,
+            )
+        })
+    };
+    let views = fibonacci_views(cfg.num_views);
+    let samples = sample_grasp_points(cloud, cfg);
+    let d_max = cfg.depths.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let d_min = cfg.depths.iter().copied().fold(f32::INFINITY, f32::min);
+    // Reach of the fingers and of the whole hand from the grasp point.
+    let y_reach = 0.5 * hand.max_opening + cfg.clearance + hand.finger_thickness;
+    let x_reach = d_max.abs().max((d_min - hand.finger_length).abs());
+    let fine_radius =
+        (x_reach * x_reach + y_reach * y_reach + 0.25 * hand.finger_height * hand.finger_height)
+            .sqrt()
+            + cfg.voxel_size
+            + 2.0 * cfg.collision_margin;
+    let back = (d_min - hand.finger_length - hand.body_length - hand.approach_distance).abs();
+    let body_radius = (back.max(d_max.abs()).powi(2)
+        + 0.25 * hand.body_width.powi(2)
+        + 0.25 * hand.body_height.powi(2))
+    .sqrt()
+        + 2.0 * cfg.coarse_voxel_size;
+    let params = ClosingParams {
+        clearance: cfg.clearance,
+        empty_threshold: cfg.empty_threshold,
+        collision_margin: cfg.collision_margin,
+    };
+    let cone = cfg.approach_cone_deg.to_radians();
+    let normal_cone = cfg.normal_cone_deg.to_radians();
+    let facing_cos = cfg.contact_facing_deg.to_radians().cos();
+    let hz = 0.5 * hand.finger_height;
+    // Half a coarse voxel's diagonal: no fine point inside the body escapes the coarse check.
+    let body_margin = 0.87 * cfg.coarse_voxel_size;
+    let angle_step = std::f32::consts::PI / cfg.num_angles as f32;
+    // Points that can touch a finger lie within this height band.
+    let band = hz + cfg.collision_margin;
+    let max_friction = cfg.max_friction.min(*MU_LADDER.last().unwrap_or(&1.2));
+
+    let per_sample: Vec<(Vec<Grasp>, RejectionCounts)> = samples
+        .par_iter()
+        .map(|&si| {
+            let mut counts = RejectionCounts {
+                samples: 1,
+                ..Default::default()
+            };
+            let mut out = Vec::new();
+            let p = cloud.points[si];
+            let Some(normal) = normal_of(si) else {
+                counts.no_normal += 1;
+                return (out, counts);
+            };
+            let mut fine: Vec<([f32; 3], bool, u32)> = Vec::new();
+            grid.for_each_within(&cloud.points, p, fine_radius, |j| {
+                let q = cloud.points[j as usize];
+                fine.push((
+                    [q[0] - p[0], q[1] - p[1], q[2] - p[2]],
+                    cloud.is_target[j as usize],
+                    j,
+                ));
+            });
+            let mut far: Option<Vec<[f32; 3]>> = None;
+            let mut fine_xuv: Vec<([f32; 3], bool, u32)> = Vec::with_capacity(fine.len());
+            let mut far_xuv: Vec<[f32; 3]> = Vec::new();
+            let mut local: Vec<LocalPoint> = Vec::with_capacity(fine.len());
+            let mut far_local: Vec<[f32; 3]> = Vec::new();
+            for a in approach_directions(p, normal, &views, cone, normal_cone) {
+                let (ay0, az0) = approach_basis(a);
+                fine_xuv.clear();
+                for &(r, t, j) in &fine {
+                    let x = dot(r, a);
+                    if x > d_min - hand.finger_length - cfg.collision_margin
+                        && x <= d_max + cfg.collision_margin
+                    {
+                        fine_xuv.push(([x, dot(r, ay0), dot(r, az0)], t, j));
+                    }
+                }
+                let mut far_xuv_ready = false;
+                for k in 0..cfg.num_angles {
+                    let angle = k as f32 * angle_step;
+                    let (s, c) = angle.sin_cos();
+                    local.clear();
+                    for &(q, t, j) in &fine_xuv {
+                        let z = -s * q[1] + c * q[2];
+                        if z.abs() < band {
+                            local.push(LocalPoint {
+                                p: [q[0], c * q[1] + s * q[2], z],
+                                target: t,
+                                index: j,
+                            });
+                        }
+                    }
+                    let y_axis = [
+                        c * ay0[0] + s * az0[0],
+                        c * ay0[1] + s * az0[1],
+                        c * ay0[2] + s * az0[2],
+                    ];
+                    let z_axis = [
+                        -s * ay0[0] + c * az0[0],
+                        -s * ay0[1] + c * az0[1],
+                        -s * ay0[2] + c * az0[2],
+                    ];
+                    let to_local = |v: [f32; 3]| [dot(v, a), dot(v, y_axis), dot(v, z_axis)];
+                    let mut far_ready = false;
+                    for &d in &cfg.depths {
+                        counts.candidates += 1;
+                        let closing = match close_jaws(&local, d, hand, &params) {
+                            Ok(cl) => cl,
+                            Err(r) => {
+                                counts.count(r);
+                                continue;
+                            }
+                        };
+                        // A contact whose observed surface faces the finger is touched on that
+                        // surface: its own normal replaces the envelope's.
+                        let mut n_in = closing.envelope_normals;
+                        for (side, sign) in [(0usize, -1.0f32), (1, 1.0)] {
+                            if let Some(n) = normal_of(closing.contacts[side] as usize) {
+                                let nl = to_local(n);
+                                if sign * nl[1] >= facing_cos {
+                                    n_in[side] = [-nl[0], -nl[1], -nl[2]];
+                                }
+                            }
+                        }
+                        let [c_lo, c_hi] = closing.local_contacts;
+                        let mu = required_friction(c_lo, n_in[0], c_hi, n_in[1]);
+                        let Some(rung) = ladder_mu(mu).filter(|&r| r <= max_friction + 1e-6) else {
+                            counts.count(Rejection::NoForceClosure);
+                            continue;
+                        };
+                        let yc = 0.5 * (closing.y_min + closing.y_max);
+                        if !far_ready {
+                            let far = far.get_or_insert_with(|| {
+                                let mut v = Vec::new();
+                                coarse_grid.for_each_within(&coarse, p, body_radius, |j| {
+                                    let q = coarse[j as usize];
+                                    v.push([q[0] - p[0], q[1] - p[1], q[2] - p[2]]);
+                                });
+                                v
+                            });
+                            if !far_xuv_ready {
+                                far_xuv.clear();
+                                far_xuv.extend(
+                                    far.iter().map(|&r| [dot(r, a), dot(r, ay0), dot(r, az0)]),
+                                );
+                                far_xuv_ready = true;
+                            }
+                            far_local.clear();
+                            far_local.extend(
+                                far_xuv
+                                    .iter()
+                                    .map(|q| [q[0], c * q[1] + s * q[2], -s * q[1] + c * q[2]]),
+                            );
+                            far_ready = true;
+                        }
+                        if body_collides(&far_local, d, yc, hand, body_margin) {
+                            counts.count(Rejection::Collision);
+                            continue;
+                        }
+                        let t = [
+                            p[0] + yc * y_axis[0],
+                            p[1] + yc * y_axis[1],
+                            p[2] + yc * y_axis[2],
+                        ];
+                        let rotation: [[f32; 3]; 3] =
+                            std::array::from_fn(|i| [a[i], y_axis[i], z_axis[i]]);
+                        if let Some(fs) = free_space
+                            && hand_occluded(fs, &rotation, t, closing.width, d, hand)
+                        {
+                            counts.occluded += 1;
+                            continue;
+                        }
+                        counts.valid += 1;
+                        out.push(Grasp {
+                            score: 1.1 - rung,
+                            friction: rung,
+                            required_friction: mu,
+                            quality: grasp_quality(mu, d, d_max),
+                            width: closing.width,
+                            contact_width: closing.y_max - closing.y_min,
+                            height: hand.finger_height,
+                            depth: d,
+                            rotation,
+                            translation: t,
+                            contacts: [
+                                cloud.points[closing.contacts[0] as usize],
+                                cloud.points[closing.contacts[1] as usize],
+                            ],
+                            object_id: -1,
+                        });
+                    }
+                }
+            }
+            (out, counts)
+        })
+        .collect();
+    let mut counts = RejectionCounts::default();
+    let mut grasps = Vec::new();
+    for (g, c) in per_sample {
+        counts.add(&c);
+        grasps.extend(g);
+    }
+    (grasps, counts)
+}
+
+/// Whether sample points of the fingers or the hand body lie in space the camera could not see.
+pub fn hand_occluded(
+    fs: &FreeSpace,
+    rotation: &[[f32; 3]; 3],
+    t: [f32; 3],
+    width: f32,
+    depth: f32,
+    hand: &PandaHand,
+) -> bool {
+    let to_cam = |q: [f32; 3]| {
+        let mut w = t;
+        for (i, wi) in w.iter_mut().enumerate() {
+            *wi += rotation[i][0] * q[0] + rotation[i][1] * q[1] + rotation[i][2] * q[2];
+        }
+        w
+    };
+    hand.boxes(width, depth, false).iter().any(|b| {
+        let n = if b.name == "hand body" {
+            [2usize, 3, 2]
+        } else {
+            [4usize, 2, 2]
+        };
+        (0..n[0]).any(|i| {
+            (0..n[1]).any(|j| {
+                (0..n[2]).any(|k| {
+                    let f = |m: usize, n: usize| {
+                        if n <= 1 {
+                            0.5
+                        } else {
+                            m as f32 / (n - 1) as f32
+                        }
+                    };
+                    let q = [
+                        b.min[0] + (b.max[0] - b.min[0]) * f(i, n[0]),
+                        b.min[1] + (b.max[1] - b.min[1]) * f(j, n[1]),
+                        b.min[2] + (b.max[2] - b.min[2]) * f(k, n[2]),
+                    ];
+                    fs.occluded(to_cam(q))
+                })
+            })
+        })
+    })
+}
+
+/// Ranking: less friction needed is better; among equals, deeper fingers (more of the object
+/// between the pads) win.
+fn grasp_quality(required_friction: f32, depth: f32, d_max: f32) -> f32 {
+    let f = required_friction.min(1.2);
+    let deep = if d_max > 0.0 {
+        (depth / d_max).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    1.2 - f + 0.05 * deep
+}

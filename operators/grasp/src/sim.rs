@@ -1,0 +1,285 @@
+//! The `execute/sim` executor's scoring: a grasp succeeds on ground-truth geometry when the
+//! Panda hand (fingers at the commanded opening, body, approach corridor) is collision-free with
+//! every mesh, and the jaws, closing, first touch the target part on both sides with the two
+//! contacts in force closure at the given friction coefficient.
+
+use crate::friction::required_friction;
+use crate::grasp::{Grasp, to_matrix4};
+use crate::mesh::MeshObject;
+use crate::panda_hand::PandaHand;
+use parry3d::math::{Pose, Vector};
+use parry3d::query::{PointQuery, Ray, RayCast, intersection_test};
+use parry3d::shape::{Cuboid, TriMesh, TriMeshFlags};
+use serde::{Deserialize, Serialize};
+
+/// Hits within this distance of a jaw's first touch form its contact patch, metres.
+pub const CONTACT_PATCH: f32 = 0.002;
+
+/// Building the simulated scene failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("object {index} ({name}): {reason}")]
+    BadMesh {
+        index: usize,
+        name: String,
+        reason: String,
+    },
+}
+
+/// The scene's meshes, placed in one frame (the grasps' frame), ready for queries.
+pub struct SimScene {
+    meshes: Vec<TriMesh>,
+    parts: Vec<Vec<u32>>,
+    names: Vec<String>,
+}
+
+/// A ray hit on the scene.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneHit {
+    /// Distance along the (unit) ray, metres.
+    pub distance: f32,
+    pub point: [f32; 3],
+    /// Face normal at the hit (not oriented).
+    pub normal: [f32; 3],
+    pub object: usize,
+    pub part: u32,
+}
+
+/// Which part the task asks to grasp: an object, and optionally one of its parts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TargetPart {
+    pub object: usize,
+    /// `None`: any part of the object.
+    pub part: Option<u32>,
+}
+
+impl TargetPart {
+    pub fn matches(&self, hit: &SceneHit) -> bool {
+        hit.object == self.object && self.part.is_none_or(|p| p == hit.part)
+    }
+}
+
+/// What happened to one grasp in simulation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimOutcome {
+    /// The hand box and object that collide, if any.
+    pub collision: Option<String>,
+    /// The first surface each jaw touches (left = -y, right = +y), when both touch something.
+    pub contacts: Option<[SceneHit; 2]>,
+    /// Friction needed for force closure of the true contacts (infinite when not closing).
+    pub required_friction: f32,
+    /// Both contacts are on the target part.
+    pub on_target: bool,
+}
+
+impl SimOutcome {
+    /// Success at friction `mu`: no collision, both contacts on the target, force closure.
+    pub fn success_at(&self, mu: f32) -> bool {
+        self.collision.is_none() && self.on_target && self.required_friction <= mu + 1e-5
+    }
+}
+
+fn v3(p: [f32; 3]) -> Vector {
+    Vector::new(p[0], p[1], p[2])
+}
+
+impl SimScene {
+    /// Places every object's mesh by its pose in the scene frame.
+    pub fn new(objects: &[MeshObject]) -> Result<SimScene, SimError> {
+        let mut meshes = Vec::new();
+        let mut parts = Vec::new();
+        let mut names = Vec::new();
+        for (index, o) in objects.iter().enumerate() {
+            let bad = |reason: String| SimError::BadMesh {
+                index,
+                name: o.name.clone(),
+                reason,
+            };
+            if o.face_parts.len() != o.faces.len() {
+                return Err(bad(format!(
+                    "{} faces but {} part labels",
+                    o.faces.len(),
+                    o.face_parts.len()
+                )));
+            }
+            if let Some(f) = o
+                .faces
+                .iter()
+                .find(|f| f.iter().any(|&i| i as usize >= o.vertices.len()))
+            {
+                return Err(bad(format!(
+                    "face {f:?} indexes past {} vertices",
+                    o.vertices.len()
+                )));
+            }
+            let m = to_matrix4(&o.pose);
+            let verts: Vec<Vector> = o
+                .vertices
+                .iter()
+                .map(|p| {
+                    let q = m * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+                    Vector::new(q.x as f32, q.y as f32, q.z as f32)
+                })
+                .collect();
+            let mesh = TriMesh::with_flags(verts, o.faces.clone(), TriMeshFlags::ORIENTED)
+                .map_err(|e| bad(format!("{e:?}")))?;
+            meshes.push(mesh);
+            parts.push(o.face_parts.clone());
+            names.push(o.name.clone());
+        }
+        Ok(SimScene {
+            meshes,
+            parts,
+            names,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.meshes.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.meshes.is_empty()
+    }
+
+    /// The nearest hit of a ray (unit `dir`) within `max_distance`.
+    pub fn cast_ray(&self, origin: [f32; 3], dir: [f32; 3], max_distance: f32) -> Option<SceneHit> {
+        let ray = Ray::new(v3(origin), v3(dir));
+        let mut best: Option<SceneHit> = None;
+        for (object, mesh) in self.meshes.iter().enumerate() {
+            let limit = best.map_or(max_distance, |b| b.distance);
+            if let Some(hit) = mesh.cast_local_ray_and_get_normal(&ray, limit, false) {
+                let tri = hit.subshape as usize % self.parts[object].len().max(1);
+                let p = ray.point_at(hit.time_of_impact);
+                best = Some(SceneHit {
+                    distance: hit.time_of_impact,
+                    point: [p.x, p.y, p.z],
+                    normal: [hit.normal.x, hit.normal.y, hit.normal.z],
+                    object,
+                    part: self.parts[object].get(tri).copied().unwrap_or(0),
+                });
+            }
+        }
+        best
+    }
+
+    /// The first hand box that touches or sits inside a mesh, as "box / object".
+    pub fn hand_collision(&self, grasp: &Grasp, hand: &PandaHand) -> Option<String> {
+        let r = &grasp.rotation;
+        let m3 =
+            parry3d::math::Mat3::from_cols(v3(grasp.axis(0)), v3(grasp.axis(1)), v3(grasp.axis(2)));
+        let rot = parry3d::math::Rotation::from_mat3(&m3);
+        for b in hand.boxes(grasp.width, grasp.depth, true) {
+            let c = b.centre();
+            let mut w = grasp.translation;
+            for (i, wi) in w.iter_mut().enumerate() {
+                *wi += r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2];
+            }
+            let pose = Pose::from_parts(v3(w), rot);
+            let cuboid = Cuboid::new(v3(b.half_extents()));
+            for (object, mesh) in self.meshes.iter().enumerate() {
+                let touching = intersection_test(&pose, &cuboid, &Pose::IDENTITY, mesh)
+                    .map(|i| i.intersecting)
+                    .unwrap_or(false);
+                if touching || mesh.contains_point(&Pose::IDENTITY, v3(w)) {
+                    return Some(format!("{} / {}", b.name, self.names[object]));
+                }
+            }
+        }
+        None
+    }
+
+    /// Scores one grasp (in this scene's frame) against the target part.
+    pub fn simulate(&self, grasp: &Grasp, target: &TargetPart, hand: &PandaHand) -> SimOutcome {
+        if let Some(c) = self.hand_collision(grasp, hand) {
+            return SimOutcome {
+                collision: Some(c),
+                contacts: None,
+                required_friction: f32::INFINITY,
+                on_target: false,
+            };
+        }
+        let Some([left, right]) = self.jaw_patches(grasp, hand) else {
+            return SimOutcome {
+                collision: None,
+                contacts: None,
+                required_friction: f32::INFINITY,
+                on_target: false,
+            };
+        };
+        // Plates touching patches: the grasp holds if any pair of patch points does.
+        let mut best = (f32::INFINITY, left[0], right[0]);
+        for l in &left {
+            for r in &right {
+                let n_l = [-l.normal[0], -l.normal[1], -l.normal[2]];
+                let n_r = [-r.normal[0], -r.normal[1], -r.normal[2]];
+                let mu = required_friction(l.point, n_l, r.point, n_r);
+                if mu < best.0 {
+                    best = (mu, *l, *r);
+                }
+            }
+        }
+        SimOutcome {
+            collision: None,
+            contacts: Some([best.1, best.2]),
+            required_friction: best.0,
+            // The whole of both patches must be on the target part.
+            on_target: left.iter().chain(&right).all(|h| target.matches(h)),
+        }
+    }
+
+    /// Where each jaw touches when closing. Rays from a grid on each finger's inner face along
+    /// the closing axis; the jaw is a plate, so it touches a patch: every hit within
+    /// [`CONTACT_PATCH`] of the first touch, normals turned to face the finger. `None` when a
+    /// jaw touches nothing.
+    pub fn jaw_patches(&self, grasp: &Grasp, hand: &PandaHand) -> Option<[Vec<SceneHit>; 2]> {
+        let r = &grasp.rotation;
+        let y = grasp.axis(1);
+        let to_world = |q: [f32; 3]| {
+            let mut w = grasp.translation;
+            for (i, wi) in w.iter_mut().enumerate() {
+                *wi += r[i][0] * q[0] + r[i][1] * q[1] + r[i][2] * q[2];
+            }
+            w
+        };
+        let hw = 0.5 * grasp.width;
+        let (nx, nz) = (9usize, 5usize);
+        let mut out: [Vec<SceneHit>; 2] = [Vec::new(), Vec::new()];
+        for (side, sign) in [(0usize, -1.0f32), (1, 1.0)] {
+            let dir = [-sign * y[0], -sign * y[1], -sign * y[2]];
+            let mut hits = Vec::new();
+            for i in 0..nx {
+                let x =
+                    grasp.depth - hand.finger_length * (0.02 + 0.96 * i as f32 / (nx - 1) as f32);
+                for k in 0..nz {
+                    let z = hand.finger_height * (-0.45 + 0.9 * k as f32 / (nz - 1) as f32);
+                    if let Some(mut h) =
+                        self.cast_ray(to_world([x, sign * hw, z]), dir, grasp.width)
+                    {
+                        if h.normal[0] * dir[0] + h.normal[1] * dir[1] + h.normal[2] * dir[2] > 0.0
+                        {
+                            h.normal = [-h.normal[0], -h.normal[1], -h.normal[2]];
+                        }
+                        hits.push(h);
+                    }
+                }
+            }
+            let first = hits
+                .iter()
+                .map(|h| h.distance)
+                .fold(f32::INFINITY, f32::min);
+            if !first.is_finite() {
+                return None;
+            }
+            out[side] = hits
+                .into_iter()
+                .filter(|h| h.distance <= first + CONTACT_PATCH)
+                .collect();
+        }
+        Some(out)
+    }
+
+    /// Name of object `i`.
+    pub fn name(&self, i: usize) -> &str {
+        &self.names[i]
+    }
+}

@@ -1,0 +1,294 @@
+//! The planner on rendered scenes: geometry it must get right.
+
+mod common;
+
+use common::{dot, render_scene};
+use gasflow_grasp::mesh::{box_mesh, table_mesh, yaw_pose};
+use gasflow_grasp::planner::{PlanError, PlannerConfig, plan_grasps};
+use gasflow_grasp::sim::TargetPart;
+use gasflow_grasp::{DepthImage, Intrinsics, Mask, grasp::IDENTITY_POSE};
+
+/// A 4 x 10 x 6 cm box on the table, seen from 0.6 m straight above.
+fn box_scene() -> common::TestScene {
+    render_scene(
+        vec![
+            table_mesh(IDENTITY_POSE),
+            box_mesh("box", [0.04, 0.10, 0.06], yaw_pose(0.0, 0.0, 0.0, 0.0)),
+        ],
+        [0.0, 0.0, 0.6],
+        [0.0, 0.0, 0.0],
+        0.5,
+    )
+}
+
+#[test]
+fn a_box_between_the_fingers_is_grasped_at_its_width() {
+    let scene = box_scene();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let mask = scene.mask(target);
+    let cfg = PlannerConfig::default();
+    let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the box is graspable");
+    let best = &set.grasps[0].camera;
+    // Closing across the 4 cm side (world x), never along the 10 cm side.
+    let x_world = scene.dir_in_camera([1.0, 0.0, 0.0]);
+    assert!(
+        dot(best.axis(1), x_world).abs() > 0.95,
+        "closing axis {:?}",
+        best.axis(1)
+    );
+    assert!(
+        (best.contact_width - 0.04).abs() < 0.006,
+        "contact width {}",
+        best.contact_width
+    );
+    assert!((best.width - (best.contact_width + 2.0 * cfg.clearance)).abs() < 1e-5);
+    for g in &set.grasps {
+        assert!(g.camera.width <= cfg.hand.max_opening + 1e-6);
+        assert!(
+            g.camera.contact_width < 0.07,
+            "no grasp across the 10 cm side: {:?}",
+            g.camera
+        );
+    }
+    // And the simulated hand agrees: no collision, force closure on the box.
+    let o = scene.sim.simulate(best, &target, &cfg.hand);
+    assert!(o.success_at(0.2), "{o:?}");
+}
+
+#[test]
+fn fingers_never_go_through_the_table() {
+    // A flat box (2 cm high): fingertip depths of 3 and 4 cm would reach into the table.
+    let scene = render_scene(
+        vec![
+            table_mesh(IDENTITY_POSE),
+            box_mesh("flat box", [0.04, 0.08, 0.02], yaw_pose(0.0, 0.0, 0.0, 0.3)),
+        ],
+        [0.0, -0.2, 0.55],
+        [0.0, 0.0, 0.0],
+        0.5,
+    );
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let cfg = PlannerConfig::default();
+    let set = plan_grasps(&scene.depth, &scene.mask(target), &scene.k, &cfg).expect("graspable");
+    for g in &set.grasps {
+        let o = scene.sim.simulate(&g.camera, &target, &cfg.hand);
+        assert!(
+            o.collision.is_none(),
+            "depth {}: {:?} {:?} axes {:?} {:?} {:?} box x {:?}",
+            g.camera.depth,
+            o.collision,
+            g.camera,
+            g.camera.axis(0),
+            g.camera.axis(1),
+            g.camera.axis(2),
+            scene.dir_in_camera([0.0, 0.0, 1.0])
+        );
+    }
+}
+
+#[test]
+fn every_contact_lies_in_the_mask() {
+    let scene = gasflow_grasp::synthetic_scene::generate_scene(3, &Default::default()).unwrap();
+    let cfg = PlannerConfig::default();
+    let mut planned = 0;
+    for target in &scene.tasks {
+        let mask = scene.mask(target);
+        let Ok(set) = plan_grasps(&scene.depth, &mask, &scene.intrinsics, &cfg) else {
+            continue;
+        };
+        for g in &set.grasps {
+            planned += 1;
+            for c in g.camera.contacts {
+                assert!(
+                    scene.intrinsics.projects_into(c, &mask),
+                    "contact {c:?} off the mask"
+                );
+            }
+        }
+    }
+    assert!(planned > 10, "only {planned} grasps");
+}
+
+#[test]
+fn base_frame_grasps_follow_the_hand_eye_transform() {
+    let scene = box_scene();
+    let mask = scene.mask(TargetPart {
+        object: 1,
+        part: None,
+    });
+    // The camera 0.5 m above a base frame, looking down (base z up).
+    let cfg = PlannerConfig {
+        base_from_camera: [
+            [1.0, 0.0, 0.0, 0.4],
+            [0.0, -1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 0.5],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
+        ..Default::default()
+    };
+    let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).unwrap();
+    let g = &set.grasps[0];
+    let (c, b) = (&g.camera, &g.base);
+    assert!((b.translation[0] - (c.translation[0] + 0.4)).abs() < 1e-5);
+    assert!((b.translation[1] + c.translation[1]).abs() < 1e-5);
+    assert!((b.translation[2] - (0.5 - c.translation[2])).abs() < 1e-5);
+    // Approaching from above: the base-frame approach points down.
+    assert!(b.axis(0)[2] < -0.9, "{:?}", b.axis(0));
+    // Panda convention: R_hand = [-g_z, g_y, g_x]; TCP at the pad centre, hand 0.1034 m behind.
+    let p = &g.panda_base;
+    for i in 0..3 {
+        assert!((p.tcp[i][0] + b.rotation[i][2] as f64).abs() < 1e-5);
+        assert!((p.tcp[i][1] - b.rotation[i][1] as f64).abs() < 1e-5);
+        assert!((p.tcp[i][2] - b.rotation[i][0] as f64).abs() < 1e-5);
+        let back = p.tcp[i][3] - p.hand[i][3];
+        assert!((back - 0.1034 * b.rotation[i][0] as f64).abs() < 1e-5);
+    }
+    let tcp_depth = cfg.hand.tcp_depth(b.depth) as f64;
+    assert!(
+        (p.tcp[2][3] - (b.translation[2] as f64 + tcp_depth * b.rotation[2][0] as f64)).abs()
+            < 1e-5
+    );
+    let a = c.to_graspnet_array();
+    assert_eq!(a.len(), 17);
+    assert_eq!((a[1], a[2], a[3]), (c.width, 0.02, c.depth));
+    assert_eq!(
+        (a[4], a[5], a[12], a[13], a[16]),
+        (
+            c.rotation[0][0],
+            c.rotation[0][1],
+            c.rotation[2][2],
+            c.translation[0],
+            -1.0
+        )
+    );
+}
+
+#[test]
+fn bad_input_is_a_reason_not_a_panic() {
+    let scene = box_scene();
+    let k = scene.k;
+    let cfg = PlannerConfig::default();
+    let mask = scene.mask(TargetPart {
+        object: 1,
+        part: None,
+    });
+    let empty = Mask {
+        data: vec![0; mask.data.len()],
+        ..mask.clone()
+    };
+    assert_eq!(
+        plan_grasps(&scene.depth, &empty, &k, &cfg).unwrap_err(),
+        PlanError::EmptyMask
+    );
+
+    let small = Mask {
+        width: 10,
+        height: 10,
+        data: vec![255; 100],
+    };
+    let e = plan_grasps(&scene.depth, &small, &k, &cfg).unwrap_err();
+    assert!(matches!(e, PlanError::SizeMismatch { .. }));
+    assert!(e.to_string().contains("10x10"), "{e}");
+
+    let zeros = DepthImage {
+        data: vec![0; scene.depth.data.len()],
+        ..scene.depth.clone()
+    };
+    assert!(matches!(
+        plan_grasps(&zeros, &mask, &k, &cfg),
+        Err(PlanError::NoDepth { .. })
+    ));
+
+    let short = DepthImage {
+        data: vec![600; 5],
+        ..scene.depth.clone()
+    };
+    assert!(matches!(
+        plan_grasps(&short, &mask, &k, &cfg),
+        Err(PlanError::BadBuffer { what: "depth", .. })
+    ));
+
+    let nan = Intrinsics { fx: f32::NAN, ..k };
+    assert!(matches!(
+        plan_grasps(&scene.depth, &mask, &nan, &cfg),
+        Err(PlanError::BadIntrinsics(_))
+    ));
+
+    // Only the bare table in the mask: nothing to grasp there.
+    let table = scene.mask(TargetPart {
+        object: 0,
+        part: None,
+    });
+    let e = plan_grasps(&scene.depth, &table, &k, &cfg).unwrap_err();
+    assert!(matches!(e, PlanError::NoValidCandidate(_)), "{e}");
+    assert!(e.to_string().starts_with("no valid grasp:"), "{e}");
+
+    // Masked pixels without depth.
+    let mut holes = scene.depth.clone();
+    for (d, m) in holes.data.iter_mut().zip(&mask.data) {
+        if *m != 0 {
+            *d = 0;
+        }
+    }
+    assert!(matches!(
+        plan_grasps(&holes, &mask, &k, &cfg),
+        Err(PlanError::NoDepthInMask { .. })
+    ));
+
+    let mut bad = cfg.clone();
+    bad.base_from_camera[3] = [0.0, 0.0, 1.0, 1.0];
+    assert!(matches!(
+        plan_grasps(&scene.depth, &mask, &k, &bad),
+        Err(PlanError::BadConfig(_))
+    ));
+}
+
+#[test]
+fn config_rejects_unknown_fields_and_fills_defaults() {
+    let cfg: PlannerConfig =
+        serde_json::from_str(r#"{"top_k": 5, "hand": {"max_opening": 0.07}}"#).unwrap();
+    assert_eq!(cfg.top_k, 5);
+    assert_eq!(cfg.hand.max_opening, 0.07);
+    assert_eq!(cfg.hand.tcp_offset, 0.1034);
+    assert_eq!(cfg.depths, vec![0.01, 0.02, 0.03, 0.04]);
+    let e = serde_json::from_str::<PlannerConfig>(r#"{"top_kk": 5}"#).unwrap_err();
+    assert!(e.to_string().contains("top_kk"), "{e}");
+}
+
+#[test]
+fn a_mask_short_of_the_outline_needs_the_tolerance() {
+    let scene = box_scene();
+    let mask = scene
+        .mask(TargetPart {
+            object: 1,
+            part: None,
+        })
+        .grown(-3);
+    // The jaws touch the box's outline, which the shrunk mask no longer covers.
+    let strict = plan_grasps(&scene.depth, &mask, &scene.k, &PlannerConfig::default());
+    assert!(
+        matches!(strict, Err(PlanError::NoValidCandidate(_))),
+        "{strict:?}"
+    );
+    let cfg = PlannerConfig {
+        mask_tolerance_px: 4,
+        ..Default::default()
+    };
+    let set =
+        plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("grasps within the tolerance");
+    let area = mask.grown(4);
+    for g in &set.grasps {
+        for c in g.camera.contacts {
+            assert!(
+                scene.k.projects_into(c, &area),
+                "contact {c:?} beyond the tolerance"
+            );
+        }
+    }
+}

@@ -1,0 +1,165 @@
+//! The simulated executor on known geometry.
+
+use gasflow_grasp::PandaHand;
+use gasflow_grasp::candidates::graspnet_rotation;
+use gasflow_grasp::grasp::{Grasp, IDENTITY_POSE};
+use gasflow_grasp::mesh::{MUG_BODY, MUG_HANDLE, box_mesh, mug_mesh, table_mesh, yaw_pose};
+use gasflow_grasp::sim::{SimScene, TargetPart};
+
+/// A top-down grasp (approach -z, closing along `closing_angle` about z) at `t`.
+fn top_down(t: [f32; 3], closing_angle: f32, width: f32, depth: f32) -> Grasp {
+    // Approach (0, 0, -1): GraspNet's base y is (0, 1, 0) turned by the angle about x.
+    let rotation = graspnet_rotation([0.0, 0.0, -1.0], closing_angle);
+    Grasp {
+        score: 0.0,
+        friction: 0.0,
+        required_friction: 0.0,
+        quality: 0.0,
+        width,
+        contact_width: 0.0,
+        height: 0.02,
+        depth,
+        rotation,
+        translation: t,
+        contacts: [t, t],
+        object_id: -1,
+    }
+}
+
+fn scene() -> SimScene {
+    SimScene::new(&[
+        table_mesh(IDENTITY_POSE),
+        box_mesh("box", [0.04, 0.10, 0.06], yaw_pose(0.0, 0.0, 0.0, 0.0)),
+        mug_mesh("mug", 0.04, 0.095, yaw_pose(0.25, 0.0, 0.0, 0.0)),
+    ])
+    .unwrap()
+}
+
+#[test]
+fn a_box_grasped_across_its_faces_succeeds() {
+    let s = scene();
+    let hand = PandaHand::default();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    // Closing along world x (the 4 cm side): base y of approach -z is (0, -1, 0)... find the
+    // angle whose closing axis is +-x.
+    let g = (0..12)
+        .map(|k| {
+            top_down(
+                [0.0, 0.0, 0.06],
+                k as f32 * std::f32::consts::PI / 12.0,
+                0.05,
+                0.03,
+            )
+        })
+        .find(|g| g.axis(1)[0].abs() > 0.99)
+        .unwrap();
+    let o = s.simulate(&g, &target, &hand);
+    assert!(o.collision.is_none(), "{o:?}");
+    assert!(o.on_target && o.success_at(0.2), "{o:?}");
+    let [l, r] = o.contacts.unwrap();
+    assert!(((l.point[0] - r.point[0]).abs() - 0.04).abs() < 1e-4);
+    // The wrong target: the jaws are on the box, not the mug.
+    assert!(
+        !s.simulate(
+            &g,
+            &TargetPart {
+                object: 2,
+                part: None
+            },
+            &hand
+        )
+        .success_at(1.2)
+    );
+}
+
+#[test]
+fn collisions_are_found() {
+    let s = scene();
+    let hand = PandaHand::default();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let across_x = |w: f32, d: f32, z: f32| {
+        (0..12)
+            .map(|k| top_down([0.0, 0.0, z], k as f32 * std::f32::consts::PI / 12.0, w, d))
+            .find(|g| g.axis(1)[0].abs() > 0.99)
+            .unwrap()
+    };
+    // Opening narrower than the box: the fingers land on it.
+    let o = s.simulate(&across_x(0.03, 0.03, 0.06), &target, &hand);
+    assert!(
+        o.collision
+            .as_deref()
+            .is_some_and(|c| c.contains("finger / box")),
+        "{o:?}"
+    );
+    // Fingertips 7 cm below the box top: through the table.
+    let o = s.simulate(&across_x(0.05, 0.07, 0.06), &target, &hand);
+    assert!(
+        o.collision.as_deref().is_some_and(|c| c.contains("table")),
+        "{o:?}"
+    );
+    // Closing across the 10 cm side with the 8 cm opening: a finger sits in the box.
+    let along_y = (0..12)
+        .map(|k| {
+            top_down(
+                [0.0, 0.0, 0.06],
+                k as f32 * std::f32::consts::PI / 12.0,
+                0.08,
+                0.03,
+            )
+        })
+        .find(|g| g.axis(1)[1].abs() > 0.99)
+        .unwrap();
+    assert!(s.simulate(&along_y, &target, &hand).collision.is_some());
+}
+
+#[test]
+fn the_mug_handle_is_its_own_part() {
+    let s = scene();
+    let hand = PandaHand::default();
+    // A ray onto the handle's outermost point and one onto the body.
+    let handle = s
+        .cast_ray([0.40, 0.0, 0.049], [-1.0, 0.0, 0.0], 1.0)
+        .unwrap();
+    assert_eq!((handle.object, handle.part), (2, MUG_HANDLE));
+    let body = s.cast_ray([0.25, 0.0, 0.3], [0.0, 0.0, -1.0], 1.0).unwrap();
+    assert_eq!((body.object, body.part), (2, MUG_BODY));
+    assert!((body.point[2] - 0.095).abs() < 1e-4);
+    // Pinching the handle's outer bar across its thickness (closing along world y), from +x.
+    let x_bar = handle.point[0] - 0.008;
+    let g = (0..12)
+        .map(|k| {
+            let r = graspnet_rotation([-1.0, 0.0, 0.0], k as f32 * std::f32::consts::PI / 12.0);
+            let mut g = top_down([x_bar + 0.01, 0.0, 0.049], 0.0, 0.03, 0.015);
+            g.rotation = r;
+            g
+        })
+        .find(|g| g.axis(1)[1].abs() > 0.99)
+        .unwrap();
+    let o = s.simulate(
+        &g,
+        &TargetPart {
+            object: 2,
+            part: Some(MUG_HANDLE),
+        },
+        &hand,
+    );
+    assert!(o.collision.is_none() && o.on_target, "{o:?}");
+    assert!(o.success_at(0.4), "{o:?}");
+    assert!(
+        !s.simulate(
+            &g,
+            &TargetPart {
+                object: 2,
+                part: Some(MUG_BODY)
+            },
+            &hand
+        )
+        .on_target
+    );
+}
