@@ -4,6 +4,7 @@
 
 pub mod bench_transport;
 pub mod dataflow;
+pub mod demo;
 pub mod graph;
 pub mod registry;
 pub mod runtime;

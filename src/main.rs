@@ -27,6 +27,15 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: generate a small synthetic scene (once), then run the demo dataflow on it
+    /// (camera -> ground-truth drill-grip mask -> grasp planner -> recorder) and summarise it.
+    #[command(after_help = "\
+Writes out/demo/graspnet (the scene, reused on later runs) and out/demo/recorded (frames,
+masks and grasp sets as PNG and Arrow files). The dataflow is dataflows/demo.yaml.
+
+Example:
+  gasflow demo")]
+    Demo(gasflow::demo::DemoArgs),
     /// Validate dataflow files: exit 0 when valid, else print `FILE:LINE:COL: message` lines.
     #[command(after_help = "\
 Checks: YAML syntax, unknown fields, unknown operators, unknown / missing / mistyped params,
@@ -83,6 +92,10 @@ Examples:
         /// Show only this operator (e.g. camera/graspnet).
         name: Option<String>,
     },
+    /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
+    /// custom test set, and a look inside shards.
+    #[command(subcommand)]
+    Dataset(gasflow_datasets::cli::DatasetCommand),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(Bench),
@@ -128,6 +141,10 @@ fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
     match command {
+        Command::Demo(args) => {
+            gasflow::demo::run(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Check { files } => {
             let mut ok = true;
             for file in &files {
@@ -166,6 +183,10 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             for s in specs {
                 print_operator(s);
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Dataset(cmd) => {
+            gasflow_datasets::cli::run(cmd)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Clicks(args)) => {

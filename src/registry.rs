@@ -4,8 +4,10 @@ use gasflow_node::OperatorSpec;
 
 pub const OPERATORS: &[&OperatorSpec] = &[
     &gasflow_camera::graspnet::SPEC,
+    &gasflow_camera::part_mask::SPEC,
     &gasflow_grasp::planner_operator::SPEC,
     &gasflow_record::files::SPEC,
+    &gasflow_teach::web_operator::SPEC,
 ];
 
 pub fn find(name: &str) -> Option<&'static OperatorSpec> {

@@ -1,3 +1,4 @@
 //! Camera operators: sources of RGB-D frames.
 
 pub mod graspnet;
+pub mod part_mask;

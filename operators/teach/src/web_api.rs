@@ -14,8 +14,13 @@
 //! | `POST /api/session` | | start over on the latest frame: [`SessionState`] |
 //! | `POST /api/click` | `{"x":..,"y":..,"positive":true}` | [`SessionState`] |
 //! | `POST /api/undo`, `/api/redo`, `/api/reset` | | [`SessionState`] |
-//! | `POST /api/accept` | `{"task":"cup_handle"}` | `{"task":..,"stored":true,"area":..}` once the sink stored it |
+//! | `POST /api/review` | | start over on the newest frame that has a prediction: [`SessionState`] |
+//! | `POST /api/accept` | `{"task":"cup_handle"}` | [`Accepted`] once the sink stored it (and the publisher published it) |
+//! | `GET /api/tasks` | | [`TaskList`] |
+//! | `POST /api/tasks` | `{"name":"cup_handle"}` | [`TaskList`] (201; 409 if it exists) |
+//! | `POST /api/tasks/rename` | `{"from":"cup","to":"cup_handle"}` | [`TaskList`] (404 / 409) |
 
+use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
@@ -33,6 +38,7 @@ use crate::click_segmenter::{Click, SegmenterConfig};
 use crate::click_session::ClickSession;
 use crate::raster::{Mask, ProbabilityMap, RgbImage};
 use crate::task_name::TaskName;
+use crate::task_store::{StoreError, TaskInfo};
 
 const INDEX_HTML: &str = include_str!("../web/index.html");
 const APP_JS: &str = include_str!("../web/app.js");
@@ -41,21 +47,134 @@ const STYLE_CSS: &str = include_str!("../web/style.css");
 /// Largest accepted request body, bytes: clicks and task names are tiny.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 16 * 1024;
 
+/// Frames remembered for matching predictions that arrive after their frame.
+pub const RECENT_FRAMES: usize = 16;
+
+/// Where a frame came from in the dataflow: the camera's scene and frame index.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct FrameOrigin {
+    pub scene: String,
+    pub frame_index: u32,
+}
+
 /// A mask the teacher accepted for a task.
 #[derive(Clone, Debug)]
 pub struct Demonstration {
     pub task: TaskName,
+    /// Unique id: the acceptance time (ns since the Unix epoch) and the frame id.
+    pub id: String,
     /// Id the frame got from [`TeachServer::set_frame`].
     pub frame_id: u64,
+    pub origin: FrameOrigin,
     pub frame: RgbImage,
     pub mask: Mask,
     pub clicks: Vec<Click>,
+    /// When it was accepted, ns since the Unix epoch.
+    pub accepted_ns: u64,
+}
+
+impl Demonstration {
+    /// The dataflow's `demonstration` message.
+    pub fn to_message(&self) -> gasflow_schemas::Demonstration {
+        gasflow_schemas::Demonstration {
+            task: self.task.to_string(),
+            id: self.id.clone(),
+            scene: self.origin.scene.clone(),
+            frame_index: self.origin.frame_index,
+            width: self.frame.width,
+            height: self.frame.height,
+            rgb: self.frame.data.clone(),
+            mask: self.mask.data.iter().map(|&v| if v != 0 { 255 } else { 0 }).collect(),
+            clicks: self.clicks.iter().map(|c| gasflow_schemas::Click { x: c.x, y: c.y, positive: c.positive }).collect(),
+            accepted_ns: self.accepted_ns,
+        }
+    }
 }
 
 /// Where accepted demonstrations go (the task store). `store` must make the demonstration durable
-/// before it returns Ok: the API acknowledges the accept only then.
+/// before it returns Ok: the API acknowledges the accept only then. The task methods back the
+/// page's task picker; a sink without a task list keeps the defaults (501 on those routes).
 pub trait DemonstrationSink: Send + Sync + 'static {
     fn store(&self, demonstration: &Demonstration) -> anyhow::Result<()>;
+
+    /// Every task with its number of demonstrations.
+    fn tasks(&self) -> Result<Vec<TaskInfo>, StoreError> {
+        Err(StoreError::Unsupported)
+    }
+
+    fn create_task(&self, _task: &TaskName) -> Result<(), StoreError> {
+        Err(StoreError::Unsupported)
+    }
+
+    fn rename_task(&self, _from: &TaskName, _to: &TaskName) -> Result<(), StoreError> {
+        Err(StoreError::Unsupported)
+    }
+}
+
+impl DemonstrationSink for crate::task_store::TaskStore {
+    fn store(&self, demonstration: &Demonstration) -> anyhow::Result<()> {
+        self.write(&demonstration.to_message())?;
+        Ok(())
+    }
+
+    fn tasks(&self) -> Result<Vec<TaskInfo>, StoreError> {
+        crate::task_store::TaskStore::tasks(self)
+    }
+
+    fn create_task(&self, task: &TaskName) -> Result<(), StoreError> {
+        crate::task_store::TaskStore::create_task(self, task)
+    }
+
+    fn rename_task(&self, from: &TaskName, to: &TaskName) -> Result<(), StoreError> {
+        crate::task_store::TaskStore::rename_task(self, from, to)
+    }
+}
+
+/// A stored demonstration to publish on the dataflow; the accept is acknowledged once `done`
+/// answers Ok (the sequence number), or answered 502 with the error.
+#[derive(Debug)]
+pub struct PublishRequest {
+    pub demonstration: gasflow_schemas::Demonstration,
+    pub done: tokio::sync::oneshot::Sender<Result<u64, String>>,
+}
+
+/// How far the task model is adapted to a task's demonstrations. Filled by the few-shot side
+/// through [`TeachServer::set_adaptation`]; until then every task is honestly `not_adapted`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "snake_case")]
+pub enum AdaptationStatus {
+    #[default]
+    NotAdapted,
+    Adapting,
+    /// Adapted to this many demonstrations.
+    Adapted { demonstrations: usize },
+    Failed { reason: String },
+}
+
+/// A task as the picker shows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskSummary {
+    pub name: String,
+    pub demonstrations: usize,
+    pub adaptation: AdaptationStatus,
+}
+
+/// `GET /api/tasks`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskList {
+    pub tasks: Vec<TaskSummary>,
+}
+
+/// The answer to an accept.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Accepted {
+    pub task: String,
+    pub id: String,
+    pub frame_id: u64,
+    pub stored: bool,
+    /// Published on the dataflow (false when the server has no publisher).
+    pub published: bool,
+    pub area: usize,
 }
 
 /// What the page needs to draw the current session.
@@ -71,6 +190,12 @@ pub struct SessionState {
     pub clicks: Vec<Click>,
     pub can_undo: bool,
     pub can_redo: bool,
+    /// The task the session's prediction was made for (review mode).
+    #[serde(default)]
+    pub prediction_task: Option<String>,
+    /// Id of the newest frame that has a prediction (`POST /api/review` starts on it).
+    #[serde(default)]
+    pub review_frame_id: Option<u64>,
     /// Object pixels in the mask.
     pub area: usize,
     /// The mask, row-major, as run lengths alternating background / object, starting with
@@ -81,20 +206,38 @@ pub struct SessionState {
 struct Session {
     frame_id: u64,
     reviewing: bool,
-    frame: RgbImage,
+    prediction_task: Option<String>,
+    origin: FrameOrigin,
+    frame: Arc<RgbImage>,
     clicks: ClickSession,
 }
 
+/// A received frame with the task model's prediction on it, if any.
+#[derive(Clone)]
+struct Slot {
+    id: u64,
+    origin: FrameOrigin,
+    frame: Arc<RgbImage>,
+    prediction: Option<ProbabilityMap>,
+    prediction_task: Option<String>,
+}
+
 struct Inner {
-    /// The newest frame, its id and the task model's prediction on it, if any.
-    latest: Option<(u64, RgbImage, Option<ProbabilityMap>)>,
+    /// The newest frame.
+    latest: Option<Slot>,
+    /// The last [`RECENT_FRAMES`] frames, newest last, for predictions to find their frame.
+    recent: VecDeque<Slot>,
+    /// The newest frame that has a prediction.
+    review: Option<Slot>,
     next_id: u64,
     session: Option<Session>,
+    adaptation: HashMap<String, AdaptationStatus>,
 }
 
 struct Shared {
     tokens: TokenSet,
     sink: Arc<dyn DemonstrationSink>,
+    publisher: Option<tokio::sync::mpsc::Sender<PublishRequest>>,
     segmenter: SegmenterConfig,
     inner: Mutex<Inner>,
 }
@@ -104,6 +247,10 @@ struct Shared {
 pub struct TeachServer {
     shared: Arc<Shared>,
     max_body_bytes: usize,
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 #[derive(Debug)]
@@ -123,8 +270,34 @@ impl From<JsonRejection> for ApiError {
 
 impl TeachServer {
     pub fn new(tokens: TokenSet, sink: Arc<dyn DemonstrationSink>, segmenter: SegmenterConfig) -> Self {
-        let inner = Inner { latest: None, next_id: 1, session: None };
-        Self { shared: Arc::new(Shared { tokens, sink, segmenter, inner: Mutex::new(inner) }), max_body_bytes: DEFAULT_MAX_BODY_BYTES }
+        Self::build(tokens, sink, None, segmenter)
+    }
+
+    /// A server that, after the sink stored an accepted demonstration, hands it to `publisher`
+    /// (the operator publishes it on the dataflow) and acknowledges the accept only once that
+    /// answered.
+    pub fn with_publisher(
+        tokens: TokenSet,
+        sink: Arc<dyn DemonstrationSink>,
+        publisher: tokio::sync::mpsc::Sender<PublishRequest>,
+        segmenter: SegmenterConfig,
+    ) -> Self {
+        Self::build(tokens, sink, Some(publisher), segmenter)
+    }
+
+    fn build(tokens: TokenSet, sink: Arc<dyn DemonstrationSink>, publisher: Option<tokio::sync::mpsc::Sender<PublishRequest>>, segmenter: SegmenterConfig) -> Self {
+        let inner = Inner { latest: None, recent: VecDeque::new(), review: None, next_id: 1, session: None, adaptation: HashMap::new() };
+        let shared = Shared { tokens, sink, publisher, segmenter, inner: Mutex::new(inner) };
+        Self { shared: Arc::new(shared), max_body_bytes: DEFAULT_MAX_BODY_BYTES }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.shared.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Records the task model's adaptation status for a task (shown in the task picker).
+    pub fn set_adaptation(&self, task: &TaskName, status: AdaptationStatus) {
+        self.lock().adaptation.insert(task.to_string(), status);
     }
 
     pub fn with_max_body_bytes(mut self, bytes: usize) -> Self {
@@ -142,18 +315,50 @@ impl TeachServer {
     /// mode): a session started on this frame begins with the prediction as its mask and as the
     /// segmenter's prior, so the teacher accepts it as is or fixes it with clicks.
     pub fn set_frame_with_prediction(&self, frame: RgbImage, prediction: Option<ProbabilityMap>) -> Result<u64, crate::TeachError> {
-        frame.validate()?;
         if let Some(p) = &prediction {
-            if (p.width, p.height) != (frame.width, frame.height) {
-                return Err(crate::TeachError::SizeMismatch { width: frame.width, height: frame.height, mask_width: p.width, mask_height: p.height });
-            }
-            ProbabilityMap::new(p.width, p.height, p.data.clone())?;
+            check_prediction(&frame, p)?;
         }
-        let mut inner = self.shared.inner.lock().unwrap_or_else(|e| e.into_inner());
+        self.add_frame(frame, FrameOrigin::default(), prediction)
+    }
+
+    /// Offers a camera frame of the dataflow, remembering where it came from (a prediction
+    /// names its frame by origin, and a demonstration carries it).
+    pub fn set_frame_from(&self, frame: RgbImage, origin: FrameOrigin) -> Result<u64, crate::TeachError> {
+        self.add_frame(frame, origin, None)
+    }
+
+    fn add_frame(&self, frame: RgbImage, origin: FrameOrigin, prediction: Option<ProbabilityMap>) -> Result<u64, crate::TeachError> {
+        frame.validate()?;
+        let mut inner = self.lock();
         let id = inner.next_id;
         inner.next_id += 1;
-        inner.latest = Some((id, frame, prediction));
+        let slot = Slot { id, origin, frame: Arc::new(frame), prediction, prediction_task: None };
+        if slot.prediction.is_some() {
+            inner.review = Some(slot.clone());
+        }
+        inner.recent.push_back(slot.clone());
+        while inner.recent.len() > RECENT_FRAMES {
+            inner.recent.pop_front();
+        }
+        inner.latest = Some(slot);
         Ok(id)
+    }
+
+    /// Attaches the task model's prediction to the newest recent frame with this origin, which
+    /// becomes the frame of review mode (`POST /api/review`). Returns the frame's id, or None
+    /// when no recent frame matches (the prediction came too late).
+    pub fn offer_prediction(&self, origin: &FrameOrigin, task: Option<String>, prediction: ProbabilityMap) -> Result<Option<u64>, crate::TeachError> {
+        let mut inner = self.lock();
+        let Some(slot) = inner.recent.iter_mut().rev().find(|s| &s.origin == origin) else { return Ok(None) };
+        check_prediction(&slot.frame, &prediction)?;
+        slot.prediction = Some(prediction);
+        slot.prediction_task = task;
+        let slot = slot.clone();
+        let newer = inner.review.as_ref().is_none_or(|r| r.id <= slot.id);
+        if newer {
+            inner.review = Some(slot.clone());
+        }
+        Ok(Some(slot.id))
     }
 
     pub fn router(&self) -> Router {
@@ -165,7 +370,10 @@ impl TeachServer {
             .route("/undo", post(undo))
             .route("/redo", post(redo))
             .route("/reset", post(reset))
+            .route("/review", post(review_session))
             .route("/accept", post(accept))
+            .route("/tasks", get(list_tasks).post(create_task))
+            .route("/tasks/rename", post(rename_task))
             .route_layer(middleware::from_fn_with_state(self.shared.clone(), require_token));
         Router::new()
             .route("/", get(|| async { ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML) }))
@@ -199,6 +407,14 @@ async fn require_token(State(shared): State<Arc<Shared>>, request: Request, next
     }
 }
 
+fn check_prediction(frame: &RgbImage, p: &ProbabilityMap) -> Result<(), crate::TeachError> {
+    if (p.width, p.height) != (frame.width, frame.height) {
+        return Err(crate::TeachError::SizeMismatch { width: frame.width, height: frame.height, mask_width: p.width, mask_height: p.height });
+    }
+    ProbabilityMap::new(p.width, p.height, p.data.clone())?;
+    Ok(())
+}
+
 fn run_length(mask: &Mask) -> Vec<u32> {
     let mut runs = Vec::new();
     let mut current = false;
@@ -222,7 +438,9 @@ fn state_of(inner: &Inner) -> Result<SessionState, ApiError> {
     Ok(SessionState {
         frame_id: s.frame_id,
         reviewing: s.reviewing,
-        latest_frame_id: inner.latest.as_ref().map_or(0, |(id, _, _)| *id),
+        latest_frame_id: inner.latest.as_ref().map_or(0, |l| l.id),
+        prediction_task: s.prediction_task.clone(),
+        review_frame_id: inner.review.as_ref().map(|r| r.id),
         width: s.frame.width,
         height: s.frame.height,
         clicks: s.clicks.clicks().to_vec(),
@@ -233,24 +451,45 @@ fn state_of(inner: &Inner) -> Result<SessionState, ApiError> {
     })
 }
 
+/// Which frame a session starts on.
+#[derive(Clone, Copy, PartialEq)]
+enum Start {
+    /// Keep the current session; start one on the newest frame if there is none.
+    Keep,
+    /// Start over on the newest frame.
+    Latest,
+    /// Start over on the newest frame that has a prediction (review mode).
+    Review,
+}
+
 /// Runs `f` on the locked state off the async threads (segmenting takes tens of milliseconds),
-/// first starting a session on the latest frame if there is none (or `restart`).
+/// first starting a session as `start` says.
 async fn with_session<T: Send + 'static>(
     shared: Arc<Shared>,
-    restart: bool,
+    start: Start,
     f: impl FnOnce(&mut Inner) -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(move || {
         let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
-        if restart || inner.session.is_none() {
-            let (id, frame, prediction) = inner.latest.clone().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?;
+        if start != Start::Keep || inner.session.is_none() {
+            let slot = match start {
+                Start::Review => inner.review.clone().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no prediction received yet: nothing to review".into()))?,
+                _ => inner.latest.clone().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?,
+            };
             let internal = |e: crate::TeachError| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
-            let mut clicks = ClickSession::new(&frame, &shared.segmenter).map_err(internal)?;
-            let reviewing = prediction.is_some();
+            let mut clicks = ClickSession::new(&slot.frame, &shared.segmenter).map_err(internal)?;
+            let reviewing = slot.prediction.is_some();
             if reviewing {
-                clicks.set_prior(prediction).map_err(internal)?;
+                clicks.set_prior(slot.prediction).map_err(internal)?;
             }
-            inner.session = Some(Session { frame_id: id, reviewing, frame, clicks });
+            inner.session = Some(Session {
+                frame_id: slot.id,
+                reviewing,
+                prediction_task: slot.prediction_task,
+                origin: slot.origin,
+                frame: slot.frame,
+                clicks,
+            });
         }
         f(&mut inner)
     })
@@ -259,15 +498,19 @@ async fn with_session<T: Send + 'static>(
 }
 
 async fn state(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, false, |inner| state_of(inner)).await.map(Json)
+    with_session(shared, Start::Keep, |inner| state_of(inner)).await.map(Json)
 }
 
 async fn new_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, true, |inner| state_of(inner)).await.map(Json)
+    with_session(shared, Start::Latest, |inner| state_of(inner)).await.map(Json)
+}
+
+async fn review_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, Start::Review, |inner| state_of(inner)).await.map(Json)
 }
 
 async fn frame_png(State(shared): State<Arc<Shared>>) -> Result<Response, ApiError> {
-    let png = with_session(shared, false, |inner| {
+    let png = with_session(shared, Start::Keep, |inner| {
         let s = inner.session.as_ref().expect("session started");
         let mut out = Vec::new();
         image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut out), &s.frame.data, s.frame.width, s.frame.height, image::ExtendedColorType::Rgb8)
@@ -288,7 +531,7 @@ struct ClickBody {
 
 async fn click(State(shared): State<Arc<Shared>>, body: Result<Json<ClickBody>, JsonRejection>) -> Result<Json<SessionState>, ApiError> {
     let Json(b) = body?;
-    with_session(shared, false, move |inner| {
+    with_session(shared, Start::Keep, move |inner| {
         let s = inner.session.as_mut().expect("session started");
         s.clicks.add_click(Click { x: b.x, y: b.y, positive: b.positive }).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
         state_of(inner)
@@ -298,7 +541,7 @@ async fn click(State(shared): State<Arc<Shared>>, body: Result<Json<ClickBody>, 
 }
 
 async fn undo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, false, |inner| {
+    with_session(shared, Start::Keep, |inner| {
         inner.session.as_mut().expect("session started").clicks.undo();
         state_of(inner)
     })
@@ -307,7 +550,7 @@ async fn undo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, A
 }
 
 async fn redo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, false, |inner| {
+    with_session(shared, Start::Keep, |inner| {
         inner.session.as_mut().expect("session started").clicks.redo();
         state_of(inner)
     })
@@ -316,7 +559,7 @@ async fn redo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, A
 }
 
 async fn reset(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, false, |inner| {
+    with_session(shared, Start::Keep, |inner| {
         inner.session.as_mut().expect("session started").clicks.reset();
         state_of(inner)
     })
@@ -330,28 +573,118 @@ struct AcceptBody {
     task: String,
 }
 
-#[derive(Serialize)]
-struct Accepted {
-    task: TaskName,
-    frame_id: u64,
-    stored: bool,
-    area: usize,
-}
-
+/// Stores (durably, through the sink), then publishes, then acknowledges. The session lock is
+/// not held while storing or publishing, so frames keep arriving meanwhile.
 async fn accept(State(shared): State<Arc<Shared>>, body: Result<Json<AcceptBody>, JsonRejection>) -> Result<Json<Accepted>, ApiError> {
     let Json(b) = body?;
     let task = TaskName::parse(&b.task).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
-    let sink = shared.sink.clone();
-    with_session(shared, false, move |inner| {
+    let demo = with_session(shared.clone(), Start::Keep, move |inner| {
         let s = inner.session.as_ref().expect("session started");
         let mask = s.clicks.segmentation().mask.clone();
         if mask.area() == 0 {
             return Err(ApiError(StatusCode::BAD_REQUEST, "the mask is empty: click on the object first".into()));
         }
-        let demo = Demonstration { task: task.clone(), frame_id: s.frame_id, frame: s.frame.clone(), mask, clicks: s.clicks.clicks().to_vec() };
-        sink.store(&demo).map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("storing the demonstration failed: {e:#}")))?;
-        Ok(Accepted { task, frame_id: demo.frame_id, stored: true, area: demo.mask.area() })
+        let accepted_ns = now_ns();
+        Ok(Demonstration {
+            id: format!("{accepted_ns}-{}", s.frame_id),
+            task,
+            frame_id: s.frame_id,
+            origin: s.origin.clone(),
+            frame: RgbImage::clone(&s.frame),
+            mask,
+            clicks: s.clicks.clicks().to_vec(),
+            accepted_ns,
+        })
     })
-    .await
-    .map(Json)
+    .await?;
+    let sink = shared.sink.clone();
+    let demo = tokio::task::spawn_blocking(move || sink.store(&demo).map(|()| demo))
+        .await
+        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("storing task failed: {e}")))?
+        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("storing the demonstration failed: {e:#}")))?;
+    let published = match &shared.publisher {
+        None => false,
+        Some(publisher) => {
+            let not_published = |why: String| ApiError(StatusCode::BAD_GATEWAY, format!("stored as {}/{} but not published: {why}", demo.task, demo.id));
+            let (done, answer) = tokio::sync::oneshot::channel();
+            publisher
+                .send(PublishRequest { demonstration: demo.to_message(), done })
+                .await
+                .map_err(|_| not_published("the dataflow output is closed".into()))?;
+            answer.await.map_err(|_| not_published("the dataflow output is closed".into()))?.map_err(not_published)?;
+            true
+        }
+    };
+    Ok(Json(Accepted { task: demo.task.to_string(), id: demo.id, frame_id: demo.frame_id, stored: true, published, area: demo.mask.area() }))
+}
+
+fn store_error(e: StoreError) -> ApiError {
+    let status = match &e {
+        StoreError::BadName(_) => StatusCode::BAD_REQUEST,
+        StoreError::NoSuchTask(_) | StoreError::NoSuchDemonstration { .. } => StatusCode::NOT_FOUND,
+        StoreError::TaskExists(_) | StoreError::DemonstrationExists { .. } => StatusCode::CONFLICT,
+        StoreError::Unsupported => StatusCode::NOT_IMPLEMENTED,
+        StoreError::Io { .. } | StoreError::Corrupt { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+    };
+    ApiError(status, e.to_string())
+}
+
+/// Runs a task-store operation off the async threads, then lists the tasks.
+async fn with_tasks(shared: Arc<Shared>, f: impl FnOnce(&dyn DemonstrationSink) -> Result<(), StoreError> + Send + 'static) -> Result<Json<TaskList>, ApiError> {
+    let s = shared.clone();
+    let tasks = tokio::task::spawn_blocking(move || f(s.sink.as_ref()).and_then(|()| s.sink.tasks()))
+        .await
+        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("task store failed: {e}")))?
+        .map_err(store_error)?;
+    let inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
+    let tasks = tasks
+        .into_iter()
+        .map(|t| TaskSummary { adaptation: inner.adaptation.get(&t.name).cloned().unwrap_or_default(), name: t.name, demonstrations: t.demonstrations })
+        .collect();
+    Ok(Json(TaskList { tasks }))
+}
+
+fn task_name(name: &str) -> Result<TaskName, ApiError> {
+    TaskName::parse(name).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))
+}
+
+async fn list_tasks(State(shared): State<Arc<Shared>>) -> Result<Json<TaskList>, ApiError> {
+    with_tasks(shared, |_| Ok(())).await
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CreateTaskBody {
+    name: String,
+}
+
+async fn create_task(State(shared): State<Arc<Shared>>, body: Result<Json<CreateTaskBody>, JsonRejection>) -> Result<(StatusCode, Json<TaskList>), ApiError> {
+    let Json(b) = body?;
+    let task = task_name(&b.name)?;
+    with_tasks(shared, move |sink| sink.create_task(&task)).await.map(|list| (StatusCode::CREATED, list))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RenameTaskBody {
+    from: String,
+    to: String,
+}
+
+async fn rename_task(State(shared): State<Arc<Shared>>, body: Result<Json<RenameTaskBody>, JsonRejection>) -> Result<Json<TaskList>, ApiError> {
+    let Json(b) = body?;
+    let (from, to) = (task_name(&b.from)?, task_name(&b.to)?);
+    let sink = shared.sink.clone();
+    let (f, t) = (from.clone(), to.clone());
+    tokio::task::spawn_blocking(move || sink.rename_task(&f, &t))
+        .await
+        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("task store failed: {e}")))?
+        .map_err(store_error)?;
+    {
+        let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(status) = inner.adaptation.remove(from.as_str()) {
+            inner.adaptation.insert(to.to_string(), status);
+        }
+    }
+    with_tasks(shared, |_| Ok(())).await
 }

@@ -163,3 +163,83 @@ async fn review_mode_starts_from_the_prediction() {
     assert!(server.set_frame_with_prediction(frame(), Some(ProbabilityMap::new(2, 2, vec![0.0; 4]).unwrap())).is_err());
     let _ = stop.send(());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn task_picker_over_http_with_the_task_store() {
+    use gasflow_teach::TaskStore;
+    use gasflow_teach::task_name::TaskName;
+    use gasflow_teach::web_api::{AdaptationStatus, FrameOrigin, TaskList};
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(TaskStore::open(dir.path()).unwrap());
+    let server = TeachServer::new(TokenSet::from_tokens(&[TOKEN]).unwrap(), store.clone(), SegmenterConfig::default());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let s = server.clone();
+    tokio::spawn(async move { s.serve(listener, async move { let _ = stopped.await; }).await.unwrap() });
+    let list = |r: Reply| -> TaskList {
+        assert!(r.status == 200 || r.status == 201, "{} {}", r.status, String::from_utf8_lossy(&r.body));
+        serde_json::from_slice(&r.body).unwrap()
+    };
+
+    assert_eq!(request(addr, "GET", "/api/tasks", None, None).await.status, 401);
+    assert!(list(request(addr, "GET", "/api/tasks", Some(TOKEN), None).await).tasks.is_empty());
+    let created = request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"cup"}"#)).await;
+    assert_eq!(created.status, 201);
+    let l = list(created);
+    assert_eq!((l.tasks[0].name.as_str(), l.tasks[0].demonstrations), ("cup", 0));
+    assert_eq!(l.tasks[0].adaptation, AdaptationStatus::NotAdapted);
+    assert_eq!(request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"cup"}"#)).await.status, 409);
+    for bad in ["../x", "..", "a/b", ""] {
+        let body = serde_json::json!({ "name": bad }).to_string();
+        assert_eq!(request(addr, "POST", "/api/tasks", Some(TOKEN), Some(&body)).await.status, 400, "{bad:?}");
+        let body = serde_json::json!({ "from": "cup", "to": bad }).to_string();
+        assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(&body)).await.status, 400, "{bad:?}");
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+
+    // Accept into it, then rename: the count follows, the adaptation status too.
+    server.set_frame_from(frame(), FrameOrigin { scene: "s".into(), frame_index: 9 }).unwrap();
+    state(&request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":48,"y":32,"positive":true}"#)).await);
+    let ok = request(addr, "POST", "/api/accept", Some(TOKEN), Some(r#"{"task":"cup"}"#)).await;
+    assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
+    let accepted: serde_json::Value = serde_json::from_slice(&ok.body).unwrap();
+    assert_eq!(accepted["published"], false);
+    server.set_adaptation(&TaskName::parse("cup").unwrap(), AdaptationStatus::Adapted { demonstrations: 1 });
+    let renamed = list(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"cup","to":"cup_handle"}"#)).await);
+    assert_eq!(renamed.tasks.len(), 1);
+    assert_eq!((renamed.tasks[0].name.as_str(), renamed.tasks[0].demonstrations), ("cup_handle", 1));
+    assert_eq!(renamed.tasks[0].adaptation, AdaptationStatus::Adapted { demonstrations: 1 });
+    assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"cup","to":"x"}"#)).await.status, 404);
+    request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"fork"}"#)).await;
+    assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"fork","to":"cup_handle"}"#)).await.status, 409);
+    let d = store.read(&TaskName::parse("cup_handle").unwrap(), accepted["id"].as_str().unwrap()).unwrap();
+    assert_eq!((d.scene.as_str(), d.frame_index), ("s", 9));
+    assert_eq!(d.rgb, frame().data);
+    let _ = stop.send(());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn predictions_find_their_frame_for_review() {
+    use gasflow_teach::web_api::FrameOrigin;
+
+    let (addr, server, _sink, stop) = start().await;
+    let origin = |i| FrameOrigin { scene: "s".into(), frame_index: i };
+    let square: Vec<f32> = (0..96 * 64).map(|i| if (30..66).contains(&(i % 96)) && (16..48).contains(&(i / 96)) { 0.9 } else { 0.05 }).collect();
+    let prediction = ProbabilityMap::new(96, 64, square).unwrap();
+    assert!(server.offer_prediction(&origin(1), None, prediction.clone()).unwrap().is_none(), "no frame yet");
+    assert_eq!(request(addr, "POST", "/api/review", Some(TOKEN), None).await.status, 409);
+    let first = server.set_frame_from(frame(), origin(1)).unwrap();
+    let newest = server.set_frame_from(frame(), origin(2)).unwrap();
+    // The prediction arrives after a newer frame: it still finds its own.
+    assert_eq!(server.offer_prediction(&origin(1), Some("cup".into()), prediction.clone()).unwrap(), Some(first));
+    assert!(server.offer_prediction(&origin(1), None, ProbabilityMap::new(2, 2, vec![0.5; 4]).unwrap()).is_err());
+    let plain = state(&request(addr, "POST", "/api/session", Some(TOKEN), None).await);
+    assert_eq!((plain.frame_id, plain.reviewing, plain.review_frame_id), (newest, false, Some(first)));
+    let review = state(&request(addr, "POST", "/api/review", Some(TOKEN), None).await);
+    assert_eq!((review.frame_id, review.reviewing), (first, true));
+    assert_eq!(review.prediction_task.as_deref(), Some("cup"));
+    assert!((1000..1300).contains(&review.area), "area {}", review.area);
+    let _ = stop.send(());
+}

@@ -12,6 +12,16 @@ let positiveMode = true;
 let busy = false;
 let scale = 1, ox = 0, oy = 0; // screen = image * scale + offset
 
+let tasks = [];        // the task picker's list: {name, demonstrations, adaptation}
+let stored = 0;        // demonstrations stored from this page
+
+// A link may carry the token in its fragment (never sent to the server): keep it in
+// sessionStorage and drop it from the address bar.
+const fragment = new URLSearchParams(location.hash.slice(1));
+if (fragment.get("token")) {
+  sessionStorage.setItem("gasflow-token", fragment.get("token"));
+  history.replaceState(null, "", location.pathname + location.search);
+}
 $("token").value = sessionStorage.getItem("gasflow-token") || "";
 $("token").addEventListener("change", () => { sessionStorage.setItem("gasflow-token", $("token").value); load(); });
 
@@ -46,9 +56,14 @@ async function showState(r) {
   state = next;
   decodeMask();
   if (newFrame) await loadFrame();
+  view.dataset.frameId = state.frame_id;
+  view.dataset.clicks = state.clicks.length;
+  view.dataset.area = state.area;
+  $("review").disabled = state.review_frame_id == null;
+  if (state.prediction_task && tasks.some((t) => t.name === state.prediction_task)) $("task").value = state.prediction_task;
   $("undo").disabled = !state.can_undo;
   $("redo").disabled = !state.can_redo;
-  setStatus((state.reviewing ? "reviewing the prediction: accept or fix it; " : "") + `${state.clicks.length} clicks, ${state.area} px` + (state.latest_frame_id > state.frame_id ? " (a newer frame is waiting: N)" : ""));
+  setStatus((state.reviewing ? `reviewing the prediction${state.prediction_task ? " for " + state.prediction_task : ""}: accept or fix it; ` : "") + `${state.clicks.length} clicks, ${state.area} px` + (state.latest_frame_id > state.frame_id ? " (a newer frame is waiting: N)" : ""));
   draw();
 }
 
@@ -112,6 +127,12 @@ function draw() {
   }
 }
 
+// Where image pixel (x, y) lies on the page (for tests and tools).
+function imageToClient(x, y) {
+  const r = view.getBoundingClientRect();
+  return { x: r.left + (x + 0.5) * scale + ox, y: r.top + (y + 0.5) * scale + oy };
+}
+
 async function click(positive, sx, sy) {
   if (!state || busy) return;
   const x = Math.floor((sx - ox) / scale), y = Math.floor((sy - oy) / scale);
@@ -125,19 +146,77 @@ async function run(f) {
 
 async function accept() {
   if (!state || busy) return;
-  const task = $("task").value.trim();
-  if (!task) { setStatus("name the task first", true); $("task").focus(); return; }
+  const task = $("task").value;
+  if (!task) { setStatus("create or pick a task first", true); $("taskname").focus(); return; }
   try {
     const r = await api("POST", "accept", { task });
     const a = await r.json();
-    setStatus(`stored a demonstration of ${a.task} (${a.area} px)`);
+    stored += 1;
+    document.body.dataset.stored = stored;
+    document.body.dataset.lastStored = a.task + "/" + a.id;
+    setStatus(`stored demonstration ${a.id} of ${a.task} (${a.area} px)` + (a.published ? ", sent to the model" : ""));
+    await loadTasks(task);
+  } catch (e) { setStatus(e.message, true); }
+}
+
+// The task picker: names with their demonstration counts and the model's adaptation status.
+function adaptationText(a) {
+  switch (a && a.state) {
+    case "adapting": return "adapting…";
+    case "adapted": return `adapted to ${a.demonstrations}`;
+    case "failed": return "adaptation failed: " + a.reason;
+    default: return "not adapted";
+  }
+}
+
+function showTasks(list, select) {
+  tasks = list.tasks;
+  const keep = select || $("task").value;
+  $("task").replaceChildren(...tasks.map((t) => {
+    const o = document.createElement("option");
+    o.value = t.name;
+    o.textContent = `${t.name} (${t.demonstrations})`;
+    return o;
+  }));
+  if (tasks.some((t) => t.name === keep)) $("task").value = keep;
+  showTaskInfo();
+}
+
+function showTaskInfo() {
+  const t = tasks.find((t) => t.name === $("task").value);
+  $("taskinfo").textContent = t ? `${t.demonstrations} demonstration${t.demonstrations === 1 ? "" : "s"}, ${adaptationText(t.adaptation)}` : "no task yet: create one";
+  $("taskinfo").dataset.demonstrations = t ? t.demonstrations : 0;
+}
+
+async function loadTasks(select) {
+  try { showTasks(await (await api("GET", "tasks")).json(), select); } catch (e) { setStatus(e.message, true); }
+}
+
+async function createTask() {
+  const name = $("taskname").value.trim();
+  if (!name) { setStatus("type a task name first", true); $("taskname").focus(); return; }
+  try {
+    showTasks(await (await api("POST", "tasks", { name })).json(), name);
+    $("taskname").value = "";
+    setStatus(`created task ${name}`);
+  } catch (e) { setStatus(e.message, true); }
+}
+
+async function renameTask() {
+  const from = $("task").value, to = $("taskname").value.trim();
+  if (!from || !to) { setStatus("pick a task and type its new name", true); return; }
+  try {
+    showTasks(await (await api("POST", "tasks/rename", { from, to })).json(), to);
+    $("taskname").value = "";
+    setStatus(`renamed ${from} to ${to}`);
   } catch (e) { setStatus(e.message, true); }
 }
 
 // Mouse: a press without movement is a click, a drag pans.
 let press = null;
 view.addEventListener("contextmenu", (e) => e.preventDefault());
-view.addEventListener("mousedown", (e) => { press = { x: e.offsetX, y: e.offsetY, ox, oy, button: e.button, moved: false }; $("stage").focus(); });
+// Focus without scrolling: a scroll between press and release would move the click.
+view.addEventListener("mousedown", (e) => { press = { x: e.offsetX, y: e.offsetY, ox, oy, button: e.button, moved: false }; $("stage").focus({ preventScroll: true }); });
 view.addEventListener("mousemove", (e) => {
   if (!press) return;
   const dx = e.offsetX - press.x, dy = e.offsetY - press.y;
@@ -146,8 +225,8 @@ view.addEventListener("mousemove", (e) => {
 });
 view.addEventListener("mouseup", (e) => {
   if (press && !press.moved) {
-    if (press.button === 0) click(positiveMode, e.offsetX, e.offsetY);
-    else if (press.button === 2) click(false, e.offsetX, e.offsetY);
+    if (press.button === 0) click(positiveMode, press.x, press.y);
+    else if (press.button === 2) click(false, press.x, press.y);
   }
   press = null;
 });
@@ -170,13 +249,18 @@ $("redo").onclick = () => run(() => api("POST", "redo"));
 $("reset").onclick = () => run(() => api("POST", "reset"));
 $("accept").onclick = accept;
 $("newframe").onclick = () => run(() => api("POST", "session"));
+$("review").onclick = () => run(() => api("POST", "review"));
+$("createtask").onclick = createTask;
+$("renametask").onclick = renameTask;
+$("task").onchange = showTaskInfo;
+$("taskname").addEventListener("keydown", (e) => { if (e.key === "Enter") { e.preventDefault(); createTask(); } });
 $("fit").onclick = fit;
 $("helpbtn").onclick = () => { $("help").hidden = !$("help").hidden; };
 $("opacity").oninput = draw;
 window.addEventListener("resize", draw);
 
 document.addEventListener("keydown", (e) => {
-  if (e.target.tagName === "INPUT") return; // typing a token or a task name
+  if (e.target.tagName === "INPUT" || e.target.tagName === "SELECT") return; // typing a token or a task name, picking a task
   const k = e.key;
   if ((e.ctrlKey || e.metaKey) && (k === "z" || k === "Z")) { e.preventDefault(); run(() => api("POST", e.shiftKey ? "redo" : "undo")); }
   else if ((e.ctrlKey || e.metaKey) && (k === "y" || k === "Y")) { e.preventDefault(); run(() => api("POST", "redo")); }
@@ -185,9 +269,13 @@ document.addEventListener("keydown", (e) => {
   else if (k === "-") toggleSign(false);
   else if (k === "r" || k === "R") run(() => api("POST", "reset"));
   else if (k === "n" || k === "N") run(() => api("POST", "session"));
+  else if (k === "v" || k === "V") run(() => api("POST", "review"));
   else if (k === "0") fit();
   else if (k === "?") $("help").hidden = !$("help").hidden;
 });
 
-function load() { if ($("token").value) run(() => api("GET", "state")); else setStatus("enter the access token", true); }
+function load() {
+  if (!$("token").value) { setStatus("enter the access token", true); return; }
+  loadTasks().then(() => run(() => api("GET", "state")));
+}
 load();

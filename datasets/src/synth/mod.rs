@@ -1,0 +1,836 @@
+//! The synthetic GraspNet-format scene generator: procedural part-labelled models, clutter
+//! on a table, a camera trajectory, ray-cast images, grasp and collision labels. It writes
+//! the layout of `REFERENCE.md` §2 and nothing the reader would refuse, plus two side files
+//! that do not disturb it: `models/NNN/parts.json` (part label per triangle) and
+//! `scenes/scene_XXXX/<camera>/gasflow_parts/NNNN.png` (part index + 1 per pixel).
+
+pub mod grasps;
+pub mod objects;
+pub mod render;
+
+use std::path::{Path, PathBuf};
+
+use parry3d::math::{Mat3, Pose, Rot3, Vec3};
+use parry3d::query::intersection_test;
+use parry3d::shape::ConvexPolyhedron;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::DatasetError;
+use crate::graspnet::annotation::{ObjectAnnotation, matrix_to_quat, write_annotations};
+use crate::graspnet::grasp_label::{GraspLabels, write_collision_labels, write_grasp_labels};
+use crate::graspnet::npy::write_f64_array;
+use crate::graspnet::scene::{FrameMeta, write_meta};
+use crate::graspnet::{GraspNetRoot, Mesh, read_ply, write_ply};
+use grasps::{LabelConfig, label_model, sample_surface, scene_collision};
+use objects::{ObjectKind, PartMesh, PartsFile, build_object};
+use render::{Appearance, RenderScene, SceneLook, Sensor, View, render};
+
+/// The Kinect intrinsics of GraspNet-1Billion at 1280x720 (fx, fy, cx, cy).
+pub const KINECT_K: [f64; 4] = [631.55, 631.21, 638.43, 366.50];
+
+/// Generator settings. Defaults give GraspNet's shape (1280x720, 256 frames a scene).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SynthConfig {
+    pub scenes: u32,
+    /// Number of the first scene written (`scene_XXXX`).
+    pub first_scene: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Frames per scene (GraspNet: 256).
+    pub frames: u32,
+    /// Models in the pool (`models/000` ...), cycling through `kinds`.
+    pub models: u32,
+    pub kinds: Vec<ObjectKind>,
+    /// Objects per scene, inclusive range.
+    pub objects_min: u32,
+    pub objects_max: u32,
+    pub seed: u64,
+    /// Camera distance from the table centre, metres (range).
+    pub camera_distance: (f32, f32),
+    /// Camera elevation over the table along the trajectory, degrees (start, end).
+    pub camera_elevation: (f32, f32),
+    pub depth_noise_mm: f32,
+    pub missing_fraction: f32,
+    /// Write grasp and collision labels (the custom test set does not need them).
+    pub grasp_labels: bool,
+    pub labels: LabelConfig,
+    /// Light: ambient range; diffuse is 1 - ambient, scaled by a random strength.
+    pub ambient: (f32, f32),
+    /// Tables: grey level range of their base colour.
+    pub table_brightness: (f32, f32),
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            scenes: 1,
+            first_scene: 0,
+            width: 1280,
+            height: 720,
+            frames: 256,
+            models: 33,
+            kinds: ObjectKind::ALL.to_vec(),
+            objects_min: 5,
+            objects_max: 9,
+            seed: 0,
+            camera_distance: (0.55, 0.75),
+            camera_elevation: (40.0, 80.0),
+            depth_noise_mm: 2.0,
+            missing_fraction: 0.01,
+            grasp_labels: true,
+            labels: LabelConfig::default(),
+            ambient: (0.25, 0.45),
+            table_brightness: (0.35, 0.75),
+        }
+    }
+}
+
+impl SynthConfig {
+    /// The intrinsics at this size: GraspNet's Kinect K scaled with the image (row-major 3x3).
+    pub fn intrinsics(&self) -> [f64; 9] {
+        let sx = self.width as f64 / 1280.0;
+        let sy = self.height as f64 / 720.0;
+        [
+            KINECT_K[0] * sx,
+            0.0,
+            KINECT_K[2] * sx,
+            0.0,
+            KINECT_K[1] * sy,
+            KINECT_K[3] * sy,
+            0.0,
+            0.0,
+            1.0,
+        ]
+    }
+}
+
+/// Camera folder written (GraspNet also has `realsense`; GAS uses the Kinect only).
+pub const CAMERA: &str = "kinect";
+/// Side folder of per-frame part labels.
+pub const PARTS_DIR: &str = "gasflow_parts";
+
+fn mix(seed: u64, a: u64, b: u64) -> u64 {
+    let mut x =
+        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    x ^= x >> 31;
+    x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x ^ (x >> 29)
+}
+
+/// Writes `bytes` to `path` through a temporary name, so a crash never leaves half a file.
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), DatasetError>,
+) -> Result<(), DatasetError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    write(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
+}
+
+fn mkdir(p: &Path) -> Result<(), DatasetError> {
+    std::fs::create_dir_all(p).map_err(|e| DatasetError::io(p, e))
+}
+
+/// One model of the pool, with its part labels.
+pub struct Model {
+    pub id: u32,
+    pub kind: ObjectKind,
+    pub part_mesh: PartMesh,
+}
+
+/// Builds (deterministically) model `id` of the pool.
+pub fn build_model(cfg: &SynthConfig, id: u32) -> Model {
+    let kind = cfg.kinds[id as usize % cfg.kinds.len()];
+    let mut rng = StdRng::seed_from_u64(mix(cfg.seed, 1, id as u64));
+    Model {
+        id,
+        kind,
+        part_mesh: build_object(kind, &mut rng),
+    }
+}
+
+pub fn read_parts(path: &Path) -> Result<PartsFile, DatasetError> {
+    let text = std::fs::read_to_string(path).map_err(|e| DatasetError::io(path, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| DatasetError::invalid(path, format!("not a parts file: {e}")))
+}
+
+/// Writes the model pool: mesh, parts file and grasp labels of each model. Finished models
+/// (all files present) are kept, so an interrupted run resumes.
+pub fn write_models(
+    cfg: &SynthConfig,
+    root: &GraspNetRoot,
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<Model>, DatasetError> {
+    mkdir(&root.root.join("grasp_label"))?;
+    let mut out = Vec::new();
+    for id in 0..cfg.models {
+        let model = build_model(cfg, id);
+        let dir = root.root.join("models").join(format!("{id:03}"));
+        mkdir(&dir)?;
+        let ply = dir.join("nontextured.ply");
+        let parts = dir.join("parts.json");
+        let label = root.grasp_label_path(id);
+        if !ply.is_file() {
+            write_atomic(&ply, |p| write_ply(p, &model.part_mesh.mesh))?;
+        }
+        if !parts.is_file() {
+            let pf = PartsFile {
+                kind: model.kind,
+                parts: model.kind.parts().iter().map(|s| s.to_string()).collect(),
+                grasp_part: model.kind.grasp_part(),
+                triangle_parts: model.part_mesh.triangle_parts.clone(),
+            };
+            let text = serde_json::to_string(&pf).expect("serialisable");
+            write_atomic(&parts, |p| {
+                std::fs::write(p, &text).map_err(|e| DatasetError::io(p, e))
+            })?;
+        }
+        if cfg.grasp_labels && !label.is_file() {
+            let g = label_model(
+                &model.part_mesh.mesh,
+                &cfg.labels,
+                mix(cfg.seed, 2, id as u64),
+            );
+            write_atomic(&label, |p| write_grasp_labels(p, &g.labels))?;
+        }
+        progress.inc(1);
+        out.push(model);
+    }
+    Ok(out)
+}
+
+/// An object placed in a scene.
+#[derive(Clone, Debug)]
+pub struct Placement {
+    pub model: u32,
+    /// Model to table frame.
+    pub pose: Pose,
+}
+
+/// Random, non-penetrating clutter: yaw and position on the table, tested against the
+/// already placed objects' convex hulls with parry3d. Objects that find no room are left out.
+pub fn place_objects(models: &[&Model], rng: &mut impl Rng) -> Vec<Placement> {
+    let hulls: Vec<Option<ConvexPolyhedron>> = models
+        .iter()
+        .map(|m| {
+            ConvexPolyhedron::from_convex_hull(
+                &m.part_mesh
+                    .mesh
+                    .vertices
+                    .iter()
+                    .map(|v| Vec3::from(*v))
+                    .collect::<Vec<_>>(),
+            )
+        })
+        .collect();
+    let half = (0.1 + 0.022 * models.len() as f32).min(0.35);
+    let mut placed: Vec<(usize, Pose)> = Vec::new();
+    for (k, hull) in hulls.iter().enumerate() {
+        let Some(hull) = hull else { continue };
+        for _ in 0..300 {
+            let yaw = rng.random_range(0.0..std::f32::consts::TAU);
+            let pos = Vec3::new(
+                rng.random_range(-half..half),
+                rng.random_range(-half..half),
+                0.0005,
+            );
+            let pose = Pose::from_parts(pos, Rot3::from_rotation_z(yaw));
+            let clear = placed.iter().all(|(j, pj)| {
+                let other = hulls[*j].as_ref().expect("placed hulls exist");
+                !intersection_test(&pose, hull, pj, other)
+                    .map(|r| r.intersecting)
+                    .unwrap_or(true)
+            });
+            if clear {
+                placed.push((k, pose));
+                break;
+            }
+        }
+    }
+    placed
+        .into_iter()
+        .map(|(k, pose)| Placement {
+            model: models[k].id,
+            pose,
+        })
+        .collect()
+}
+
+/// The camera trajectory: frame i looks at the table centre from azimuth and elevation that
+/// sweep along the sequence, at a per-scene distance. Poses are camera to table (OpenCV axes).
+pub fn camera_trajectory(cfg: &SynthConfig, rng: &mut impl Rng) -> Vec<Pose> {
+    let dist = rng.random_range(cfg.camera_distance.0..=cfg.camera_distance.1);
+    let az0 = rng.random_range(0.0..std::f32::consts::TAU);
+    let target = Vec3::new(
+        rng.random_range(-0.03..0.03),
+        rng.random_range(-0.03..0.03),
+        0.0,
+    );
+    let n = cfg.frames.max(1);
+    (0..n)
+        .map(|i| {
+            let t = if n > 1 {
+                i as f32 / (n - 1) as f32
+            } else {
+                0.0
+            };
+            let el = (cfg.camera_elevation.0
+                + (cfg.camera_elevation.1 - cfg.camera_elevation.0) * t)
+                .to_radians();
+            let az = az0 + 1.5 * std::f32::consts::PI * t;
+            let pos = target + Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * dist;
+            let z = (target - pos).normalize();
+            let x = z.cross(Vec3::Z).normalize();
+            let y = z.cross(x);
+            Pose::from_parts(pos, Rot3::from_mat3(&Mat3::from_cols(x, y, z)))
+        })
+        .collect()
+}
+
+pub fn pose_to_rows(p: &Pose) -> [f64; 16] {
+    let m = p.to_mat4().to_cols_array_2d();
+    let mut out = [0.0; 16];
+    for r in 0..4 {
+        for c in 0..4 {
+            out[r * 4 + c] = m[c][r] as f64;
+        }
+    }
+    out
+}
+
+fn random_colour(rng: &mut impl Rng) -> [f32; 3] {
+    let h = rng.random_range(0.0..6.0f32);
+    let s = rng.random_range(0.4..0.9f32);
+    let v = rng.random_range(0.25..0.9f32);
+    let c = v * s;
+    let x = c * (1.0 - ((h % 2.0) - 1.0).abs());
+    let (r, g, b) = match h as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = v - c;
+    [r + m, g + m, b + m]
+}
+
+/// What a generated scene holds (for tests and the custom set).
+pub struct SceneSummary {
+    pub scene: u32,
+    pub placements: Vec<Placement>,
+    pub camera_poses: Vec<Pose>,
+    /// Wall time of the scene's collision labels and of its frames, seconds.
+    pub collision_seconds: f64,
+    pub render_seconds: f64,
+    /// Frames rendered by this run (an interrupted run's finished frames are kept, not redone).
+    pub frames_rendered: u64,
+}
+
+/// Generates one scene: layout, collision labels, and every frame.
+pub fn write_scene(
+    cfg: &SynthConfig,
+    root: &GraspNetRoot,
+    models: &[Model],
+    scene: u32,
+    progress: &indicatif::ProgressBar,
+) -> Result<SceneSummary, DatasetError> {
+    let mut rng = StdRng::seed_from_u64(mix(cfg.seed, 3, scene as u64));
+    let count = rng
+        .random_range(cfg.objects_min..=cfg.objects_max.max(cfg.objects_min))
+        .min(models.len() as u32) as usize;
+    let mut ids: Vec<usize> = (0..models.len()).collect();
+    for i in 0..count {
+        let j = rng.random_range(i..ids.len());
+        ids.swap(i, j);
+    }
+    let chosen: Vec<&Model> = ids[..count].iter().map(|&i| &models[i]).collect();
+    let placements = place_objects(&chosen, &mut rng);
+    let poses = camera_trajectory(cfg, &mut rng);
+    let scene_dir = root.scene_dir(scene);
+    let cam_dir = scene_dir.join(CAMERA);
+    for sub in ["rgb", "depth", "label", "meta", "annotations", PARTS_DIR] {
+        mkdir(&cam_dir.join(sub))?;
+    }
+    let ids_text: String = placements
+        .iter()
+        .map(|p| format!("{}\n", p.model))
+        .collect();
+    std::fs::write(scene_dir.join("object_id_list.txt"), ids_text)
+        .map_err(|e| DatasetError::io(scene_dir.join("object_id_list.txt"), e))?;
+    let k = cfg.intrinsics();
+    write_f64_array(&cam_dir.join("camK.npy"), &[3, 3], &k)?;
+    let cam0 = poses[0];
+    let rel: Vec<f64> = poses
+        .iter()
+        .flat_map(|p| pose_to_rows(&(cam0.inverse() * *p)))
+        .collect();
+    write_f64_array(
+        &cam_dir.join("camera_poses.npy"),
+        &[poses.len() as u64, 4, 4],
+        &rel,
+    )?;
+    write_f64_array(
+        &cam_dir.join("cam0_wrt_table.npy"),
+        &[4, 4],
+        &pose_to_rows(&cam0),
+    )?;
+
+    // Collision labels: each object's labelled grasps against the table, the other objects
+    // and itself.
+    let t_collision = std::time::Instant::now();
+    if cfg.grasp_labels {
+        let coll_path = root.collision_label_path(scene);
+        if !coll_path.is_file() {
+            mkdir(coll_path.parent().expect("has a parent"))?;
+            let mut samples_rng = StdRng::seed_from_u64(mix(cfg.seed, 4, scene as u64));
+            let world_samples: Vec<Vec<Vec3>> = placements
+                .iter()
+                .map(|pl| {
+                    let m = model_by_id(models, pl.model);
+                    sample_surface(
+                        &m.part_mesh.mesh,
+                        cfg.labels.collision_samples,
+                        &mut samples_rng,
+                    )
+                    .iter()
+                    .map(|s| pl.pose * s.p)
+                    .collect()
+                })
+                .collect();
+            let mut flags = Vec::new();
+            for (i, pl) in placements.iter().enumerate() {
+                let labels = read_generated_labels(root, pl.model)?;
+                let others: Vec<Vec3> = world_samples
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .flat_map(|(_, s)| s.iter().copied())
+                    .collect();
+                flags.push(scene_collision(
+                    &labels,
+                    &pl.pose,
+                    &others,
+                    &cfg.labels.gripper,
+                ));
+            }
+            write_atomic(&coll_path, |p| write_collision_labels(p, &flags))?;
+        }
+    }
+
+    let collision_seconds = t_collision.elapsed().as_secs_f64();
+    let t_render = std::time::Instant::now();
+    // Rendering.
+    let mut look_rng = StdRng::seed_from_u64(mix(cfg.seed, 5, scene as u64));
+    let g = look_rng.random_range(cfg.table_brightness.0..=cfg.table_brightness.1);
+    let tint = random_colour(&mut look_rng);
+    let ambient = look_rng.random_range(cfg.ambient.0..=cfg.ambient.1);
+    let light_el = look_rng.random_range(0.9f32..1.45);
+    let light_az = look_rng.random_range(0.0..std::f32::consts::TAU);
+    let look = SceneLook {
+        table_colour: [0, 1, 2].map(|c| g * 0.8 + 0.2 * tint[c]),
+        floor_colour: [0.2, 0.2, 0.22],
+        light_dir: Vec3::new(
+            light_el.cos() * light_az.cos(),
+            light_el.cos() * light_az.sin(),
+            light_el.sin(),
+        ),
+        ambient,
+        diffuse: (1.0 - ambient) * look_rng.random_range(0.8..1.0),
+        specular: look_rng.random_range(0.0..0.25),
+    };
+    let objects: Vec<(u32, Pose, Appearance)> = placements
+        .iter()
+        .map(|pl| {
+            let m = model_by_id(models, pl.model);
+            let part_colours = m
+                .kind
+                .parts()
+                .iter()
+                .map(|_| random_colour(&mut look_rng))
+                .collect();
+            let striped = look_rng.random_bool(0.4);
+            (
+                pl.model,
+                pl.pose,
+                Appearance {
+                    part_colours,
+                    stripe_period: if striped {
+                        look_rng.random_range(0.01..0.04)
+                    } else {
+                        0.0
+                    },
+                    stripe_contrast: look_rng.random_range(0.2..0.5),
+                },
+            )
+        })
+        .collect();
+    let model_refs: Vec<(&Mesh, &[u8])> = placements
+        .iter()
+        .map(|pl| {
+            let m = model_by_id(models, pl.model);
+            (&m.part_mesh.mesh, &m.part_mesh.triangle_parts[..])
+        })
+        .collect();
+    let rscene = RenderScene::new(&model_refs, objects, look);
+    let kf = [k[0] as f32, k[4] as f32, k[2] as f32, k[5] as f32];
+    let cls_indexes: Vec<u32> = placements.iter().map(|p| p.model + 1).collect();
+    let skipped = std::sync::atomic::AtomicU64::new(0);
+    (0..poses.len())
+        .into_par_iter()
+        .try_for_each(|i| -> Result<(), DatasetError> {
+            let frame = i as u32;
+            let rgb_path = cam_dir.join("rgb").join(format!("{frame:04}.png"));
+            if rgb_path.is_file() {
+                skipped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                progress.inc(1);
+                return Ok(()); // written by an earlier run: rgb is written last
+            }
+            let view = View {
+                width: cfg.width,
+                height: cfg.height,
+                k: kf,
+                pose: poses[i],
+            };
+            let mut frng = StdRng::seed_from_u64(mix(cfg.seed, 6, (scene as u64) << 16 | i as u64));
+            let sensor = Sensor {
+                depth_noise_mm: cfg.depth_noise_mm,
+                missing_fraction: cfg.missing_fraction,
+                grazing_cos: 0.08,
+                rgb_noise: 2.0,
+                exposure: frng.random_range(0.9..1.1),
+            };
+            let f = render(
+                &rscene,
+                &view,
+                &sensor,
+                mix(cfg.seed, 7, (scene as u64) << 16 | i as u64),
+            );
+            let cam_inv = poses[i].inverse();
+            let obj_poses: Vec<[f64; 16]> = placements
+                .iter()
+                .map(|pl| pose_to_rows(&(cam_inv * pl.pose)))
+                .collect();
+            let anns: Vec<ObjectAnnotation> = placements
+                .iter()
+                .zip(&obj_poses)
+                .map(|(pl, m)| ObjectAnnotation {
+                    obj_id: pl.model,
+                    position: [m[3], m[7], m[11]],
+                    orientation: matrix_to_quat(&[
+                        m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10],
+                    ]),
+                })
+                .collect();
+            let (w, h) = (cfg.width, cfg.height);
+            let png_err = |p: &Path, e: image::ImageError| {
+                DatasetError::invalid(p, format!("cannot write PNG: {e}"))
+            };
+            let d = cam_dir.join("depth").join(format!("{frame:04}.png"));
+            image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, f.depth_mm)
+                .expect("size")
+                .save(&d)
+                .map_err(|e| png_err(&d, e))?;
+            let l = cam_dir.join("label").join(format!("{frame:04}.png"));
+            image::GrayImage::from_raw(w, h, f.label)
+                .expect("size")
+                .save(&l)
+                .map_err(|e| png_err(&l, e))?;
+            let pp = cam_dir.join(PARTS_DIR).join(format!("{frame:04}.png"));
+            image::GrayImage::from_raw(w, h, f.parts)
+                .expect("size")
+                .save(&pp)
+                .map_err(|e| png_err(&pp, e))?;
+            write_meta(
+                &cam_dir.join("meta").join(format!("{frame:04}.mat")),
+                &FrameMeta {
+                    poses: obj_poses,
+                    cls_indexes: cls_indexes.clone(),
+                    intrinsic_matrix: k,
+                    factor_depth: 1000.0,
+                },
+            )?;
+            write_annotations(
+                &cam_dir.join("annotations").join(format!("{frame:04}.xml")),
+                &anns,
+            )?;
+            write_atomic(&rgb_path, |p| {
+                image::RgbImage::from_raw(w, h, f.rgb)
+                    .expect("size")
+                    .save_with_format(p, image::ImageFormat::Png)
+                    .map_err(|e| png_err(p, e))
+            })?;
+            progress.inc(1);
+            Ok(())
+        })?;
+    let frames_rendered = poses.len() as u64 - skipped.into_inner();
+    Ok(SceneSummary {
+        scene,
+        placements,
+        camera_poses: poses,
+        collision_seconds,
+        render_seconds: t_render.elapsed().as_secs_f64(),
+        frames_rendered,
+    })
+}
+
+/// Reads a generated model's labels back in full (generated models have few points).
+pub fn read_generated_labels(root: &GraspNetRoot, model: u32) -> Result<GraspLabels, DatasetError> {
+    let path = root.grasp_label_path(model);
+    let mut labels = GraspLabels::default();
+    crate::graspnet::grasp_label::for_each_label_point(&path, None, |pl| {
+        labels.points.push(pl.point);
+        labels.offsets.extend_from_slice(pl.offsets);
+        labels.scores.extend_from_slice(pl.scores);
+        match pl.collision {
+            Some(c) => labels.collision.extend_from_slice(c),
+            None => labels
+                .collision
+                .extend(std::iter::repeat_n(false, pl.scores.len())),
+        }
+        Ok(())
+    })?;
+    Ok(labels)
+}
+
+fn model_by_id(models: &[Model], id: u32) -> &Model {
+    models
+        .iter()
+        .find(|m| m.id == id)
+        .expect("placements refer to given models")
+}
+
+/// Loads the model pool of a generated dataset (meshes and part labels).
+pub fn read_models(root: &GraspNetRoot) -> Result<Vec<Model>, DatasetError> {
+    let dir = root.root.join("models");
+    let mut ids: Vec<u32> = std::fs::read_dir(&dir)
+        .map_err(|e| DatasetError::io(&dir, e))?
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .collect();
+    ids.sort_unstable();
+    ids.into_iter()
+        .map(|id| {
+            let mesh = read_ply(&root.model_path(id))?;
+            let ppath = dir.join(format!("{id:03}")).join("parts.json");
+            let parts = read_parts(&ppath)?;
+            if parts.triangle_parts.len() != mesh.triangles.len() {
+                return Err(DatasetError::invalid(
+                    &ppath,
+                    format!(
+                        "{} part labels for {} triangles",
+                        parts.triangle_parts.len(),
+                        mesh.triangles.len()
+                    ),
+                ));
+            }
+            Ok(Model {
+                id,
+                kind: parts.kind,
+                part_mesh: PartMesh {
+                    mesh,
+                    triangle_parts: parts.triangle_parts,
+                },
+            })
+        })
+        .collect()
+}
+
+/// The settings file of a generated root: a re-run (resume, more scenes) must use the same
+/// settings, or finished files of other settings would be mixed in.
+pub const SETTINGS_FILE: &str = "gasflow_synth.json";
+
+/// Records `cfg` in `out/gasflow_synth.json`, or checks that it matches the recorded one
+/// (the scene range may differ).
+pub fn check_settings(out: &Path, cfg: &SynthConfig) -> Result<(), DatasetError> {
+    let path = out.join(SETTINGS_FILE);
+    let strip = |v: &mut serde_json::Value| {
+        if let Some(m) = v.as_object_mut() {
+            m.remove("scenes");
+            m.remove("first_scene");
+        }
+    };
+    let mut want = serde_json::to_value(cfg).expect("serialisable");
+    strip(&mut want);
+    if path.is_file() {
+        let text = std::fs::read_to_string(&path).map_err(|e| DatasetError::io(&path, e))?;
+        let mut have: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| DatasetError::invalid(&path, format!("not a settings file: {e}")))?;
+        strip(&mut have);
+        if have != want {
+            let differs: Vec<String> = want
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| have.get(k.as_str()) != Some(v))
+                .map(|(k, _)| k.clone())
+                .collect();
+            return Err(DatasetError::invalid(
+                &path,
+                format!(
+                    "this root was generated with other settings (differing: {}); use another --out",
+                    differs.join(", ")
+                ),
+            ));
+        }
+        return Ok(());
+    }
+    let text = serde_json::to_string_pretty(&want).expect("serialisable");
+    write_atomic(&path, |p| {
+        std::fs::write(p, &text).map_err(|e| DatasetError::io(p, e))
+    })
+}
+
+/// What [`generate`] made, with timings.
+pub struct Generated {
+    pub scenes: Vec<SceneSummary>,
+    /// Wall time of the model pool (meshes and grasp labels), seconds.
+    pub model_seconds: f64,
+    /// Wall time of the scenes (collision labels and frames), seconds.
+    pub scene_seconds: f64,
+    pub frames: u64,
+}
+
+/// Generates a whole dataset under `out`: the model pool, then every scene.
+pub fn generate(
+    cfg: &SynthConfig,
+    out: &Path,
+    show_progress: bool,
+) -> Result<Generated, DatasetError> {
+    if cfg.kinds.is_empty() || cfg.models == 0 {
+        return Err(DatasetError::invalid(
+            out,
+            "the generator needs at least one model kind and one model",
+        ));
+    }
+    if cfg.models > 255 {
+        return Err(DatasetError::invalid(
+            out,
+            format!(
+                "{} models: label images hold object id + 1 in 8 bits, so at most 255",
+                cfg.models
+            ),
+        ));
+    }
+    if cfg.width == 0 || cfg.height == 0 || cfg.frames == 0 {
+        return Err(DatasetError::invalid(
+            out,
+            "image size and frame count must be positive",
+        ));
+    }
+    let root = GraspNetRoot::new(out);
+    mkdir(out)?;
+    check_settings(out, cfg)?;
+    let bar = |n: u64, what: &str| {
+        if show_progress {
+            let b = indicatif::ProgressBar::new(n);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{msg:>8} [{bar:40}] {pos}/{len} {per_sec} eta {eta}",
+                )
+                .expect("template")
+                .progress_chars("=> "),
+            );
+            b.set_message(what.to_string());
+            b
+        } else {
+            indicatif::ProgressBar::hidden()
+        }
+    };
+    let t0 = std::time::Instant::now();
+    let pb = bar(cfg.models as u64, "models");
+    let models = write_models(cfg, &root, &pb)?;
+    pb.finish();
+    let model_seconds = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let pb = bar(cfg.scenes as u64 * cfg.frames as u64, "frames");
+    let mut out_scenes = Vec::new();
+    for s in cfg.first_scene..cfg.first_scene + cfg.scenes {
+        out_scenes.push(write_scene(cfg, &root, &models, s, &pb)?);
+    }
+    pb.finish();
+    Ok(Generated {
+        scenes: out_scenes,
+        model_seconds,
+        scene_seconds: t1.elapsed().as_secs_f64(),
+        frames: cfg.scenes as u64 * cfg.frames as u64,
+    })
+}
+
+/// Where a scene's part-label image of `frame` lives.
+pub fn parts_path(scene_camera_dir: &Path, frame: u32) -> PathBuf {
+    scene_camera_dir
+        .join(PARTS_DIR)
+        .join(format!("{frame:04}.png"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parry3d::query::{Ray, RayCast};
+
+    /// Number of surface crossings along +z from `p`: odd means `p` is inside a closed mesh.
+    fn crossings(mesh: &parry3d::shape::TriMesh, pose: &Pose, p: Vec3) -> usize {
+        let mut origin = p;
+        let mut n = 0;
+        while let Some(t) = mesh.cast_ray(pose, &Ray::new(origin, Vec3::Z), 10.0, false) {
+            n += 1;
+            origin += Vec3::Z * (t + 1e-5);
+            if n > 100 {
+                break;
+            }
+        }
+        n
+    }
+
+    #[test]
+    fn clutter_never_interpenetrates() {
+        let cfg = SynthConfig {
+            kinds: vec![ObjectKind::BoxDistractor, ObjectKind::Ball, ObjectKind::Can],
+            models: 9,
+            ..SynthConfig::default()
+        };
+        let models: Vec<Model> = (0..cfg.models).map(|i| build_model(&cfg, i)).collect();
+        let refs: Vec<&Model> = models.iter().collect();
+        let mut rng = StdRng::seed_from_u64(3);
+        let placed = place_objects(&refs, &mut rng);
+        assert!(placed.len() >= 7, "{} of 9 placed", placed.len());
+        let shapes: Vec<_> = placed
+            .iter()
+            .map(|p| grasps::trimesh(&models[p.model as usize].part_mesh.mesh))
+            .collect();
+        for (i, a) in placed.iter().enumerate() {
+            let samples = sample_surface(&models[a.model as usize].part_mesh.mesh, 400, &mut rng);
+            // The detector works: points just inside an object are inside its own mesh.
+            let inside = samples
+                .iter()
+                .filter(|s| crossings(&shapes[i], &a.pose, a.pose * (s.p - s.n * 1e-4)) % 2 == 1)
+                .count();
+            assert!(inside >= 390, "{inside} of 400");
+            for (j, b) in placed.iter().enumerate() {
+                if i == j {
+                    continue;
+                }
+                for s in &samples {
+                    // Slightly inside object a, so touching surfaces do not count.
+                    let q = a.pose * (s.p - s.n * 1e-4);
+                    assert!(
+                        crossings(&shapes[j], &b.pose, q) % 2 == 0,
+                        "object {i} reaches into object {j}"
+                    );
+                }
+            }
+            // Everything rests on or above the table top.
+            assert!(samples.iter().all(|s| (a.pose * s.p).z >= 0.0));
+        }
+    }
+}
