@@ -1,5 +1,6 @@
 # The demo `gasflow demo` runs (it generates the scene first): replay a generated scene, take
-# the ground-truth grasp area of its drill (the grip), plan grasps inside it, record it all.
+# the ground-truth grasp area of its drill (the grip), plan grasps inside it, execute the best
+# one in simulation on the scene's true geometry, record it all.
 #   gasflow demo                       # or, once the scene exists:
 #   gasflow run dataflows/demo.yaml
 name: demo
@@ -14,8 +15,19 @@ nodes:
   - id: planner
     operator: grasp/planner
     inputs: { frame: camera/frame, mask: grip/mask }
-    params: { planner: { top_k: 10 } }
+    # Poses in the table frame (the frame's camera pose is the hand-eye transform).
+    params: { planner: { top_k: 10 }, base_from_frame_pose: true }
+  - id: robot
+    operator: execute/sim
+    inputs: { grasps: planner/grasps }
+    params:
+      scene: out/demo/graspnet/scenes/scene_0000
+      kind: drill
+      part: grip
+      attempts: 1
+      # The workspace is the table (1 x 1 m, top at z = 0) and 0.5 m above it.
+      safety: { ttl_s: 30, workspace_min: [-0.5, -0.5, -0.01], workspace_max: [0.5, 0.5, 0.5] }
   - id: record
     operator: record/files
-    inputs: { frames: camera/frame, masks: grip/mask, grasps: planner/grasps }
+    inputs: { frames: camera/frame, masks: grip/mask, grasps: planner/grasps, results: robot/result }
     params: { dir: out/demo/recorded }

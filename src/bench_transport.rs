@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use arrow_buffer::{Buffer, ScalarBuffer};
-use gasflow_node::{NodeWiring, WiredInput, declare_node, now_ns};
+use gasflow_node::{NodeWiring, declare_node, now_ns, zenoh_config};
 use gasflow_schemas::{Frame, MessageKind, encode};
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
@@ -80,19 +80,6 @@ fn test_frame(width: u32, height: u32) -> Frame {
     }
 }
 
-fn session_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"peer\"".to_string()),
-        ("listen/endpoints", serde_json::to_string(listen)?),
-        ("connect/endpoints", serde_json::to_string(connect)?),
-        ("scouting/multicast/enabled", "false".to_string()),
-    ] {
-        c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh setting {k}: {e}"))?;
-    }
-    Ok(c)
-}
-
 fn latency(mut rtts: Vec<Duration>) -> Latency {
     rtts.sort_unstable();
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / 2.0;
@@ -112,16 +99,11 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     }
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(session_config(&[endpoint.clone()], &[])?).await.map_err(z)?;
+    let session = zenoh::open(zenoh_config("peer", &[endpoint.clone()], &[], false).map_err(z)?).await.map_err(z)?;
 
     let raw_pub = session.declare_publisher(RAW_PING).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
     let raw_sub = session.declare_subscriber(RAW_PONG).with(FifoChannel::new(16)).await.map_err(z)?;
-    let wiring = NodeWiring {
-        dataflow: DATAFLOW.into(),
-        id: "ping".into(),
-        inputs: vec![WiredInput { port: "frame".into(), upstream: "echo".into(), upstream_output: "frame".into() }],
-        outputs: vec![("frame".into(), MessageKind::Frame)],
-    };
+    let wiring = NodeWiring::new(DATAFLOW, "ping", &[("frame", "echo", "frame")], &[("frame", MessageKind::Frame)]);
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
     let echo_alive = session.liveliness().declare_subscriber(gasflow_schemas::keys::liveliness(DATAFLOW, "echo")).history(true).await.map_err(z)?;
 
@@ -188,15 +170,10 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
 
 /// The echoing peer: sends every raw message and every frame straight back.
 async fn echo(endpoint: &str) -> anyhow::Result<()> {
-    let session = zenoh::open(session_config(&[], &[endpoint.to_string()])?).await.map_err(z)?;
+    let session = zenoh::open(zenoh_config("peer", &[], &[endpoint.to_string()], false).map_err(z)?).await.map_err(z)?;
     let raw_sub = session.declare_subscriber(RAW_PING).with(FifoChannel::new(16)).await.map_err(z)?;
     let raw_pub = session.declare_publisher(RAW_PONG).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
-    let wiring = NodeWiring {
-        dataflow: DATAFLOW.into(),
-        id: "echo".into(),
-        inputs: vec![WiredInput { port: "frame".into(), upstream: "ping".into(), upstream_output: "frame".into() }],
-        outputs: vec![("frame".into(), MessageKind::Frame)],
-    };
+    let wiring = NodeWiring::new(DATAFLOW, "echo", &[("frame", "ping", "frame")], &[("frame", MessageKind::Frame)]);
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
     let raw = async {
         while let Ok(sample) = raw_sub.recv_async().await {

@@ -8,7 +8,7 @@ use anyhow::Context;
 use arrow_buffer::Buffer;
 use clap::Parser;
 use gasflow_datasets::cli::DatasetCommand;
-use gasflow_schemas::GraspSet;
+use gasflow_schemas::{ExecutionResult, GraspSet};
 
 use crate::dataflow;
 use crate::runtime::{self, RunOptions};
@@ -47,7 +47,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     if recorded.exists() {
         std::fs::remove_dir_all(&recorded).with_context(|| format!("cannot clear {}", recorded.display()))?;
     }
-    eprintln!("2/3 running the demo dataflow (camera -> drill-grip mask -> grasp planner -> recorder)");
+    eprintln!("2/3 running the demo dataflow (camera -> drill-grip mask -> grasp planner -> simulated robot -> recorder)");
     let d = dataflow::parse(Path::new("dataflows/demo.yaml"), DEMO_YAML, crate::registry::OPERATORS)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let options = RunOptions { machine: None, startup_timeout: Duration::from_secs(30), linger: Duration::from_secs(5) };
@@ -57,27 +57,36 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     summarise(&recorded)
 }
 
+/// Every message of type `M` recorded on `port`.
+fn recorded_messages<M: gasflow_schemas::Message>(recorded: &Path, port: &str) -> anyhow::Result<Vec<M>> {
+    let dir = recorded.join(port);
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("nothing was recorded in {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "arrows"))
+        .collect();
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| gasflow_schemas::decode(Buffer::from_vec(std::fs::read(p)?)).with_context(|| p.display().to_string()))
+        .collect()
+}
+
 fn summarise(recorded: &Path) -> anyhow::Result<()> {
-    let mut sets: Vec<(PathBuf, GraspSet)> = Vec::new();
-    let dir = recorded.join("grasps");
-    for entry in std::fs::read_dir(&dir).with_context(|| format!("no grasp sets were recorded in {}", dir.display()))? {
-        let path = entry?.path();
-        if path.extension().is_some_and(|e| e == "arrows") {
-            let bytes = std::fs::read(&path)?;
-            let set: GraspSet = gasflow_schemas::decode(Buffer::from_vec(bytes)).with_context(|| path.display().to_string())?;
-            sets.push((path, set));
-        }
-    }
-    sets.sort_by_key(|(_, s)| s.frame_index);
-    println!("{:<8} {:>8} {:>12}  {}", "frame", "grasps", "best score", "note");
-    for (_, s) in &sets {
+    let sets: Vec<GraspSet> = recorded_messages(recorded, "grasps")?;
+    let results: Vec<ExecutionResult> = recorded_messages(recorded, "results")?;
+    println!("{:<6} {:>7} {:>11}  {:<11} {}", "frame", "grasps", "best score", "executed", "detail");
+    for s in &sets {
         let best = s.grasps.first().map(|g| format!("{:.2}", g[0])).unwrap_or_else(|| "-".into());
-        println!("{:<8} {:>8} {:>12}  {}", s.frame_index, s.grasps.len(), best, s.reason.as_deref().unwrap_or(""));
+        let r = results.iter().find(|r| r.frame_index == s.frame_index);
+        let outcome = r.map(|r| r.outcome.as_str()).unwrap_or("-");
+        let detail = r.map(|r| r.detail.as_str()).or(s.reason.as_deref()).unwrap_or("");
+        println!("{:<6} {:>7} {:>11}  {:<11} {}", s.frame_index, s.grasps.len(), best, outcome, detail);
     }
+    let successes = results.iter().filter(|r| r.success).count();
+    println!("{successes} of {} frames grasped the drill by its grip in simulation", results.len());
     println!(
-        "frames: {}/frames/*_rgb.png, grip masks: {}/masks/*_mask.png, grasp sets (graspnetAPI arrays): {}/grasps/*.arrows",
-        recorded.display(),
-        recorded.display(),
+        "look at: {0}/frames/*_rgb.png (frames), {0}/masks/*_mask.png (grasp areas), {0}/grasps/*.arrows (graspnetAPI arrays), {0}/index.jsonl",
         recorded.display()
     );
     Ok(())

@@ -28,7 +28,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The main job: generate a small synthetic scene (once), then run the demo dataflow on it
-    /// (camera -> ground-truth drill-grip mask -> grasp planner -> recorder) and summarise it.
+    /// (camera -> ground-truth drill-grip mask -> grasp planner -> simulated robot -> recorder).
     #[command(after_help = "\
 Writes out/demo/graspnet (the scene, reused on later runs) and out/demo/recorded (frames,
 masks and grasp sets as PNG and Arrow files). The dataflow is dataflows/demo.yaml.
@@ -92,6 +92,10 @@ Examples:
         /// Show only this operator (e.g. camera/graspnet).
         name: Option<String>,
     },
+    /// Meta-train the U-Net with Reptile on GAS shards (resumable checkpoints).
+    Train(gasflow_fewshot::cli::TrainArgs),
+    /// Adapt a meta-checkpoint to k shots per task and report mIoU per task (and overlays).
+    Eval(gasflow_fewshot::cli::EvalArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
     /// custom test set, and a look inside shards.
     #[command(subcommand)]
@@ -112,6 +116,8 @@ Example:
     Clicks(gasflow_teach::cli::BenchClicksArgs),
     /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
     Grasp(gasflow_grasp::cli::BenchGraspArgs),
+    /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px).
+    Fewshot,
 }
 
 fn main() -> ExitCode {
@@ -183,6 +189,18 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             for s in specs {
                 print_operator(s);
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Train(args) => {
+            gasflow_fewshot::cli::run_train(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval(args) => {
+            gasflow_fewshot::cli::run_eval(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Fewshot) => {
+            gasflow_fewshot::cli::run_bench_cli()?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(cmd) => {

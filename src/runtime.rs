@@ -35,26 +35,9 @@ pub enum Ending {
     Interrupted,
 }
 
-/// The embedded default: peer mode, listening on loopback only, no multicast scouting.
-pub fn default_zenoh_config() -> anyhow::Result<zenoh::Config> {
-    inline_config("peer", &["tcp/127.0.0.1:0".to_string()], &[], false)
-}
-
-fn inline_config(mode: &str, listen: &[String], connect: &[String], multicast: bool) -> anyhow::Result<zenoh::Config> {
-    let mut config = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, key: &str, value: String| {
-        c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh setting `{key}` = {value}: {e}"))
-    };
-    set(&mut config, "mode", format!("{mode:?}"))?;
-    set(&mut config, "listen/endpoints", serde_json::to_string(listen)?)?;
-    set(&mut config, "connect/endpoints", serde_json::to_string(connect)?)?;
-    set(&mut config, "scouting/multicast/enabled", multicast.to_string())?;
-    Ok(config)
-}
-
 /// The Zenoh configuration a machine of `dataflow` runs with.
 pub fn zenoh_config(dataflow: &Dataflow, machine: Option<&str>) -> anyhow::Result<zenoh::Config> {
-    let Some(name) = machine else { return default_zenoh_config() };
+    let Some(name) = machine else { return Ok(gasflow_node::loopback_config()) };
     let m = dataflow.machines.get(name).with_context(|| {
         let declared = dataflow.machines.keys().cloned().collect::<Vec<_>>().join(", ");
         format!("dataflow `{}` declares no machine `{name}` (machines: {declared})", dataflow.name)
@@ -62,8 +45,8 @@ pub fn zenoh_config(dataflow: &Dataflow, machine: Option<&str>) -> anyhow::Resul
     match &m.zenoh {
         ZenohSource::File(path) => zenoh::Config::from_file(path)
             .map_err(|e| anyhow::anyhow!("machine `{name}`: cannot load the Zenoh configuration {}: {e}", path.display())),
-        ZenohSource::Inline { mode, listen, connect, multicast } => inline_config(mode, listen, connect, *multicast)
-            .with_context(|| format!("machine `{name}`: invalid zenoh settings")),
+        ZenohSource::Inline { mode, listen, connect, multicast } => gasflow_node::zenoh_config(mode, listen, connect, *multicast)
+            .map_err(|e| anyhow::anyhow!("machine `{name}`: invalid zenoh settings: {e}")),
     }
 }
 

@@ -58,6 +58,19 @@ impl ObjectKind {
     }
 
     /// The part a person would grasp for the kind's task (the paper's custom tasks), if any.
+    /// The index of part `name` among this kind's parts, or of its grasp part when `None`.
+    pub fn part_index(self, name: Option<&str>) -> Result<u8, String> {
+        let parts = self.parts();
+        match name {
+            Some(name) => parts
+                .iter()
+                .position(|p| *p == name)
+                .map(|i| i as u8)
+                .ok_or_else(|| format!("a {} has no part `{name}` (parts: {})", self.name(), parts.join(", "))),
+            None => self.grasp_part().ok_or_else(|| format!("a {} has no grasp part: name one with `part`", self.name())),
+        }
+    }
+
     pub fn grasp_part(self) -> Option<u8> {
         match self {
             Self::Mug => Some(1),

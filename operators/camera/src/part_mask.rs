@@ -52,22 +52,9 @@ fn kinect() -> Camera {
     Camera::Kinect
 }
 
-/// The part index of `part` (or the kind's grasp part) among the kind's parts.
-fn part_index(kind: ObjectKind, part: Option<&str>) -> Result<u8, String> {
-    let parts = kind.parts();
-    match part {
-        Some(name) => parts
-            .iter()
-            .position(|p| *p == name)
-            .map(|i| i as u8)
-            .ok_or_else(|| format!("a {} has no part `{name}` (parts: {})", kind.name(), parts.join(", "))),
-        None => kind.grasp_part().ok_or_else(|| format!("a {} has no grasp part: name one with `part`", kind.name())),
-    }
-}
-
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
-    let part = part_index(p.kind, p.part.as_deref()).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    let part = p.kind.part_index(p.part.as_deref()).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
     Ok(Box::new(PartMask { params: p, part }))
 }
 

@@ -5,27 +5,16 @@
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_grasp::planner_operator::SPEC;
 use gasflow_grasp::synthetic_scene::{SceneParams, generate_scene};
-use gasflow_node::{NodeWiring, WiredInput, declare_node, now_ns};
+use gasflow_node::{NodeWiring, declare_node, now_ns};
 use gasflow_schemas::{Frame, GraspSet, Mask, MessageKind};
 
 fn wire(id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]) -> NodeWiring {
-    NodeWiring {
-        dataflow: "grasp-test".into(),
-        id: id.into(),
-        inputs: inputs
-            .iter()
-            .map(|(p, n, o)| WiredInput { port: p.to_string(), upstream: n.to_string(), upstream_output: o.to_string() })
-            .collect(),
-        outputs: outputs.iter().map(|(n, k)| (n.to_string(), *k)).collect(),
-    }
+    NodeWiring::new("grasp-test", id, inputs, outputs)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plans_inside_masks_received_over_zenoh() {
-    let mut config = zenoh::Config::default();
-    config.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#).unwrap();
-    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let session = zenoh::open(config).await.unwrap();
+    let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
 
     let scene = generate_scene(3, &SceneParams::default()).unwrap();
     let target = scene.tasks[0];

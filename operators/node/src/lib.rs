@@ -11,7 +11,7 @@ pub mod transport;
 pub use node::{Input, Node, NodeError, Output};
 pub use params::{ParamsError, parse_params};
 pub use spec::{Operator, OperatorFuture, OperatorSpec, PortSpec, Ports};
-pub use transport::{NodeWiring, WiredInput, declare_node};
+pub use transport::{NodeWiring, WiredInput, declare_node, loopback_config, zenoh_config};
 
 /// Nanoseconds since the Unix epoch, now.
 pub fn now_ns() -> u64 {

@@ -138,6 +138,7 @@ pub struct Node {
     ports: HashMap<String, PortState>,
     outputs: Arc<Outputs>,
     pub(crate) tasks: Vec<JoinHandle<()>>,
+    pub(crate) session: Option<zenoh::Session>,
 }
 
 impl Node {
@@ -150,7 +151,7 @@ impl Node {
     ) -> Self {
         let ports = inputs.into_iter().map(|(port, upstream)| (port, PortState { upstream, open: true })).collect();
         let outputs = Arc::new(Outputs(outputs));
-        Self { id, dataflow, events: events.1, events_tx: events.0, ports, outputs, tasks: Vec::new() }
+        Self { id, dataflow, events: events.1, events_tx: events.0, ports, outputs, tasks: Vec::new(), session: None }
     }
 
     pub fn id(&self) -> &str {
@@ -180,6 +181,18 @@ impl Node {
     /// Sends `message` on output `name`.
     pub async fn send<M: Message>(&self, name: &str, message: &M, capture_time_ns: u64) -> Result<u64, NodeError> {
         self.output(name)?.send(message, capture_time_ns).await
+    }
+
+    /// Publishes raw bytes on a key outside gasflow's layout, for bridges to other systems
+    /// (e.g. the CDR of a ROS 2 message on the key `zenoh-bridge-ros2dds` maps to a topic).
+    /// Never dropped: like outputs, it blocks rather than lose the message.
+    pub async fn put_external(&self, key: &str, payload: Vec<u8>) -> Result<(), NodeError> {
+        let session = self.session.as_ref().ok_or_else(|| NodeError::Publish { key: key.to_string(), reason: "the node has no session".into() })?;
+        session
+            .put(key, payload)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .map_err(|e| NodeError::Publish { key: key.to_string(), reason: e.to_string() })
     }
 
     /// The next input. `Ok(None)` once every input port is closed by its producer (at once

@@ -39,6 +39,42 @@ pub struct NodeWiring {
     pub outputs: Vec<(String, MessageKind)>,
 }
 
+impl NodeWiring {
+    /// A wiring from plain strings: inputs as `(port, upstream node, upstream output)`.
+    pub fn new(dataflow: &str, id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]) -> Self {
+        Self {
+            dataflow: dataflow.to_string(),
+            id: id.to_string(),
+            inputs: inputs
+                .iter()
+                .map(|(port, upstream, output)| WiredInput {
+                    port: port.to_string(),
+                    upstream: upstream.to_string(),
+                    upstream_output: output.to_string(),
+                })
+                .collect(),
+            outputs: outputs.iter().map(|(name, kind)| (name.to_string(), *kind)).collect(),
+        }
+    }
+}
+
+/// A Zenoh configuration from the common settings: mode (`peer`, `client`, `router`),
+/// endpoints to listen on and to connect to, and multicast scouting on or off.
+pub fn zenoh_config(mode: &str, listen: &[String], connect: &[String], multicast: bool) -> zenoh::Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    let list = |l: &[String]| format!("[{}]", l.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
+    config.insert_json5("mode", &format!("{mode:?}"))?;
+    config.insert_json5("listen/endpoints", &list(listen))?;
+    config.insert_json5("connect/endpoints", &list(connect))?;
+    config.insert_json5("scouting/multicast/enabled", &multicast.to_string())?;
+    Ok(config)
+}
+
+/// The embedded default: peer mode, listening on loopback only, no multicast scouting.
+pub fn loopback_config() -> zenoh::Config {
+    zenoh_config("peer", &["tcp/127.0.0.1:0".to_string()], &[], false).expect("the loopback settings are valid")
+}
+
 /// Declares the node's publishers and subscribers on `session`, then its liveliness token
 /// (so that once the token is visible, the node is ready to receive). The caller keeps the
 /// token for as long as the node counts as alive.
@@ -67,6 +103,7 @@ pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Resu
     let (tx, rx) = mpsc::channel(INPUT_QUEUE);
     let ports = wiring.inputs.iter().map(|i| (i.port.clone(), i.upstream.clone()));
     let mut node = Node::new(wiring.id.clone(), wiring.dataflow.clone(), ports, outputs, (tx.clone(), rx));
+    node.session = Some(session.clone());
 
     for input in &wiring.inputs {
         let key = keys::output(&wiring.dataflow, &input.upstream, &input.upstream_output);

@@ -5,7 +5,7 @@
 use std::time::{Duration, Instant};
 
 use arrow_buffer::{Buffer, ScalarBuffer};
-use gasflow_node::{NodeWiring, WiredInput, declare_node, now_ns};
+use gasflow_node::{NodeWiring, declare_node, now_ns};
 use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
 use gasflow_teach::task_name::TaskName;
 use gasflow_teach::web_api::SessionState;
@@ -77,24 +77,12 @@ async fn until_ok(addr: std::net::SocketAddr, method: &str, path: &str) -> Sessi
 }
 
 fn wiring(id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]) -> NodeWiring {
-    NodeWiring {
-        dataflow: DATAFLOW.into(),
-        id: id.into(),
-        inputs: inputs
-            .iter()
-            .map(|(port, upstream, output)| WiredInput { port: port.to_string(), upstream: upstream.to_string(), upstream_output: output.to_string() })
-            .collect(),
-        outputs: outputs.iter().map(|(name, kind)| (name.to_string(), *kind)).collect(),
-    }
+    NodeWiring::new(DATAFLOW, id, inputs, outputs)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stores_then_publishes_and_stops_when_the_inputs_close() {
-    let mut config = zenoh::Config::default();
-    config.insert_json5("mode", r#""peer""#).unwrap();
-    config.insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#).unwrap();
-    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let session = zenoh::open(config).await.unwrap();
+    let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
 
     let (camera, _t1) = declare_node(&session, &wiring("camera", &[], &[("frame", MessageKind::Frame)])).await.unwrap();
     let (segment, _t2) = declare_node(&session, &wiring("segment", &[], &[("mask", MessageKind::Mask)])).await.unwrap();

@@ -1,0 +1,174 @@
+//! `execute/sim`: executes each grasp set it receives in simulation, on the ground truth of a
+//! generated scene (meshes, poses, part labels), and publishes one execution result per set.
+//! A grasp succeeds when the Panda hand is collision-free with every mesh and the table, both
+//! jaws close on the target part, and the contacts are in force closure at `friction`
+//! (`gasflow_grasp::sim`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use gasflow_camera::graspnet::Camera;
+use gasflow_datasets::synth::objects::ObjectKind;
+use gasflow_grasp::PandaHand;
+use gasflow_grasp::safety::SafetyConfig;
+use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns, parse_params};
+use gasflow_schemas::{GraspSet, MessageKind};
+use serde::Deserialize;
+
+use crate::scene_geometry::SceneGeometry;
+use crate::sim_executor::{SimExecutor, SimSettings};
+
+pub const SPEC: OperatorSpec = OperatorSpec {
+    name: "execute/sim",
+    summary: "Executes the best safe grasp of each set in simulation on a generated scene's ground truth (collision, contacts on the target part, force closure).",
+    inputs: Ports::Fixed {
+        ports: &[PortSpec {
+            name: "grasps",
+            kind: MessageKind::GraspSet,
+            doc: "grasp sets planned on frames of that scene (best first)",
+        }],
+        required: &["grasps"],
+    },
+    outputs: &[PortSpec {
+        name: "result",
+        kind: MessageKind::ExecutionResult,
+        doc: "one per set: success | collision | no_contact | off_target | no_closure | refused | no_grasp | no_target | error",
+    }],
+    params_doc: &[
+        "scene (path, required): the generated scene directory, e.g. out/demo/graspnet/scenes/scene_0000 (dataset root = scene/../..)",
+        "camera (kinect | realsense, default kinect)",
+        "kind (object kind, required): the object to grasp, e.g. drill, mug, screwdriver",
+        "part (name, default the kind's grasp part): the part both jaws must touch, e.g. grip, handle",
+        "friction (number, default 0.6): friction coefficient mu at which the contacts must be in force closure",
+        "attempts (integer, default 1): grasps simulated per set at most, in rank order, until one succeeds",
+        "table (bool, default true): the 1 x 1 x 0.05 m table is an obstacle (needs cam0_wrt_table.npy)",
+        "safety (mapping, default { ttl_s: 2.0, workspace_min: [0.2, -0.4, 0.0], workspace_max: [0.8, 0.4, 0.6], max_width: 0.08 }): refusals; the workspace box bounds the TCP in the robot base frame (tcp_in_base)",
+        "hand (mapping, default the Panda hand): any PandaHand field",
+    ],
+    source: false,
+    build,
+};
+
+/// The params of `execute/sim`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    pub scene: PathBuf,
+    #[serde(default = "kinect")]
+    pub camera: Camera,
+    pub kind: ObjectKind,
+    #[serde(default)]
+    pub part: Option<String>,
+    /// Friction coefficient for success. 0.6 is the middle of GraspNet's mu ladder
+    /// (REFERENCE.md §4: 0.2 ... 1.2) and the success criterion of `gasflow bench grasp`.
+    #[serde(default = "default_friction")]
+    pub friction: f32,
+    #[serde(default = "default_attempts")]
+    pub attempts: usize,
+    #[serde(default = "yes")]
+    pub table: bool,
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    #[serde(default)]
+    pub hand: PandaHand,
+}
+
+fn kinect() -> Camera {
+    Camera::Kinect
+}
+fn default_friction() -> f32 {
+    0.6
+}
+fn default_attempts() -> usize {
+    1
+}
+fn yes() -> bool {
+    true
+}
+
+
+/// Checks that the safety limits make sense: a positive time-to-live and maximum width, a
+/// non-empty workspace box.
+pub fn check_safety(s: &SafetyConfig) -> Result<(), String> {
+    if !(s.ttl_s.is_finite() && s.ttl_s > 0.0) {
+        return Err(format!("safety.ttl_s must be a positive number of seconds, got {}", s.ttl_s));
+    }
+    if !(s.max_width.is_finite() && s.max_width > 0.0) {
+        return Err(format!("safety.max_width must be positive (metres), got {}", s.max_width));
+    }
+    if (0..3)
+        .any(|i| s.workspace_min[i].is_nan() || s.workspace_max[i].is_nan() || s.workspace_min[i] > s.workspace_max[i])
+    {
+        return Err(format!(
+            "safety.workspace_min {:?} must be <= workspace_max {:?}",
+            s.workspace_min, s.workspace_max
+        ));
+    }
+    Ok(())
+}
+
+/// The checked settings of these params (no file is touched).
+pub fn settings(p: &Params) -> Result<SimSettings, String> {
+    let part = u32::from(p.kind.part_index(p.part.as_deref())?);
+    if !(p.friction.is_finite() && p.friction > 0.0) {
+        return Err(format!("friction must be a positive number, got {}", p.friction));
+    }
+    if p.attempts == 0 {
+        return Err("attempts must be at least 1".into());
+    }
+    check_safety(&p.safety)?;
+    Ok(SimSettings {
+        kind: p.kind,
+        part,
+        friction: p.friction,
+        attempts: p.attempts,
+        safety: p.safety.clone(),
+        hand: p.hand.clone(),
+    })
+}
+
+fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
+    let p: Params = parse_params(params)?;
+    let settings = settings(&p).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    Ok(Box::new(SimOperator { params: p, settings }))
+}
+
+pub struct SimOperator {
+    pub params: Params,
+    pub settings: SimSettings,
+}
+
+impl Operator for SimOperator {
+    fn run(self: Box<Self>, node: Node) -> OperatorFuture {
+        Box::pin(run(*self, node))
+    }
+}
+
+async fn run(op: SimOperator, mut node: Node) -> anyhow::Result<()> {
+    let p = &op.params;
+    let geometry = SceneGeometry::open(&p.scene, p.camera.dir_name(), p.table)
+        .with_context(|| format!("execute/sim: opening scene {}", p.scene.display()))?;
+    let mut executor = SimExecutor::new(geometry, op.settings.clone());
+    while let Some(input) = node.recv().await? {
+        // A set's age is judged when it is taken from the input queue, before simulating it.
+        let now = now_ns();
+        let set: GraspSet = input.decode()?;
+        let captured = input.header.capture_time_ns;
+        let (back, result) = tokio::task::spawn_blocking(move || {
+            let result = executor.execute(&set, captured, now);
+            (executor, result)
+        })
+        .await?;
+        executor = back;
+        tracing::info!(
+            node = node.id(),
+            frame = result.frame_index,
+            rank = ?result.grasp_rank,
+            outcome = %result.outcome,
+            "{}",
+            result.detail
+        );
+        node.send("result", &result, captured).await?;
+    }
+    Ok(())
+}

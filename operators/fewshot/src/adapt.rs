@@ -1,0 +1,439 @@
+//! Test time: adapt a meta-initialisation to a few support pairs, predict new images, score
+//! tasks (IoU per query image, mean per task, with and without outlier elimination).
+
+use burn::prelude::*;
+use burn::tensor::activation::sigmoid;
+use image::imageops::{self, FilterType};
+use image::{GrayImage, ImageBuffer, Luma, RgbImage};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::InnerAdam;
+use crate::error::FewshotError;
+use crate::loss::LossKind;
+use crate::model::UNet;
+use crate::outlier::{MIN_FRACTION_OF_LARGEST, eliminate_outliers, iou, threshold};
+use crate::reptile::{ReptileConfig, inner_loop};
+use crate::task::{Task, TensorSet, check_pair, images_tensor, resize_image};
+
+/// Adaptation settings; defaults are the paper's test time (60 steps, batch 5, 360 px input,
+/// BCE + Dice, probability threshold 0.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptConfig {
+    /// Adam steps on the support set.
+    pub steps: usize,
+    /// Support pairs per step, drawn with replacement.
+    pub inner_batch: usize,
+    /// Side of the square model input, pixels.
+    pub image_size: u32,
+    /// Loss of the adaptation.
+    pub loss: LossKind,
+    /// Foreground where the probability is at least this (the reference thresholds raw logits
+    /// at 0.5; we threshold the probability, as REFERENCE §1 asks).
+    pub threshold: f32,
+    /// Seed of the support-batch draws.
+    pub seed: u64,
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        Self {
+            steps: 60,
+            inner_batch: 5,
+            image_size: 360,
+            loss: LossKind::BceDice,
+            threshold: 0.5,
+            seed: 0,
+        }
+    }
+}
+
+impl AdaptConfig {
+    /// Test-time settings of a run (`inner_steps_test`, `test_image_size`, its loss).
+    pub fn test_of(r: &ReptileConfig) -> Self {
+        Self {
+            steps: r.inner_steps_test,
+            inner_batch: r.inner_batch,
+            image_size: r.test_image_size,
+            loss: r.loss,
+            ..Self::default()
+        }
+    }
+
+    /// Validation settings of a run (`inner_steps_val`, training `image_size`).
+    pub fn validation_of(r: &ReptileConfig) -> Self {
+        Self {
+            steps: r.inner_steps_val,
+            image_size: r.image_size,
+            ..Self::test_of(r)
+        }
+    }
+}
+
+/// A predicted mask at the input image's size.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// Foreground probability per pixel, row-major, `width x height`.
+    pub probability: Vec<f32>,
+    /// 255 where `probability >= threshold`, else 0.
+    pub mask: GrayImage,
+}
+
+/// A model adapted to one task.
+pub struct AdaptedModel {
+    /// The adapted U-Net (on an autodiff device: BatchNorm uses batch statistics).
+    pub model: UNet,
+    /// Model input side, pixels.
+    pub image_size: u32,
+    /// Probability threshold.
+    pub threshold: f32,
+    /// The inner Adam after adaptation (its state may seed a re-adaptation).
+    pub adam: InnerAdam,
+}
+
+/// Adapt `meta` to the support pairs with `config.steps` Adam steps, starting from `adam`
+/// (the checkpoint's carried state, as the reference does, or a fresh one).
+pub fn adapt(
+    meta: &UNet,
+    mut adam: InnerAdam,
+    images: &[RgbImage],
+    masks: &[GrayImage],
+    config: &AdaptConfig,
+    device: &Device,
+) -> Result<AdaptedModel, FewshotError> {
+    let task = "support set";
+    if images.is_empty() {
+        return Err(FewshotError::NoImages { task: task.into() });
+    }
+    if images.len() != masks.len() {
+        return Err(FewshotError::CountMismatch {
+            task: task.into(),
+            images: images.len(),
+            masks: masks.len(),
+        });
+    }
+    for (i, (image, mask)) in images.iter().zip(masks).enumerate() {
+        check_pair(task, i, image, mask)?;
+    }
+    if config.inner_batch == 0 || config.image_size < (1 << meta.depth()) {
+        return Err(FewshotError::InvalidConfig(format!(
+            "adaptation needs inner_batch >= 1 and image_size >= {} (got {} and {})",
+            1 << meta.depth(),
+            config.inner_batch,
+            config.image_size
+        )));
+    }
+    let device = device.clone().autodiff();
+    let set = TensorSet::new(images, masks, config.image_size, &device);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let result = inner_loop(
+        meta.clone(),
+        &mut adam,
+        &set,
+        config.steps,
+        config.inner_batch,
+        config.loss,
+        &mut rng,
+    );
+    Ok(AdaptedModel {
+        model: result.model,
+        image_size: config.image_size,
+        threshold: config.threshold,
+        adam,
+    })
+}
+
+impl AdaptedModel {
+    /// Predict all `images` in one batch (BatchNorm normalises with the batch's statistics, as
+    /// the reference predicts its query set); outputs have each input's size.
+    pub fn predict(&self, images: &[RgbImage]) -> Result<Vec<Prediction>, FewshotError> {
+        predict(&self.model, images, self.image_size, self.threshold)
+    }
+}
+
+/// Predict `images` with `model` at `image_size` (see [`AdaptedModel::predict`]).
+pub fn predict(
+    model: &UNet,
+    images: &[RgbImage],
+    image_size: u32,
+    threshold_p: f32,
+) -> Result<Vec<Prediction>, FewshotError> {
+    if images.is_empty() {
+        return Ok(Vec::new());
+    }
+    if let Some(i) = images
+        .iter()
+        .position(|im| im.width() == 0 || im.height() == 0)
+    {
+        return Err(FewshotError::SizeMismatch {
+            task: "prediction".into(),
+            what: format!("image {i}"),
+            expected_w: 1,
+            expected_h: 1,
+            got_w: images[i].width(),
+            got_h: images[i].height(),
+        });
+    }
+    let device = model_device(model).autodiff();
+    let resized: Vec<_> = images
+        .iter()
+        .map(|im| resize_image(im, image_size))
+        .collect();
+    let x = images_tensor(&resized, &device);
+    let p = sigmoid(model.forward(x)).without_autodiff();
+    let values: Vec<f32> = p.into_data().try_to_vec().expect("f32 probabilities");
+    let plane = (image_size * image_size) as usize;
+    Ok(images
+        .iter()
+        .enumerate()
+        .map(|(i, im)| {
+            let small: ImageBuffer<Luma<f32>, Vec<f32>> = ImageBuffer::from_raw(
+                image_size,
+                image_size,
+                values[i * plane..(i + 1) * plane].to_vec(),
+            )
+            .expect("plane size");
+            let probability = if im.dimensions() == (image_size, image_size) {
+                small.into_raw()
+            } else {
+                imageops::resize(&small, im.width(), im.height(), FilterType::Triangle)
+                    .into_raw()
+                    .into_iter()
+                    .map(|v| v.clamp(0.0, 1.0))
+                    .collect()
+            };
+            let mask = threshold(im.width(), im.height(), &probability, threshold_p);
+            Prediction { probability, mask }
+        })
+        .collect())
+}
+
+fn model_device(model: &UNet) -> Device {
+    use burn::module::Module;
+    model
+        .devices()
+        .into_iter()
+        .next()
+        .unwrap_or_else(Device::flex)
+}
+
+/// Scores of one task at one number of shots.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TaskScore {
+    /// Task name.
+    pub task: String,
+    /// Support images used.
+    pub shots: usize,
+    /// IoU per query image.
+    pub ious: Vec<f64>,
+    /// Mean IoU over the query images.
+    pub miou: f64,
+    /// IoU per query image after outlier elimination.
+    pub ious_outlier_elim: Vec<f64>,
+    /// Mean IoU after outlier elimination.
+    pub miou_outlier_elim: f64,
+}
+
+/// Adapt on the first `shots` support images of `task` (0, 2, 4, ...), predict its query
+/// images, score them against their masks.
+pub fn evaluate_task(
+    meta: &UNet,
+    adam: &InnerAdam,
+    task: &Task,
+    shots: usize,
+    config: &AdaptConfig,
+    device: &Device,
+) -> Result<TaskScore, FewshotError> {
+    evaluate_task_predictions(meta, adam, task, shots, config, device).map(|(score, _)| score)
+}
+
+/// [`evaluate_task`], also returning the predictions of the query images (in
+/// `task.query_indices()` order).
+pub fn evaluate_task_predictions(
+    meta: &UNet,
+    adam: &InnerAdam,
+    task: &Task,
+    shots: usize,
+    config: &AdaptConfig,
+    device: &Device,
+) -> Result<(TaskScore, Vec<Prediction>), FewshotError> {
+    task.validate()?;
+    let support = task.support_indices();
+    if shots == 0 || support.len() < shots {
+        return Err(FewshotError::NotEnoughImages {
+            task: task.name.clone(),
+            shots,
+            available: support.len(),
+        });
+    }
+    let query = task.query_indices();
+    if query.is_empty() {
+        return Err(FewshotError::NoImages {
+            task: format!("{} (query set)", task.name),
+        });
+    }
+    let pick = |idx: &[usize]| -> (Vec<RgbImage>, Vec<GrayImage>) {
+        (
+            idx.iter().map(|&i| task.images[i].clone()).collect(),
+            idx.iter().map(|&i| task.masks[i].clone()).collect(),
+        )
+    };
+    let (si, sm) = pick(&support[..shots]);
+    let (qi, qm) = pick(&query);
+    let adapted = adapt(meta, adam.clone(), &si, &sm, config, device)?;
+    let predictions = adapted.predict(&qi)?;
+    let ious: Vec<f64> = predictions
+        .iter()
+        .zip(&qm)
+        .map(|(p, m)| iou(&p.mask, m))
+        .collect();
+    let ious_elim: Vec<f64> = predictions
+        .iter()
+        .zip(&qm)
+        .map(|(p, m)| iou(&eliminate_outliers(&p.mask, MIN_FRACTION_OF_LARGEST), m))
+        .collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let score = TaskScore {
+        task: task.name.clone(),
+        shots,
+        miou: mean(&ious),
+        miou_outlier_elim: mean(&ious_elim),
+        ious,
+        ious_outlier_elim: ious_elim,
+    };
+    Ok((score, predictions))
+}
+
+/// Mean of the tasks' mIoU (`outlier_elim` picks which), the paper's figure.
+pub fn mean_miou(scores: &[TaskScore], outlier_elim: bool) -> f64 {
+    if scores.is_empty() {
+        return f64::NAN;
+    }
+    scores
+        .iter()
+        .map(|s| {
+            if outlier_elim {
+                s.miou_outlier_elim
+            } else {
+                s.miou
+            }
+        })
+        .sum::<f64>()
+        / scores.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::adam::AdamSettings;
+    use crate::model::UNetConfig;
+    use crate::synthetic::{SyntheticTasks, generate_tasks};
+
+    fn small() -> (UNet, Device) {
+        let device = Device::flex().autodiff();
+        (
+            UNetConfig::new()
+                .with_base_width(2)
+                .with_depth(2)
+                .init(&device),
+            device,
+        )
+    }
+
+    #[test]
+    fn bad_support_sets_are_refused_clearly() {
+        let (model, device) = small();
+        let task = &generate_tasks(
+            &SyntheticTasks {
+                tasks: 1,
+                images_per_task: 4,
+                size: 16,
+            },
+            0,
+        )[0];
+        let adam = InnerAdam::new(AdamSettings::default());
+        let config = AdaptConfig {
+            steps: 1,
+            image_size: 16,
+            ..Default::default()
+        };
+        let err = evaluate_task(&model, &adam, task, 5, &config, &device).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                FewshotError::NotEnoughImages {
+                    shots: 5,
+                    available: 2,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let mut empty = task.masks[..1].to_vec();
+        empty[0] = GrayImage::new(16, 16);
+        let err = adapt(
+            &model,
+            adam.clone(),
+            &task.images[..1],
+            &empty,
+            &config,
+            &device,
+        )
+        .err()
+        .unwrap();
+        assert!(
+            matches!(err, FewshotError::EmptyMask { index: 0, .. }),
+            "{err}"
+        );
+        let wrong = vec![GrayImage::from_pixel(15, 16, Luma([255]))];
+        let err = adapt(
+            &model,
+            adam.clone(),
+            &task.images[..1],
+            &wrong,
+            &config,
+            &device,
+        )
+        .err()
+        .unwrap();
+        assert!(err.to_string().contains("15x16, expected 16x16"), "{err}");
+        let err = adapt(&model, adam, &[], &[], &config, &device)
+            .err()
+            .unwrap();
+        assert!(matches!(err, FewshotError::NoImages { .. }), "{err}");
+    }
+
+    #[test]
+    fn predictions_have_the_input_size() {
+        let (model, device) = small();
+        let task = &generate_tasks(
+            &SyntheticTasks {
+                tasks: 1,
+                images_per_task: 3,
+                size: 20,
+            },
+            0,
+        )[0];
+        let config = AdaptConfig {
+            steps: 2,
+            image_size: 16,
+            ..Default::default()
+        };
+        let adapted = adapt(
+            &model,
+            InnerAdam::new(AdamSettings::default()),
+            &task.images,
+            &task.masks,
+            &config,
+            &device,
+        )
+        .unwrap();
+        let out = adapted.predict(&task.images[..2]).unwrap();
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].mask.dimensions(), (20, 20));
+        assert_eq!(out[0].probability.len(), 400);
+        assert!(out[0].probability.iter().all(|p| (0.0..=1.0).contains(p)));
+    }
+}

@@ -1,0 +1,457 @@
+//! Checkpoints: one safetensors file holding the model (parameters and BatchNorm running
+//! statistics), the inner Adam's moments, and in its metadata the iteration, the random
+//! stream's state, the Adam step counts and the run's configuration; `config.json` is written
+//! next to it for people. Resuming from it continues the run exactly.
+//!
+//! Tensor names: `model/<path>`, `adam.m/<path>`, `adam.v/<path>` (module paths such as
+//! `downs.0.conv.conv1.weight`), all little-endian f32.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{InnerAdam, Moments};
+use crate::error::FewshotError;
+use crate::model::UNet;
+use crate::reptile::{MetaLearner, TrainConfig};
+use crate::weights::{Selection, Weight, Weights};
+
+/// Value of the `format` metadata key.
+pub const FORMAT: &str = "gasflow-fewshot-checkpoint";
+/// Value of the `format_version` metadata key.
+pub const FORMAT_VERSION: &str = "1";
+/// File name of the checkpoint in a run directory.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// File name of the configuration in a run directory.
+pub const CONFIG_FILE: &str = "config.json";
+
+/// The random stream's state (ChaCha8: seed, stream, word position).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+struct RngState {
+    seed: String,
+    stream: u64,
+    word_pos: String,
+}
+
+impl RngState {
+    fn of(rng: &ChaCha8Rng) -> Self {
+        let seed = rng.get_seed().iter().map(|b| format!("{b:02x}")).collect();
+        Self {
+            seed,
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    fn restore(&self) -> Option<ChaCha8Rng> {
+        use rand::SeedableRng;
+        if self.seed.len() != 64 {
+            return None;
+        }
+        let mut seed = [0u8; 32];
+        for (i, b) in seed.iter_mut().enumerate() {
+            *b = u8::from_str_radix(&self.seed[2 * i..2 * i + 2], 16).ok()?;
+        }
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos.parse().ok()?);
+        Some(rng)
+    }
+}
+
+/// Path of the checkpoint for `path`: the file itself, or `path/checkpoint.safetensors` for a
+/// run directory.
+pub fn checkpoint_path(path: &Path) -> PathBuf {
+    if path.is_dir() {
+        path.join(CHECKPOINT_FILE)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+fn f32_bytes(t: &Tensor<1>) -> Vec<u8> {
+    let values: Vec<f32> = t.to_data().convert::<f32>().try_to_vec().expect("f32 data");
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Save `learner` into `dir` (created if needed): `checkpoint.safetensors` (written to a
+/// temporary name, then renamed) and `config.json`. Returns the checkpoint's path.
+pub fn save(learner: &MetaLearner, dir: &Path) -> Result<PathBuf, FewshotError> {
+    std::fs::create_dir_all(dir).map_err(FewshotError::io(dir))?;
+    let bytes = to_bytes(learner);
+    let path = dir.join(CHECKPOINT_FILE);
+    let tmp = dir.join(format!("{CHECKPOINT_FILE}.tmp"));
+    std::fs::write(&tmp, bytes).map_err(FewshotError::io(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(FewshotError::io(&path))?;
+    let config_path = dir.join(CONFIG_FILE);
+    let json = serde_json::to_string_pretty(&learner.config).expect("config serialises");
+    std::fs::write(&config_path, json + "\n").map_err(FewshotError::io(&config_path))?;
+    Ok(path)
+}
+
+/// The checkpoint of `learner` as safetensors bytes.
+pub fn to_bytes(learner: &MetaLearner) -> Vec<u8> {
+    let weights = Weights::of(&learner.model, Selection::All);
+    let mut buffers: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (path, w) in &weights.entries {
+        buffers.push((
+            format!("model/{path}"),
+            w.shape.clone(),
+            f32_bytes(&w.value),
+        ));
+    }
+    let mut steps = BTreeMap::new();
+    for (path, m) in &learner.adam.state {
+        let n = m.m.dims()[0];
+        buffers.push((format!("adam.m/{path}"), vec![n], f32_bytes(&m.m)));
+        buffers.push((format!("adam.v/{path}"), vec![n], f32_bytes(&m.v)));
+        steps.insert(path.clone(), m.step);
+    }
+    let mut metadata = HashMap::new();
+    metadata.insert("format".to_string(), FORMAT.to_string());
+    metadata.insert("format_version".to_string(), FORMAT_VERSION.to_string());
+    metadata.insert("iteration".to_string(), learner.iteration.to_string());
+    metadata.insert(
+        "adam_steps".to_string(),
+        serde_json::to_string(&steps).expect("json"),
+    );
+    metadata.insert(
+        "rng".to_string(),
+        serde_json::to_string(&RngState::of(&learner.rng)).expect("json"),
+    );
+    metadata.insert(
+        "config".to_string(),
+        serde_json::to_string(&learner.config).expect("json"),
+    );
+    let views: Vec<(String, TensorView<'_>)> = buffers
+        .iter()
+        .map(|(name, shape, data)| {
+            (
+                name.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), data)
+                    .expect("f32 view of its own shape"),
+            )
+        })
+        .collect();
+    safetensors::serialize(views, Some(metadata))
+        .expect("safetensors serialisation of in-memory tensors")
+}
+
+/// A loaded checkpoint.
+pub struct Loaded {
+    /// The run's configuration.
+    pub config: TrainConfig,
+    /// The meta-model, on the autodiff variant of the device it was loaded to.
+    pub model: UNet,
+    /// The inner Adam with its carried state.
+    pub adam: InnerAdam,
+    /// Meta-iterations taken.
+    pub iteration: u64,
+    rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl Loaded {
+    /// The run, ready to continue.
+    pub fn into_learner(self) -> MetaLearner {
+        MetaLearner::from_parts(
+            self.config,
+            self.model,
+            self.adam,
+            self.iteration,
+            self.rng,
+            &self.device,
+        )
+    }
+}
+
+/// Load a checkpoint file (or a run directory's) onto `device`.
+pub fn load(path: &Path, device: &Device) -> Result<Loaded, FewshotError> {
+    let path = checkpoint_path(path);
+    let bytes = std::fs::read(&path).map_err(FewshotError::io(&path))?;
+    from_bytes(&bytes, device).map_err(|e| match e {
+        LoadError::Corrupt(reason) => FewshotError::CorruptCheckpoint {
+            path: path.clone(),
+            reason,
+        },
+        LoadError::Incompatible(reason) => FewshotError::IncompatibleCheckpoint {
+            path: path.clone(),
+            reason,
+        },
+    })
+}
+
+/// Why bytes are no checkpoint.
+#[derive(Debug)]
+pub enum LoadError {
+    /// Not readable as a checkpoint at all.
+    Corrupt(String),
+    /// Readable, but not for this model / format.
+    Incompatible(String),
+}
+
+/// Load a checkpoint from safetensors bytes.
+pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<Loaded, LoadError> {
+    use LoadError::{Corrupt, Incompatible};
+    let (_, header) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| Corrupt(format!("not a safetensors file: {e}")))?;
+    let tensors = SafeTensors::deserialize(bytes)
+        .map_err(|e| Corrupt(format!("not a safetensors file: {e}")))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let get = |key: &str| {
+        meta.get(key)
+            .ok_or_else(|| Incompatible(format!("no `{key}` metadata (not a {FORMAT})")))
+    };
+    if get("format")? != FORMAT {
+        return Err(Incompatible(format!(
+            "format is `{}`, expected `{FORMAT}`",
+            meta["format"]
+        )));
+    }
+    if get("format_version")? != FORMAT_VERSION {
+        return Err(Incompatible(format!(
+            "format version {}, this build reads {FORMAT_VERSION}",
+            meta["format_version"]
+        )));
+    }
+    let config: TrainConfig = serde_json::from_str(get("config")?)
+        .map_err(|e| Incompatible(format!("metadata `config`: {e}")))?;
+    config
+        .validate()
+        .map_err(|e| Incompatible(format!("metadata `config`: {e}")))?;
+    let iteration: u64 = get("iteration")?
+        .parse()
+        .map_err(|e| Corrupt(format!("metadata `iteration`: {e}")))?;
+    let rng_state: RngState =
+        serde_json::from_str(get("rng")?).map_err(|e| Corrupt(format!("metadata `rng`: {e}")))?;
+    let rng = rng_state
+        .restore()
+        .ok_or_else(|| Corrupt("metadata `rng` is not a ChaCha8 state".into()))?;
+    let steps: BTreeMap<String, u64> = serde_json::from_str(get("adam_steps")?)
+        .map_err(|e| Corrupt(format!("metadata `adam_steps`: {e}")))?;
+
+    let inner = device.clone().without_autodiff();
+    let read = |name: &str| -> Result<Weight, LoadError> {
+        let view = tensors
+            .tensor(name)
+            .map_err(|_| Incompatible(format!("no tensor `{name}`")))?;
+        if view.dtype() != Dtype::F32 {
+            return Err(Incompatible(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                view.dtype()
+            )));
+        }
+        let values: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let n = values.len();
+        Ok(Weight {
+            shape: view.shape().to_vec(),
+            value: Tensor::from_data(TensorData::new(values, [n]), &inner),
+        })
+    };
+
+    let device = device.clone().autodiff();
+    let model = config.model.init(&device);
+    let mut weights = Weights::default();
+    for name in tensors.names() {
+        if let Some(path) = name.strip_prefix("model/") {
+            weights.entries.insert(path.to_string(), read(name)?);
+        }
+    }
+    let model = weights
+        .apply_to(model, Selection::All)
+        .map_err(Incompatible)?;
+
+    let params = Weights::of(&model, Selection::Parameters);
+    let mut adam = InnerAdam::new(config.reptile.inner_adam);
+    for (path, step) in steps {
+        let Some(p) = params.entries.get(&path) else {
+            return Err(Incompatible(format!(
+                "Adam state for `{path}`, which the model does not have"
+            )));
+        };
+        let n = p.shape.iter().product::<usize>();
+        let m = read(&format!("adam.m/{path}"))?;
+        let v = read(&format!("adam.v/{path}"))?;
+        if m.shape != [n] || v.shape != [n] {
+            return Err(Incompatible(format!(
+                "Adam state for `{path}` has {:?} / {:?} values, expected [{n}]",
+                m.shape, v.shape
+            )));
+        }
+        adam.state.insert(
+            path,
+            Moments {
+                step,
+                m: m.value,
+                v: v.value,
+            },
+        );
+    }
+    Ok(Loaded {
+        config,
+        model,
+        adam,
+        iteration,
+        rng,
+        device,
+    })
+}
+
+/// Read the configuration saved next to a checkpoint (`config.json`), or any config file.
+pub fn read_config(path: &Path) -> Result<TrainConfig, FewshotError> {
+    let text = std::fs::read_to_string(path).map_err(FewshotError::io(path))?;
+    let config: TrainConfig =
+        serde_json::from_str(&text).map_err(|source| FewshotError::Config {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    config.validate()?;
+    Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::UNetConfig;
+    use crate::synthetic::{SyntheticTasks, generate_tasks};
+
+    fn tiny_config() -> TrainConfig {
+        let mut config = TrainConfig::default();
+        config.model = UNetConfig::new().with_base_width(4).with_depth(2);
+        config.reptile.image_size = 32;
+        config.reptile.meta_batch = 2;
+        config.reptile.inner_steps = 2;
+        config.reptile.iterations = 4;
+        config.reptile.seed = 7;
+        config
+    }
+
+    fn max_abs_diff(a: &Weights, b: &Weights) -> f32 {
+        assert_eq!(a.entries.len(), b.entries.len());
+        a.entries
+            .iter()
+            .map(|(k, w)| {
+                (w.value.clone() - b.entries[k].value.clone())
+                    .abs()
+                    .max()
+                    .into_scalar::<f32>()
+            })
+            .fold(0.0, f32::max)
+    }
+
+    /// 2 iterations, save, load in a "new process" (fresh learner from disk), 2 more: the same
+    /// weights as 4 iterations straight.
+    #[test]
+    fn resuming_is_exact() {
+        let tasks = generate_tasks(
+            &SyntheticTasks {
+                tasks: 6,
+                size: 32,
+                ..Default::default()
+            },
+            11,
+        );
+        let device = Device::flex();
+        let mut straight = MetaLearner::new(tiny_config(), &device).unwrap();
+        for _ in 0..4 {
+            straight.meta_iteration(&tasks).unwrap();
+        }
+
+        let dir = tempfile::tempdir().unwrap();
+        let mut first = MetaLearner::new(tiny_config(), &device).unwrap();
+        for _ in 0..2 {
+            first.meta_iteration(&tasks).unwrap();
+        }
+        save(&first, dir.path()).unwrap();
+        drop(first);
+        assert!(dir.path().join(CONFIG_FILE).exists());
+        let mut resumed = load(dir.path(), &device).unwrap().into_learner();
+        assert_eq!(resumed.iteration, 2);
+        for _ in 0..2 {
+            resumed.meta_iteration(&tasks).unwrap();
+        }
+        assert_eq!(resumed.iteration, 4);
+        let a = Weights::of(&straight.model, Selection::All);
+        let b = Weights::of(&resumed.model, Selection::Parameters);
+        let a_params = Weights::of(&straight.model, Selection::Parameters);
+        assert!(a.entries.len() > a_params.entries.len());
+        let diff = max_abs_diff(&a_params, &b);
+        assert_eq!(diff, 0.0, "resumed weights differ by up to {diff}");
+        assert_eq!(
+            straight.adam.state["outc.weight"].step,
+            resumed.adam.state["outc.weight"].step
+        );
+    }
+
+    #[test]
+    fn corrupt_and_incompatible_checkpoints_are_named() {
+        let device = Device::flex();
+        let learner = MetaLearner::new(tiny_config(), &device).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = save(&learner, dir.path()).unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let err = load(&path, &device).err().unwrap();
+        assert!(
+            matches!(err, FewshotError::CorruptCheckpoint { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("checkpoint.safetensors"), "{err}");
+
+        std::fs::write(&path, b"hello").unwrap();
+        assert!(matches!(
+            load(&path, &device).err().unwrap(),
+            FewshotError::CorruptCheckpoint { .. }
+        ));
+
+        // Same format, another model: base-3 tensors under the tiny (base-4) config.
+        let mut other = tiny_config();
+        other.model = UNetConfig::new().with_base_width(3).with_depth(2);
+        let other = MetaLearner::new(other, &device).unwrap();
+        let tiny_json = serde_json::to_string(&tiny_config()).unwrap();
+        let bytes = with_metadata(&to_bytes(&other), "config", &tiny_json);
+        let Err(LoadError::Incompatible(reason)) = from_bytes(&bytes, &device) else {
+            panic!("loaded")
+        };
+        assert!(reason.contains("has shape"), "{reason}");
+        let bytes = with_metadata(&to_bytes(&learner), "format_version", "99");
+        let Err(LoadError::Incompatible(reason)) = from_bytes(&bytes, &device) else {
+            panic!("loaded")
+        };
+        assert!(reason.contains("version 99"), "{reason}");
+
+        let missing = load(&dir.path().join("nope.safetensors"), &device)
+            .err()
+            .unwrap();
+        assert!(matches!(missing, FewshotError::Io { .. }), "{missing}");
+    }
+
+    fn with_metadata(bytes: &[u8], key: &str, value: &str) -> Vec<u8> {
+        let (_, header) = SafeTensors::read_metadata(bytes).unwrap();
+        let mut meta = header.metadata().clone().unwrap();
+        meta.insert(key.into(), value.into());
+        let st = SafeTensors::deserialize(bytes).unwrap();
+        safetensors::serialize(st.tensors(), Some(meta)).unwrap()
+    }
+
+    #[test]
+    fn a_foreign_safetensors_file_is_incompatible() {
+        let data = vec![0u8; 16];
+        let view = TensorView::new(Dtype::F32, vec![4], &data).unwrap();
+        let bytes = safetensors::serialize(vec![("weight", view)], None).unwrap();
+        let err = from_bytes(&bytes, &Device::flex()).err().unwrap();
+        assert!(
+            matches!(&err, LoadError::Incompatible(r) if r.contains("format")),
+            "{err:?}"
+        );
+    }
+}

@@ -1,0 +1,537 @@
+//! Reptile meta-training with the paper's settings (REFERENCE §1).
+//!
+//! Per meta-iteration: sample `meta_batch` tasks; for each, clone the meta-weights theta and
+//! take `inner_steps` Adam steps on batches of `inner_batch` support pairs drawn with
+//! replacement, giving phi_i; the single inner Adam's state is carried from task to task and
+//! across iterations. Then one outer SGD step (weight decay 1e-7) on the pseudo-gradient
+//! theta - mean(phi_i) with the scheduled meta learning rate (lr 1 lands on mean(phi_i)).
+
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{AdamSettings, InnerAdam};
+use crate::augment::{AugmentConfig, augment_pair, zoom_task};
+use crate::error::FewshotError;
+use crate::loss::{LossKind, segmentation_loss};
+use crate::model::{UNet, UNetConfig};
+use crate::task::{Task, TensorSet, resize_image, resize_mask};
+use crate::weights::{Selection, Weight, Weights};
+
+/// Meta learning-rate schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MetaLrSchedule {
+    /// The paper's code: `meta_lr` x 1 up to iteration 8,000, x 0.1 up to 15,000, x 0.01 up to
+    /// 25,000, then x 0.001.
+    #[default]
+    Step,
+    /// Linear from `meta_lr` to `meta_lr_final` over `iterations` (the original Reptile code;
+    /// the paper only says "decreasing").
+    Linear,
+}
+
+/// All Reptile hyper-parameters; defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReptileConfig {
+    /// Meta-iterations (paper: 50,000).
+    pub iterations: u64,
+    /// Tasks per meta-iteration (paper: 5).
+    pub meta_batch: usize,
+    /// Support pairs per inner step, drawn with replacement (paper: 5).
+    pub inner_batch: usize,
+    /// Inner steps per task in training (paper: 5).
+    pub inner_steps: usize,
+    /// Inner steps per task in validation (paper: 12).
+    pub inner_steps_val: usize,
+    /// Inner steps when adapting at test time (paper: 60).
+    pub inner_steps_test: usize,
+    /// The inner Adam (paper: lr 3e-4, betas (0, 0.999), eps 1e-8, weight decay 1e-7).
+    pub inner_adam: AdamSettings,
+    /// Initial meta learning rate (paper: 1.0).
+    pub meta_lr: f64,
+    /// Final meta learning rate of the `linear` schedule (paper's last step: 0.001).
+    pub meta_lr_final: f64,
+    /// Meta learning-rate schedule (paper's code: `step`).
+    pub meta_lr_schedule: MetaLrSchedule,
+    /// Weight decay of the outer SGD (paper: 1e-7).
+    pub outer_weight_decay: f64,
+    /// Loss of the inner loop (paper's best: BCE + Dice).
+    pub loss: LossKind,
+    /// Augmentation of the training support images (paper's best: on).
+    pub augment: AugmentConfig,
+    /// Side of the square training input, pixels (paper: 182).
+    pub image_size: u32,
+    /// Side of the square test input, pixels (paper: 360).
+    pub test_image_size: u32,
+    /// Validate every this many iterations (paper: 1,000; 0: never).
+    pub validate_every: u64,
+    /// Validation tasks (paper: 50).
+    pub validation_tasks: usize,
+    /// Checkpoint every this many iterations (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Seed of the model initialisation and of the run's random stream.
+    pub seed: u64,
+}
+
+impl Default for ReptileConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 50_000,
+            meta_batch: 5,
+            inner_batch: 5,
+            inner_steps: 5,
+            inner_steps_val: 12,
+            inner_steps_test: 60,
+            inner_adam: AdamSettings::default(),
+            meta_lr: 1.0,
+            meta_lr_final: 0.001,
+            meta_lr_schedule: MetaLrSchedule::Step,
+            outer_weight_decay: 1e-7,
+            loss: LossKind::BceDice,
+            augment: AugmentConfig::default(),
+            image_size: 182,
+            test_image_size: 360,
+            validate_every: 1_000,
+            validation_tasks: 50,
+            checkpoint_every: 1_000,
+            seed: 0,
+        }
+    }
+}
+
+impl ReptileConfig {
+    /// Meta learning rate of 0-based iteration `iteration`.
+    pub fn meta_lr_at(&self, iteration: u64) -> f64 {
+        match self.meta_lr_schedule {
+            MetaLrSchedule::Step => {
+                let n = iteration + 1;
+                let factor = match n {
+                    0..=8_000 => 1.0,
+                    8_001..=15_000 => 0.1,
+                    15_001..=25_000 => 0.01,
+                    _ => 0.001,
+                };
+                self.meta_lr * factor
+            }
+            MetaLrSchedule::Linear => {
+                let frac = (iteration as f64 / self.iterations.max(1) as f64).min(1.0);
+                self.meta_lr * (1.0 - frac) + self.meta_lr_final * frac
+            }
+        }
+    }
+
+    /// Rejects settings that cannot run.
+    pub fn validate(&self) -> Result<(), FewshotError> {
+        let bad = |what: &str| Err(FewshotError::InvalidConfig(what.to_string()));
+        if self.meta_batch == 0 {
+            return bad("reptile.meta_batch must be at least 1");
+        }
+        if self.inner_batch == 0 {
+            return bad("reptile.inner_batch must be at least 1");
+        }
+        if self.image_size < 2 || self.test_image_size < 2 {
+            return bad("reptile.image_size and test_image_size must be at least 2 pixels");
+        }
+        if !(self.inner_adam.lr > 0.0 && self.inner_adam.eps > 0.0) {
+            return bad("reptile.inner_adam.lr and eps must be positive");
+        }
+        if !(0.0..1.0).contains(&self.inner_adam.beta1)
+            || !(0.0..1.0).contains(&self.inner_adam.beta2)
+        {
+            return bad("reptile.inner_adam betas must be in [0, 1)");
+        }
+        Ok(())
+    }
+}
+
+/// Everything a run needs, saved as `config.json` next to its checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The U-Net (paper: base width 64, depth 4).
+    pub model: UNetConfig,
+    /// Reptile.
+    pub reptile: ReptileConfig,
+}
+
+impl TrainConfig {
+    /// Checks model and Reptile settings.
+    pub fn validate(&self) -> Result<(), FewshotError> {
+        if self.model.base_width == 0 || self.model.in_channels == 0 {
+            return Err(FewshotError::InvalidConfig(
+                "model.base_width and in_channels must be positive".into(),
+            ));
+        }
+        if self
+            .model
+            .base_width
+            .checked_shl(self.model.depth as u32)
+            .is_none()
+            || self.model.depth > 12
+        {
+            return Err(FewshotError::InvalidConfig(
+                "model.depth is too large".into(),
+            ));
+        }
+        if (self.reptile.image_size as usize) < (1 << self.model.depth) {
+            return Err(FewshotError::InvalidConfig(format!(
+                "reptile.image_size {} is smaller than 2^depth = {}",
+                self.reptile.image_size,
+                1 << self.model.depth
+            )));
+        }
+        self.reptile.validate()
+    }
+}
+
+/// Where training tasks come from: anything indexable.
+pub trait TaskSource {
+    /// A name for messages.
+    fn name(&self) -> String;
+    /// Number of tasks.
+    fn len(&self) -> usize;
+    /// True when there is no task.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Task `index` (`index < len()`).
+    fn task(&self, index: usize) -> Result<Task, FewshotError>;
+}
+
+impl TaskSource for [Task] {
+    fn name(&self) -> String {
+        format!("{} in-memory tasks", self.len())
+    }
+    fn len(&self) -> usize {
+        <[Task]>::len(self)
+    }
+    fn task(&self, index: usize) -> Result<Task, FewshotError> {
+        Ok(self[index].clone())
+    }
+}
+
+impl TaskSource for Vec<Task> {
+    fn name(&self) -> String {
+        self.as_slice().name()
+    }
+    fn len(&self) -> usize {
+        self.as_slice().len()
+    }
+    fn task(&self, index: usize) -> Result<Task, FewshotError> {
+        Ok(self[index].clone())
+    }
+}
+
+/// The result of one inner loop.
+pub struct InnerResult {
+    /// The adapted model.
+    pub model: UNet,
+    /// Loss of the last inner step.
+    pub last_loss: f32,
+}
+
+/// `steps` Adam steps on batches of `batch` pairs drawn with replacement from `set`.
+pub fn inner_loop(
+    mut model: UNet,
+    adam: &mut InnerAdam,
+    set: &TensorSet,
+    steps: usize,
+    batch: usize,
+    loss: LossKind,
+    rng: &mut impl Rng,
+) -> InnerResult {
+    let mut last_loss = f32::NAN;
+    for step in 0..steps {
+        let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..set.len())).collect();
+        let (x, y) = set.batch(&indices);
+        let value = segmentation_loss(loss, model.forward(x), y);
+        let grads = value.backward();
+        if step + 1 == steps {
+            last_loss = value.into_scalar::<f32>();
+        }
+        model = adam.step(model, &grads);
+    }
+    InnerResult { model, last_loss }
+}
+
+/// What one meta-iteration did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IterationStats {
+    /// 0-based index of the iteration just taken.
+    pub iteration: u64,
+    /// Meta learning rate used.
+    pub meta_lr: f64,
+    /// Mean over the tasks of the last inner step's loss.
+    pub loss: f32,
+}
+
+/// The state of a meta-training run: meta-weights, inner Adam, iteration, random stream.
+pub struct MetaLearner {
+    /// The run's configuration.
+    pub config: TrainConfig,
+    /// The meta-model theta (on an autodiff device).
+    pub model: UNet,
+    /// The inner Adam, carried across tasks and iterations.
+    pub adam: InnerAdam,
+    /// Meta-iterations taken so far.
+    pub iteration: u64,
+    /// The run's random stream (task sampling, inner batches); checkpointed.
+    pub rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl MetaLearner {
+    /// A fresh run: the model is initialised from `config.reptile.seed` on `device` (autodiff
+    /// is enabled on it if it is not).
+    pub fn new(config: TrainConfig, device: &Device) -> Result<Self, FewshotError> {
+        config.validate()?;
+        let device = device.clone().autodiff();
+        device.seed(config.reptile.seed);
+        let model = config.model.init(&device);
+        // burn initialises parameters lazily, on first use: read them all now, so that the
+        // weights depend on the seed only (not on what else drew random numbers meanwhile).
+        let _ = Weights::of(&model, Selection::All);
+        let adam = InnerAdam::new(config.reptile.inner_adam);
+        let rng = ChaCha8Rng::seed_from_u64(config.reptile.seed);
+        Ok(Self {
+            config,
+            model,
+            adam,
+            iteration: 0,
+            rng,
+            device,
+        })
+    }
+
+    /// Re-assemble a run from its parts (used by checkpoint loading).
+    pub fn from_parts(
+        config: TrainConfig,
+        model: UNet,
+        adam: InnerAdam,
+        iteration: u64,
+        rng: ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        Self {
+            config,
+            model,
+            adam,
+            iteration,
+            rng,
+            device: device.clone().autodiff(),
+        }
+    }
+
+    /// The autodiff device the run computes on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Draw the task indices of one meta-batch: distinct when the source has enough tasks.
+    fn sample_tasks(&mut self, n_tasks: usize) -> Vec<usize> {
+        let k = self.config.reptile.meta_batch;
+        if n_tasks >= k {
+            rand::seq::index::sample(&mut self.rng, n_tasks, k).into_vec()
+        } else {
+            (0..k).map(|_| self.rng.random_range(0..n_tasks)).collect()
+        }
+    }
+
+    /// One meta-iteration on tasks drawn from `source`.
+    pub fn meta_iteration(
+        &mut self,
+        source: &(impl TaskSource + ?Sized),
+    ) -> Result<IterationStats, FewshotError> {
+        if source.is_empty() {
+            return Err(FewshotError::NoTasks(source.name()));
+        }
+        let indices = self.sample_tasks(source.len());
+        let tasks = indices
+            .iter()
+            .map(|&i| source.task(i))
+            .collect::<Result<Vec<_>, _>>()?;
+        self.meta_iteration_on(&tasks)
+    }
+
+    /// One meta-iteration on the given tasks (their support images train; queries are unused).
+    pub fn meta_iteration_on(&mut self, tasks: &[Task]) -> Result<IterationStats, FewshotError> {
+        let r = self.config.reptile.clone();
+        let theta = Weights::of(&self.model, Selection::Parameters);
+        let mut sum: Option<Weights> = None;
+        let mut loss_sum = 0.0f32;
+        for task in tasks {
+            task.validate()?;
+            let support = task.support_indices();
+            let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
+            let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
+            let (images, masks) = zoom_task(&images, &masks, &r.augment, &mut self.rng);
+            let (images, masks): (Vec<_>, Vec<_>) = images
+                .iter()
+                .zip(&masks)
+                .map(|(image, mask)| {
+                    let (image, mask) = (
+                        resize_image(image, r.image_size),
+                        resize_mask(mask, r.image_size),
+                    );
+                    augment_pair(&image, &mask, &r.augment, &mut self.rng)
+                })
+                .unzip();
+            let set = TensorSet::new(&images, &masks, r.image_size, &self.device);
+            let result = inner_loop(
+                self.model.clone(),
+                &mut self.adam,
+                &set,
+                r.inner_steps,
+                r.inner_batch,
+                r.loss,
+                &mut self.rng,
+            );
+            loss_sum += result.last_loss;
+            let phi = Weights::of(&result.model, Selection::Parameters);
+            sum = Some(match sum {
+                None => phi,
+                Some(s) => s.add(&phi),
+            });
+        }
+        let meta_lr = r.meta_lr_at(self.iteration);
+        if let Some(sum) = sum {
+            let mean = sum.scale(1.0 / tasks.len() as f64);
+            let updated = outer_sgd(&theta, &mean, meta_lr, r.outer_weight_decay);
+            let model = self.model.clone();
+            self.model = updated
+                .apply_to(model, Selection::Parameters)
+                .expect("meta-weights have the model's own paths and shapes");
+        }
+        let stats = IterationStats {
+            iteration: self.iteration,
+            meta_lr,
+            loss: loss_sum / tasks.len().max(1) as f32,
+        };
+        self.iteration += 1;
+        Ok(stats)
+    }
+}
+
+/// SGD with L2 weight decay on the pseudo-gradient `g = theta - mean_phi`:
+/// `theta - lr (g + wd theta)`.
+pub fn outer_sgd(theta: &Weights, mean_phi: &Weights, lr: f64, weight_decay: f64) -> Weights {
+    let entries = theta
+        .entries
+        .iter()
+        .map(|(path, t)| {
+            let phi = &mean_phi.entries[path];
+            let mut g = t.value.clone() - phi.value.clone();
+            if weight_decay != 0.0 {
+                g = g + t.value.clone().mul_scalar(weight_decay);
+            }
+            let value = t.value.clone() - g.mul_scalar(lr);
+            (
+                path.clone(),
+                Weight {
+                    shape: t.shape.clone(),
+                    value,
+                },
+            )
+        })
+        .collect();
+    Weights { entries }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{SyntheticTasks, generate_tasks};
+
+    #[test]
+    fn step_schedule_is_the_codes() {
+        let c = ReptileConfig::default();
+        assert_eq!(c.meta_lr_at(0), 1.0);
+        assert_eq!(c.meta_lr_at(7_999), 1.0);
+        assert_eq!(c.meta_lr_at(8_000), 0.1);
+        assert_eq!(c.meta_lr_at(14_999), 0.1);
+        assert_eq!(c.meta_lr_at(15_000), 0.01);
+        assert_eq!(c.meta_lr_at(24_999), 0.01);
+        assert_eq!(c.meta_lr_at(25_000), 0.001);
+        let l = ReptileConfig {
+            meta_lr_schedule: MetaLrSchedule::Linear,
+            iterations: 100,
+            ..c
+        };
+        assert_eq!(l.meta_lr_at(0), 1.0);
+        assert!((l.meta_lr_at(50) - 0.5005).abs() < 1e-12);
+    }
+
+    #[test]
+    fn defaults_are_the_papers_and_partial_json_fills_them() {
+        let c: TrainConfig = serde_json::from_str(r#"{"reptile": {"iterations": 10}}"#).unwrap();
+        assert_eq!(c.reptile.iterations, 10);
+        assert_eq!(c.reptile.meta_batch, 5);
+        assert_eq!(c.reptile.inner_adam.eps, 1e-8);
+        assert_eq!(c.reptile.inner_adam.beta1, 0.0);
+        assert_eq!(c.model, UNetConfig::new());
+        let err =
+            serde_json::from_str::<TrainConfig>(r#"{"reptile": {"inner_stepz": 3}}"#).unwrap_err();
+        assert!(err.to_string().contains("inner_stepz"), "{err}");
+        let round: TrainConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(round, c);
+    }
+
+    #[test]
+    fn outer_step_with_lr_one_lands_on_the_mean() {
+        let device = Device::flex();
+        let w = |v: [f32; 2]| Weight {
+            shape: vec![2],
+            value: Tensor::from_floats(v, &device),
+        };
+        let mut theta = Weights::default();
+        theta.entries.insert("a".into(), w([1.0, 2.0]));
+        let mut mean = Weights::default();
+        mean.entries.insert("a".into(), w([3.0, -2.0]));
+        let out = outer_sgd(&theta, &mean, 1.0, 0.0);
+        out.entries["a"]
+            .value
+            .clone()
+            .into_data()
+            .assert_eq(&TensorData::from([3.0f32, -2.0]), true);
+        let half = outer_sgd(&theta, &mean, 0.5, 0.0);
+        half.entries["a"]
+            .value
+            .clone()
+            .into_data()
+            .assert_eq(&TensorData::from([2.0f32, 0.0]), true);
+    }
+
+    #[test]
+    fn a_meta_iteration_moves_the_weights_and_carries_adam_state() {
+        let tasks = generate_tasks(
+            &SyntheticTasks {
+                tasks: 3,
+                size: 32,
+                ..Default::default()
+            },
+            1,
+        );
+        let mut config = TrainConfig::default();
+        config.model = UNetConfig::new().with_base_width(2).with_depth(2);
+        config.reptile.image_size = 32;
+        config.reptile.inner_steps = 2;
+        config.reptile.meta_batch = 2;
+        let mut learner = MetaLearner::new(config, &Device::flex()).unwrap();
+        let before = Weights::of(&learner.model, Selection::Parameters);
+        let stats = learner.meta_iteration(&tasks).unwrap();
+        assert!(stats.loss.is_finite());
+        assert_eq!(learner.iteration, 1);
+        let after = Weights::of(&learner.model, Selection::Parameters);
+        let diff = (before.entries["outc.weight"].value.clone()
+            - after.entries["outc.weight"].value.clone())
+        .abs()
+        .sum()
+        .into_scalar::<f32>();
+        assert!(diff > 0.0);
+        // 2 tasks x 2 steps on one carried optimizer.
+        assert_eq!(learner.adam.state["outc.weight"].step, 4);
+    }
+}

@@ -1,0 +1,270 @@
+//! Tasks as plain data, and their conversion to model tensors.
+//!
+//! A task is a few images of one object with the grasp-area mask of each (mask pixels > 0 are
+//! foreground). The paper's split: support = images 0, 2, 4, 6, 8; query = the others.
+
+use burn::prelude::*;
+use image::imageops::{self, FilterType};
+use image::{GrayImage, RgbImage};
+
+use crate::error::FewshotError;
+
+/// Indices of the paper's support images (the even ones of the first ten).
+pub const SUPPORT_INDICES: [usize; 5] = [0, 2, 4, 6, 8];
+
+/// One task: images and their masks, index by index.
+#[derive(Debug, Clone)]
+pub struct Task {
+    /// A name for messages (task id, object name).
+    pub name: String,
+    /// RGB images.
+    pub images: Vec<RgbImage>,
+    /// Grasp-area masks, same size as the image of the same index; > 0 is foreground.
+    pub masks: Vec<GrayImage>,
+}
+
+impl Task {
+    /// Checks counts, per-index sizes and that no mask is empty.
+    pub fn validate(&self) -> Result<(), FewshotError> {
+        if self.images.is_empty() {
+            return Err(FewshotError::NoImages {
+                task: self.name.clone(),
+            });
+        }
+        if self.images.len() != self.masks.len() {
+            return Err(FewshotError::CountMismatch {
+                task: self.name.clone(),
+                images: self.images.len(),
+                masks: self.masks.len(),
+            });
+        }
+        for (index, (image, mask)) in self.images.iter().zip(&self.masks).enumerate() {
+            check_pair(&self.name, index, image, mask)?;
+        }
+        Ok(())
+    }
+
+    /// Support indices present in this task (0, 2, 4, 6, 8 as far as it has images).
+    pub fn support_indices(&self) -> Vec<usize> {
+        SUPPORT_INDICES
+            .iter()
+            .copied()
+            .filter(|&i| i < self.images.len())
+            .collect()
+    }
+
+    /// Query indices: every image that is not a support image.
+    pub fn query_indices(&self) -> Vec<usize> {
+        (0..self.images.len())
+            .filter(|i| !SUPPORT_INDICES.contains(i))
+            .collect()
+    }
+}
+
+/// Checks that a mask has its image's size and at least one foreground pixel.
+pub fn check_pair(
+    task: &str,
+    index: usize,
+    image: &RgbImage,
+    mask: &GrayImage,
+) -> Result<(), FewshotError> {
+    if image.dimensions() != mask.dimensions() {
+        return Err(FewshotError::SizeMismatch {
+            task: task.to_string(),
+            what: format!("mask {index}"),
+            expected_w: image.width(),
+            expected_h: image.height(),
+            got_w: mask.width(),
+            got_h: mask.height(),
+        });
+    }
+    if image.width() == 0 || image.height() == 0 {
+        return Err(FewshotError::SizeMismatch {
+            task: task.to_string(),
+            what: format!("image {index}"),
+            expected_w: 1,
+            expected_h: 1,
+            got_w: image.width(),
+            got_h: image.height(),
+        });
+    }
+    if !mask.as_raw().iter().any(|&v| v > 0) {
+        return Err(FewshotError::EmptyMask {
+            task: task.to_string(),
+            index,
+        });
+    }
+    Ok(())
+}
+
+/// Resize an image to `size x size` (bicubic, as the reference) unless it already is.
+pub fn resize_image(image: &RgbImage, size: u32) -> RgbImage {
+    if image.dimensions() == (size, size) {
+        image.clone()
+    } else {
+        imageops::resize(image, size, size, FilterType::CatmullRom)
+    }
+}
+
+/// Resize a mask to `size x size` (nearest, as the reference) unless it already is.
+pub fn resize_mask(mask: &GrayImage, size: u32) -> GrayImage {
+    if mask.dimensions() == (size, size) {
+        mask.clone()
+    } else {
+        imageops::resize(mask, size, size, FilterType::Nearest)
+    }
+}
+
+/// Images (all `size x size`) as one tensor, RGB scaled to `[0, 1]`.
+///
+/// # Shapes
+/// - output `[images.len(), 3, size, size]`
+pub fn images_tensor(images: &[RgbImage], device: &Device) -> Tensor<4> {
+    let (w, h) = images[0].dimensions();
+    let (w, h) = (w as usize, h as usize);
+    let mut data = Vec::with_capacity(images.len() * 3 * w * h);
+    for image in images {
+        assert_eq!(
+            image.dimensions(),
+            (w as u32, h as u32),
+            "images of one batch share a size"
+        );
+        let raw = image.as_raw();
+        for c in 0..3 {
+            data.extend(raw[c..].iter().step_by(3).map(|&v| v as f32 / 255.0));
+        }
+    }
+    Tensor::from_data(TensorData::new(data, [images.len(), 3, h, w]), device)
+}
+
+/// Masks (all one size) as one tensor of 0 / 1.
+///
+/// # Shapes
+/// - output `[masks.len(), 1, h, w]`
+pub fn masks_tensor(masks: &[GrayImage], device: &Device) -> Tensor<4> {
+    let (w, h) = masks[0].dimensions();
+    let mut data = Vec::with_capacity(masks.len() * (w * h) as usize);
+    for mask in masks {
+        assert_eq!(mask.dimensions(), (w, h), "masks of one batch share a size");
+        data.extend(
+            mask.as_raw()
+                .iter()
+                .map(|&v| if v > 0 { 1.0f32 } else { 0.0 }),
+        );
+    }
+    Tensor::from_data(
+        TensorData::new(data, [masks.len(), 1, h as usize, w as usize]),
+        device,
+    )
+}
+
+/// A set of image / mask pairs resized to the model's input size, as tensors on one device.
+#[derive(Debug, Clone)]
+pub struct TensorSet {
+    /// `[n, 3, size, size]`, RGB in `[0, 1]`.
+    pub images: Tensor<4>,
+    /// `[n, 1, size, size]`, 0 / 1.
+    pub masks: Tensor<4>,
+}
+
+impl TensorSet {
+    /// Resize and convert pairs (already validated).
+    pub fn new(images: &[RgbImage], masks: &[GrayImage], size: u32, device: &Device) -> Self {
+        let images: Vec<_> = images.iter().map(|i| resize_image(i, size)).collect();
+        let masks: Vec<_> = masks.iter().map(|m| resize_mask(m, size)).collect();
+        Self {
+            images: images_tensor(&images, device),
+            masks: masks_tensor(&masks, device),
+        }
+    }
+
+    /// Number of pairs.
+    pub fn len(&self) -> usize {
+        self.images.dims()[0]
+    }
+
+    /// True when there is no pair.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The pairs at `indices` (repeats allowed), as one batch.
+    pub fn batch(&self, indices: &[usize]) -> (Tensor<4>, Tensor<4>) {
+        let device = self.images.device();
+        let idx: Vec<i64> = indices.iter().map(|&i| i as i64).collect();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [indices.len()]), &device);
+        (
+            self.images.clone().select(0, idx.clone()),
+            self.masks.clone().select(0, idx),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::{Luma, Rgb};
+
+    fn task(n: usize) -> Task {
+        let mut mask = GrayImage::new(4, 4);
+        mask.put_pixel(1, 1, Luma([255]));
+        Task {
+            name: "t".into(),
+            images: vec![RgbImage::from_pixel(4, 4, Rgb([10, 20, 30])); n],
+            masks: vec![mask; n],
+        }
+    }
+
+    #[test]
+    fn paper_split_of_nine_and_ten_images() {
+        assert_eq!(task(9).support_indices(), vec![0, 2, 4, 6, 8]);
+        assert_eq!(task(9).query_indices(), vec![1, 3, 5, 7]);
+        assert_eq!(task(10).query_indices(), vec![1, 3, 5, 7, 9]);
+        assert_eq!(task(3).support_indices(), vec![0, 2]);
+    }
+
+    #[test]
+    fn validation_names_the_problem() {
+        let mut t = task(3);
+        t.masks[2] = GrayImage::new(4, 4);
+        assert!(matches!(
+            t.validate(),
+            Err(FewshotError::EmptyMask { index: 2, .. })
+        ));
+        let mut t = task(3);
+        t.masks[1] = GrayImage::from_pixel(5, 4, Luma([1]));
+        let err = t.validate().unwrap_err();
+        assert!(
+            err.to_string().contains("mask 1 is 5x4, expected 4x4"),
+            "{err}"
+        );
+        let mut t = task(3);
+        t.masks.pop();
+        assert!(matches!(
+            t.validate(),
+            Err(FewshotError::CountMismatch {
+                images: 3,
+                masks: 2,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn tensors_are_channel_first_and_binary() {
+        let device = Device::flex();
+        let t = task(2);
+        let set = TensorSet::new(&t.images, &t.masks, 4, &device);
+        assert_eq!(set.images.dims(), [2, 3, 4, 4]);
+        let px = set
+            .images
+            .clone()
+            .slice([0..1, 1..2, 0..1, 0..1])
+            .into_scalar::<f32>();
+        assert!((px - 20.0 / 255.0).abs() < 1e-6);
+        assert_eq!(set.masks.clone().sum().into_scalar::<f32>(), 2.0);
+        let (x, y) = set.batch(&[1, 1, 0]);
+        assert_eq!(x.dims(), [3, 3, 4, 4]);
+        assert_eq!(y.dims(), [3, 1, 4, 4]);
+    }
+}
