@@ -7,6 +7,7 @@ pub const OPERATORS: &[&OperatorSpec] = &[
     &gasflow_camera::part_mask::SPEC,
     &gasflow_execute::ros2_operator::SPEC,
     &gasflow_execute::sim_operator::SPEC,
+    &gasflow_fewshot::segment_operator::SPEC,
     &gasflow_grasp::planner_operator::SPEC,
     &gasflow_record::files::SPEC,
     &gasflow_teach::web_operator::SPEC,

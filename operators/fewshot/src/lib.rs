@@ -18,6 +18,7 @@ pub mod model;
 pub mod outlier;
 pub mod overlay;
 pub mod reptile;
+pub mod segment_operator;
 pub mod synthetic;
 pub mod task;
 pub mod weights;

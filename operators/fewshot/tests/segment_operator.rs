@@ -1,0 +1,80 @@
+//! `fewshot/segment` over a real Zenoh session: demonstrations adapt a meta-checkpoint, then
+//! every frame gets a predicted mask with its probability; it ends when its inputs close.
+
+use arrow_buffer::{Buffer, ScalarBuffer};
+use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
+use gasflow_fewshot::{Device, MetaLearner, TrainConfig, UNetConfig, checkpoint};
+use gasflow_node::{NodeWiring, declare_node, now_ns};
+use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn adapts_on_demonstrations_and_predicts_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = TrainConfig::default();
+    config.model = UNetConfig::new().with_base_width(4).with_depth(2);
+    config.reptile.image_size = 32;
+    config.reptile.test_image_size = 32;
+    let learner = MetaLearner::new(config, &Device::flex()).unwrap();
+    checkpoint::save(&learner, dir.path()).unwrap();
+
+    let task = &generate_tasks(&SyntheticTasks { tasks: 1, images_per_task: 4, size: 32 }, 3)[0];
+    let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
+    let w = |id: &str, i: &[(&str, &str, &str)], o: &[(&str, MessageKind)]| NodeWiring::new("fewshot-test", id, i, o);
+    let (feeder, _t1) = declare_node(&session, &w("feeder", &[], &[("frame", MessageKind::Frame), ("demo", MessageKind::Demonstration)]))
+        .await
+        .unwrap();
+    let (node, _t2) = declare_node(
+        &session,
+        &w("segment", &[("frame", "feeder", "frame"), ("demonstration", "feeder", "demo")], &[("mask", MessageKind::Mask)]),
+    )
+    .await
+    .unwrap();
+    let (mut sink, _t3) = declare_node(&session, &w("sink", &[("mask", "segment", "mask")], &[])).await.unwrap();
+    let yaml = format!("checkpoint: {}\nsteps: 3\n", dir.path().display());
+    let operator = (gasflow_fewshot::segment_operator::SPEC.build)(&marked_yaml::parse_yaml(0, &yaml).unwrap()).unwrap();
+    let outputs = node.outputs_handle();
+    let running = tokio::spawn(async move {
+        let r = operator.run(node).await;
+        outputs.close_all().await.unwrap();
+        r
+    });
+
+    let frame = |index: u32| Frame {
+        scene: "synthetic".into(),
+        camera: "kinect".into(),
+        index,
+        width: 32,
+        height: 32,
+        rgb: Buffer::from_vec(task.images[index as usize].as_raw().clone()),
+        depth: ScalarBuffer::from(vec![0u16; 32 * 32]),
+        depth_scale: 1000.0,
+        intrinsics: [30.0, 0.0, 16.0, 0.0, 30.0, 16.0, 0.0, 0.0, 1.0],
+        extrinsics: std::array::from_fn(|k| if k % 5 == 0 { 1.0 } else { 0.0 }),
+    };
+    // A frame before any demonstration: nothing to predict with yet.
+    feeder.send("frame", &frame(3), now_ns()).await.unwrap();
+    for i in 0..2 {
+        let demo = Demonstration {
+            task: "grip".into(),
+            id: format!("d{i}"),
+            scene: "synthetic".into(),
+            frame_index: i,
+            width: 32,
+            height: 32,
+            rgb: task.images[i as usize].as_raw().clone(),
+            mask: task.masks[i as usize].as_raw().clone(),
+            clicks: Vec::new(),
+            accepted_ns: now_ns(),
+        };
+        feeder.send("demo", &demo, now_ns()).await.unwrap();
+    }
+    feeder.send("frame", &frame(2), now_ns()).await.unwrap();
+    feeder.outputs_handle().close_all().await.unwrap();
+
+    let mask: Mask = sink.recv().await.unwrap().expect("a predicted mask").decode().unwrap();
+    assert_eq!((mask.frame_index, mask.width, mask.height, mask.task.as_deref()), (2, 32, 32, Some("grip")));
+    assert_eq!(mask.probability.as_ref().map(Vec::len), Some(32 * 32));
+    assert!(mask.mask.iter().all(|&v| v == 0 || v == 255));
+    assert!(sink.recv().await.unwrap().is_none(), "one mask: the first frame came before any demonstration");
+    running.await.unwrap().unwrap();
+}
