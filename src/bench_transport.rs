@@ -73,7 +73,11 @@ fn test_frame(width: u32, height: u32) -> Frame {
         width,
         height,
         rgb: Buffer::from_vec((0..n * 3).map(|i| (i * 7 % 251) as u8).collect::<Vec<u8>>()),
-        depth: ScalarBuffer::from((0..n).map(|i| (i % 3000) as u16 + 400).collect::<Vec<u16>>()),
+        depth: ScalarBuffer::from(
+            (0..n)
+                .map(|i| (i % 3000) as u16 + 400)
+                .collect::<Vec<u16>>(),
+        ),
         depth_scale: 1000.0,
         intrinsics: [631.55, 0.0, 638.43, 0.0, 631.21, 366.5, 0.0, 0.0, 1.0],
         extrinsics: std::array::from_fn(|i| if i % 5 == 0 { 1.0 } else { 0.0 }),
@@ -84,7 +88,11 @@ fn latency(mut rtts: Vec<Duration>) -> Latency {
     rtts.sort_unstable();
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / 2.0;
     let at = |q: f64| ms(rtts[((rtts.len() - 1) as f64 * q).round() as usize]);
-    Latency { p50_ms: at(0.5), p99_ms: at(0.99), mean_ms: rtts.iter().copied().map(ms).sum::<f64>() / rtts.len() as f64 }
+    Latency {
+        p50_ms: at(0.5),
+        p99_ms: at(0.99),
+        mean_ms: rtts.iter().copied().map(ms).sum::<f64>() / rtts.len() as f64,
+    }
 }
 
 fn z(e: zenoh::Error) -> anyhow::Error {
@@ -97,15 +105,38 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
         echo(endpoint).await?;
         bail!("echo peer finished");
     }
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(zenoh_config("peer", &[endpoint.clone()], &[], false).map_err(z)?).await.map_err(z)?;
+    let session = zenoh::open(zenoh_config("peer", &[endpoint.clone()], &[], false).map_err(z)?)
+        .await
+        .map_err(z)?;
 
-    let raw_pub = session.declare_publisher(RAW_PING).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
-    let raw_sub = session.declare_subscriber(RAW_PONG).with(FifoChannel::new(16)).await.map_err(z)?;
-    let wiring = NodeWiring::new(DATAFLOW, "ping", &[("frame", "echo", "frame")], &[("frame", MessageKind::Frame)]);
+    let raw_pub = session
+        .declare_publisher(RAW_PING)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(z)?;
+    let raw_sub = session
+        .declare_subscriber(RAW_PONG)
+        .with(FifoChannel::new(16))
+        .await
+        .map_err(z)?;
+    let wiring = NodeWiring::new(
+        DATAFLOW,
+        "ping",
+        &[("frame", "echo", "frame")],
+        &[("frame", MessageKind::Frame)],
+    );
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
-    let echo_alive = session.liveliness().declare_subscriber(gasflow_schemas::keys::liveliness(DATAFLOW, "echo")).history(true).await.map_err(z)?;
+    let echo_alive = session
+        .liveliness()
+        .declare_subscriber(gasflow_schemas::keys::liveliness(DATAFLOW, "echo"))
+        .history(true)
+        .await
+        .map_err(z)?;
 
     let exe = std::env::current_exe().context("cannot find the gasflow executable")?;
     let mut child = tokio::process::Command::new(exe)
@@ -123,7 +154,8 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     let raw_payload = ZBytes::from(encode(&frame));
     let payload_bytes = raw_payload.len();
     let (mut raw, mut runtime) = (Vec::new(), Vec::new());
-    let pb = indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message("round trips");
+    let pb =
+        indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message("round trips");
     for round in 0..args.warmup + args.rounds {
         let t = Instant::now();
         raw_pub.put(raw_payload.clone()).await.map_err(z)?;
@@ -136,7 +168,10 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
 
         let t = Instant::now();
         node.send("frame", &frame, now_ns()).await?;
-        let input = node.recv().await?.context("the echoing peer closed its output early")?;
+        let input = node
+            .recv()
+            .await?
+            .context("the echoing peer closed its output early")?;
         let back: Frame = input.decode()?;
         let runtime_rtt = t.elapsed();
         if back.rgb.len() != frame.rgb.len() {
@@ -151,7 +186,9 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     pb.finish_and_clear();
     raw_pub.put(ZBytes::new()).await.map_err(z)?;
     node.outputs_handle().close_all().await?;
-    let status = tokio::time::timeout(Duration::from_secs(10), child.wait()).await.context("the echoing peer did not exit")??;
+    let status = tokio::time::timeout(Duration::from_secs(10), child.wait())
+        .await
+        .context("the echoing peer did not exit")??;
     if !status.success() {
         bail!("the echoing peer failed: {status}");
     }
@@ -170,10 +207,27 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
 
 /// The echoing peer: sends every raw message and every frame straight back.
 async fn echo(endpoint: &str) -> anyhow::Result<()> {
-    let session = zenoh::open(zenoh_config("peer", &[], &[endpoint.to_string()], false).map_err(z)?).await.map_err(z)?;
-    let raw_sub = session.declare_subscriber(RAW_PING).with(FifoChannel::new(16)).await.map_err(z)?;
-    let raw_pub = session.declare_publisher(RAW_PONG).congestion_control(CongestionControl::Block).express(true).await.map_err(z)?;
-    let wiring = NodeWiring::new(DATAFLOW, "echo", &[("frame", "ping", "frame")], &[("frame", MessageKind::Frame)]);
+    let session =
+        zenoh::open(zenoh_config("peer", &[], &[endpoint.to_string()], false).map_err(z)?)
+            .await
+            .map_err(z)?;
+    let raw_sub = session
+        .declare_subscriber(RAW_PING)
+        .with(FifoChannel::new(16))
+        .await
+        .map_err(z)?;
+    let raw_pub = session
+        .declare_publisher(RAW_PONG)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(z)?;
+    let wiring = NodeWiring::new(
+        DATAFLOW,
+        "echo",
+        &[("frame", "ping", "frame")],
+        &[("frame", MessageKind::Frame)],
+    );
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
     let raw = async {
         while let Ok(sample) = raw_sub.recv_async().await {
@@ -190,7 +244,8 @@ async fn echo(endpoint: &str) -> anyhow::Result<()> {
     let runtime = async {
         while let Some(input) = node.recv().await? {
             let frame: Frame = input.decode()?;
-            node.send("frame", &frame, input.header.capture_time_ns).await?;
+            node.send("frame", &frame, input.header.capture_time_ns)
+                .await?;
         }
         node.outputs_handle().close_all().await?;
         anyhow::Ok(())
@@ -208,9 +263,21 @@ pub fn print(report: &Report) {
         report.payload_bytes as f64 / 1e6,
         report.rounds
     );
-    println!("{:<12} {:>10} {:>10} {:>10}", "path", "p50 ms", "p99 ms", "mean ms");
-    for (name, l) in [("raw zenoh", &report.raw_zenoh), ("gasflow", &report.runtime)] {
-        println!("{:<12} {:>10.3} {:>10.3} {:>10.3}", name, l.p50_ms, l.p99_ms, l.mean_ms);
+    println!(
+        "{:<12} {:>10} {:>10} {:>10}",
+        "path", "p50 ms", "p99 ms", "mean ms"
+    );
+    for (name, l) in [
+        ("raw zenoh", &report.raw_zenoh),
+        ("gasflow", &report.runtime),
+    ] {
+        println!(
+            "{:<12} {:>10.3} {:>10.3} {:>10.3}",
+            name, l.p50_ms, l.p99_ms, l.mean_ms
+        );
     }
-    println!("ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x)", report.ratio_p50, report.ratio_p99);
+    println!(
+        "ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x)",
+        report.ratio_p50, report.ratio_p99
+    );
 }

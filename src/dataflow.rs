@@ -37,7 +37,12 @@ pub struct Pos {
 
 impl Pos {
     fn of(span: &Span) -> Self {
-        span.start().map(|m| Pos { line: m.line(), column: m.column() }).unwrap_or(Pos { line: 1, column: 1 })
+        span.start()
+            .map(|m| Pos {
+                line: m.line(),
+                column: m.column(),
+            })
+            .unwrap_or(Pos { line: 1, column: 1 })
     }
 }
 
@@ -61,7 +66,14 @@ impl fmt::Display for Diagnostics {
             if i > 0 {
                 writeln!(f)?;
             }
-            write!(f, "{}:{}:{}: {}", self.file.display(), d.pos.line, d.pos.column, d.message)?;
+            write!(
+                f,
+                "{}:{}:{}: {}",
+                self.file.display(),
+                d.pos.line,
+                d.pos.column,
+                d.message
+            )?;
         }
         Ok(())
     }
@@ -75,7 +87,12 @@ pub enum ZenohSource {
     /// A Zenoh JSON5 configuration file.
     File(PathBuf),
     /// The common settings, written in the dataflow.
-    Inline { mode: String, listen: Vec<String>, connect: Vec<String>, multicast: bool },
+    Inline {
+        mode: String,
+        listen: Vec<String>,
+        connect: Vec<String>,
+        multicast: bool,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -122,13 +139,20 @@ impl Dataflow {
 pub fn load(file: &Path, registry: &[&'static OperatorSpec]) -> Result<Dataflow, Diagnostics> {
     let source = std::fs::read_to_string(file).map_err(|e| Diagnostics {
         file: file.to_path_buf(),
-        items: vec![Diagnostic { pos: Pos { line: 1, column: 1 }, message: format!("cannot read the file: {e}") }],
+        items: vec![Diagnostic {
+            pos: Pos { line: 1, column: 1 },
+            message: format!("cannot read the file: {e}"),
+        }],
     })?;
     parse(file, &source, registry)
 }
 
 /// Checks a dataflow given as text (`file` is only used in messages).
-pub fn parse(file: &Path, source: &str, registry: &[&'static OperatorSpec]) -> Result<Dataflow, Diagnostics> {
+pub fn parse(
+    file: &Path,
+    source: &str,
+    registry: &[&'static OperatorSpec],
+) -> Result<Dataflow, Diagnostics> {
     let mut c = Checker { items: Vec::new() };
     let dataflow = match marked_yaml::parse_yaml(0, source) {
         Ok(root) => c.dataflow(file, &root, registry),
@@ -141,7 +165,10 @@ pub fn parse(file: &Path, source: &str, registry: &[&'static OperatorSpec]) -> R
         Some(d) if c.items.is_empty() => Ok(d),
         _ => {
             c.items.sort_by_key(|d| (d.pos.line, d.pos.column));
-            Err(Diagnostics { file: file.to_path_buf(), items: c.items })
+            Err(Diagnostics {
+                file: file.to_path_buf(),
+                items: c.items,
+            })
         }
     }
 }
@@ -149,18 +176,35 @@ pub fn parse(file: &Path, source: &str, registry: &[&'static OperatorSpec]) -> R
 fn load_error(e: &marked_yaml::LoadError) -> Diagnostic {
     use marked_yaml::LoadError as E;
     let (marker, message) = match e {
-        E::TopLevelMustBeMapping(m) => (*m, "a dataflow is a YAML mapping (name, machines, nodes)".to_string()),
+        E::TopLevelMustBeMapping(m) => (
+            *m,
+            "a dataflow is a YAML mapping (name, machines, nodes)".to_string(),
+        ),
         E::TopLevelMustBeSequence(m) => (*m, "unexpected top-level sequence".to_string()),
-        E::UnexpectedAnchor(m) => (*m, "YAML anchors and aliases are not supported in dataflows".to_string()),
+        E::UnexpectedAnchor(m) => (
+            *m,
+            "YAML anchors and aliases are not supported in dataflows".to_string(),
+        ),
         E::MappingKeyMustBeScalar(m) => (*m, "mapping keys must be plain strings".to_string()),
         E::UnexpectedTag(m) => (*m, "YAML tags are not supported in dataflows".to_string()),
         E::ScanError(m, err) => (*m, format!("YAML syntax error: {}", scan_message(err))),
         E::DuplicateKey(inner) => {
-            let m = inner.key.span().start().copied().unwrap_or_else(|| marked_yaml::Marker::new(0, 0, 1, 1));
+            let m = inner
+                .key
+                .span()
+                .start()
+                .copied()
+                .unwrap_or_else(|| marked_yaml::Marker::new(0, 0, 1, 1));
             (m, format!("duplicate key `{}`", inner.key.as_str()))
         }
     };
-    Diagnostic { pos: Pos { line: marker.line().max(1), column: marker.column().max(1) }, message }
+    Diagnostic {
+        pos: Pos {
+            line: marker.line().max(1),
+            column: marker.column().max(1),
+        },
+        message,
+    }
 }
 
 /// The scanner's own message without its position (we print ours in front).
@@ -176,17 +220,38 @@ struct Checker {
     items: Vec<Diagnostic>,
 }
 
-const TOP_KEYS: &[&str] = &["name", "description", "startup_timeout_s", "machines", "nodes"];
+const TOP_KEYS: &[&str] = &[
+    "name",
+    "description",
+    "startup_timeout_s",
+    "machines",
+    "nodes",
+];
 const MACHINE_KEYS: &[&str] = &["zenoh", "description"];
 const INLINE_ZENOH_KEYS: &[&str] = &["mode", "listen", "connect", "multicast"];
-const NODE_KEYS: &[&str] = &["id", "operator", "machine", "inputs", "outputs", "params", "description"];
+const NODE_KEYS: &[&str] = &[
+    "id",
+    "operator",
+    "machine",
+    "inputs",
+    "outputs",
+    "params",
+    "description",
+];
 
 impl Checker {
     fn error(&mut self, span: &Span, message: impl Into<String>) {
-        self.items.push(Diagnostic { pos: Pos::of(span), message: message.into() });
+        self.items.push(Diagnostic {
+            pos: Pos::of(span),
+            message: message.into(),
+        });
     }
 
-    fn mapping<'a>(&mut self, node: &'a Node, what: &str) -> Option<&'a marked_yaml::types::MarkedMappingNode> {
+    fn mapping<'a>(
+        &mut self,
+        node: &'a Node,
+        what: &str,
+    ) -> Option<&'a marked_yaml::types::MarkedMappingNode> {
         let m = node.as_mapping();
         if m.is_none() {
             self.error(node.span(), format!("{what} must be a mapping"));
@@ -204,7 +269,13 @@ impl Checker {
 
     fn strings(&mut self, node: &Node, what: &str) -> Vec<(String, Span)> {
         match node {
-            Node::Sequence(seq) => seq.iter().filter_map(|n| self.scalar(n, what).map(|s| (s.to_string(), n.span().clone()))).collect(),
+            Node::Sequence(seq) => seq
+                .iter()
+                .filter_map(|n| {
+                    self.scalar(n, what)
+                        .map(|s| (s.to_string(), n.span().clone()))
+                })
+                .collect(),
             Node::Scalar(s) => vec![(s.as_str().to_string(), s.span().clone())],
             Node::Mapping(m) => {
                 self.error(m.span(), format!("{what} must be a list"));
@@ -213,10 +284,22 @@ impl Checker {
         }
     }
 
-    fn known_keys(&mut self, map: &marked_yaml::types::MarkedMappingNode, allowed: &[&str], what: &str) {
+    fn known_keys(
+        &mut self,
+        map: &marked_yaml::types::MarkedMappingNode,
+        allowed: &[&str],
+        what: &str,
+    ) {
         for key in map.keys() {
             if !allowed.contains(&key.as_str()) {
-                self.error(key.span(), format!("unknown field `{}` in {what} (expected one of: {})", key.as_str(), allowed.join(", ")));
+                self.error(
+                    key.span(),
+                    format!(
+                        "unknown field `{}` in {what} (expected one of: {})",
+                        key.as_str(),
+                        allowed.join(", ")
+                    ),
+                );
             }
         }
     }
@@ -224,19 +307,30 @@ impl Checker {
     fn name(&mut self, node: &Node, what: &str) -> Option<String> {
         let s = self.scalar(node, what)?;
         if !keys::is_valid_name(s) {
-            self.error(node.span(), format!("{what} `{s}` may only use letters, digits, `_` and `-` (at most 64)"));
+            self.error(
+                node.span(),
+                format!("{what} `{s}` may only use letters, digits, `_` and `-` (at most 64)"),
+            );
             return None;
         }
         Some(s.to_string())
     }
 
-    fn dataflow(&mut self, file: &Path, root: &Node, registry: &[&'static OperatorSpec]) -> Option<Dataflow> {
+    fn dataflow(
+        &mut self,
+        file: &Path,
+        root: &Node,
+        registry: &[&'static OperatorSpec],
+    ) -> Option<Dataflow> {
         let top = self.mapping(root, "a dataflow")?;
         self.known_keys(top, TOP_KEYS, "the dataflow");
         let name = match top.get_node("name") {
             Some(n) => self.name(n, "the dataflow name"),
             None => {
-                self.error(root.span(), "missing field `name` (the dataflow's name, used in its Zenoh keys)");
+                self.error(
+                    root.span(),
+                    "missing field `name` (the dataflow's name, used in its Zenoh keys)",
+                );
                 None
             }
         };
@@ -245,7 +339,12 @@ impl Checker {
             match s.parse::<f64>() {
                 Ok(v) if v > 0.0 && v.is_finite() => Some(Duration::from_secs_f64(v)),
                 _ => {
-                    self.error(n.span(), format!("startup_timeout_s must be a positive number of seconds, got `{s}`"));
+                    self.error(
+                        n.span(),
+                        format!(
+                            "startup_timeout_s must be a positive number of seconds, got `{s}`"
+                        ),
+                    );
                     None
                 }
             }
@@ -261,16 +360,28 @@ impl Checker {
                 Vec::new()
             }
         };
-        Some(Dataflow { file: file.to_path_buf(), name: name?, startup_timeout, machines, nodes })
+        Some(Dataflow {
+            file: file.to_path_buf(),
+            name: name?,
+            startup_timeout,
+            machines,
+            nodes,
+        })
     }
 
     fn machines(&mut self, node: &Node) -> BTreeMap<String, Machine> {
         let mut out = BTreeMap::new();
-        let Some(map) = self.mapping(node, "machines") else { return out };
+        let Some(map) = self.mapping(node, "machines") else {
+            return out;
+        };
         for (key, value) in map.iter() {
             let key_node = Node::Scalar(key.clone());
-            let Some(name) = self.name(&key_node, "a machine name") else { continue };
-            let Some(decl) = self.mapping(value, &format!("machine `{name}`")) else { continue };
+            let Some(name) = self.name(&key_node, "a machine name") else {
+                continue;
+            };
+            let Some(decl) = self.mapping(value, &format!("machine `{name}`")) else {
+                continue;
+            };
             self.known_keys(decl, MACHINE_KEYS, &format!("machine `{name}`"));
             let zenoh = match decl.get_node("zenoh") {
                 None => {
@@ -279,13 +390,30 @@ impl Checker {
                 }
                 Some(Node::Scalar(path)) => ZenohSource::File(PathBuf::from(path.as_str())),
                 Some(inline @ Node::Mapping(z)) => {
-                    self.known_keys(z, INLINE_ZENOH_KEYS, &format!("machine `{name}`'s zenoh settings"));
-                    let mode = z.get_node("mode").and_then(|m| self.scalar(m, "mode")).unwrap_or("peer").to_string();
+                    self.known_keys(
+                        z,
+                        INLINE_ZENOH_KEYS,
+                        &format!("machine `{name}`'s zenoh settings"),
+                    );
+                    let mode = z
+                        .get_node("mode")
+                        .and_then(|m| self.scalar(m, "mode"))
+                        .unwrap_or("peer")
+                        .to_string();
                     if !["peer", "client", "router"].contains(&mode.as_str()) {
-                        self.error(z.get_node("mode").unwrap_or(inline).span(), format!("zenoh mode must be peer, client or router, got `{mode}`"));
+                        self.error(
+                            z.get_node("mode").unwrap_or(inline).span(),
+                            format!("zenoh mode must be peer, client or router, got `{mode}`"),
+                        );
                     }
-                    let listen = z.get_node("listen").map(|l| self.strings(l, "listen endpoints")).unwrap_or_default();
-                    let connect = z.get_node("connect").map(|l| self.strings(l, "connect endpoints")).unwrap_or_default();
+                    let listen = z
+                        .get_node("listen")
+                        .map(|l| self.strings(l, "listen endpoints"))
+                        .unwrap_or_default();
+                    let connect = z
+                        .get_node("connect")
+                        .map(|l| self.strings(l, "connect endpoints"))
+                        .unwrap_or_default();
                     let multicast = match z.get_node("multicast").and_then(|m| m.as_scalar()) {
                         Some(s) => match s.as_bool() {
                             Some(b) => b,
@@ -304,7 +432,10 @@ impl Checker {
                     }
                 }
                 Some(other) => {
-                    self.error(other.span(), "zenoh must be a file path or a mapping of settings");
+                    self.error(
+                        other.span(),
+                        "zenoh must be a file path or a mapping of settings",
+                    );
                     continue;
                 }
             };
@@ -313,7 +444,12 @@ impl Checker {
         out
     }
 
-    fn nodes(&mut self, node: &Node, machines: &BTreeMap<String, Machine>, registry: &[&'static OperatorSpec]) -> Vec<NodeDecl> {
+    fn nodes(
+        &mut self,
+        node: &Node,
+        machines: &BTreeMap<String, Machine>,
+        registry: &[&'static OperatorSpec],
+    ) -> Vec<NodeDecl> {
         let Some(seq) = node.as_sequence() else {
             self.error(node.span(), "nodes must be a list of nodes");
             return Vec::new();
@@ -331,14 +467,22 @@ impl Checker {
         let mut unresolved: HashSet<String> = HashSet::new();
         let mut partial = Vec::new();
         for n in seq.iter() {
-            let Some(map) = self.mapping(n, "a node") else { continue };
+            let Some(map) = self.mapping(n, "a node") else {
+                continue;
+            };
             self.known_keys(map, NODE_KEYS, "a node");
             let id = match map.get_node("id") {
                 Some(idn) => {
                     let id = self.name(idn, "a node id");
                     if let Some(id) = &id {
                         if let Some(first) = seen.get(id) {
-                            self.error(idn.span(), format!("duplicate node id `{id}` (first defined at line {})", first.line));
+                            self.error(
+                                idn.span(),
+                                format!(
+                                    "duplicate node id `{id}` (first defined at line {})",
+                                    first.line
+                                ),
+                            );
                             continue;
                         } else {
                             seen.insert(id.clone(), Pos::of(idn.span()));
@@ -371,7 +515,11 @@ impl Checker {
             };
             let Some(id) = id else { continue };
             let outputs = match map.get_node("outputs") {
-                None => spec.outputs.iter().map(|p| (p.name.to_string(), p.kind)).collect(),
+                None => spec
+                    .outputs
+                    .iter()
+                    .map(|p| (p.name.to_string(), p.kind))
+                    .collect(),
                 Some(o) => self
                     .strings(o, "outputs")
                     .into_iter()
@@ -379,16 +527,34 @@ impl Checker {
                         Some(p) => Some((name, p.kind)),
                         None => {
                             let have = spec.outputs.iter().map(|p| p.name).collect::<Vec<_>>();
-                            let have = if have.is_empty() { "none".to_string() } else { have.join(", ") };
-                            self.error(&span, format!("operator {} has no output `{name}` (outputs: {have})", spec.name));
+                            let have = if have.is_empty() {
+                                "none".to_string()
+                            } else {
+                                have.join(", ")
+                            };
+                            self.error(
+                                &span,
+                                format!(
+                                    "operator {} has no output `{name}` (outputs: {have})",
+                                    spec.name
+                                ),
+                            );
                             None
                         }
                     })
                     .collect(),
             };
-            partial.push(Partial { id, spec, map, outputs });
+            partial.push(Partial {
+                id,
+                spec,
+                map,
+                outputs,
+            });
         }
-        let outputs_of: HashMap<&str, &Vec<(String, MessageKind)>> = partial.iter().map(|p| (p.id.as_str(), &p.outputs)).collect();
+        let outputs_of: HashMap<&str, &Vec<(String, MessageKind)>> = partial
+            .iter()
+            .map(|p| (p.id.as_str(), &p.outputs))
+            .collect();
 
         let mut out = Vec::new();
         for p in &partial {
@@ -411,17 +577,29 @@ impl Checker {
             };
             let params = match p.map.get_node("params") {
                 Some(params) => params.clone(),
-                None => Node::Mapping(marked_yaml::types::MarkedMappingNode::new_empty(p.map.span().clone())),
+                None => Node::Mapping(marked_yaml::types::MarkedMappingNode::new_empty(
+                    p.map.span().clone(),
+                )),
             };
             if let Err(e) = (p.spec.build)(&params) {
                 let pos = match (e.line, e.column) {
                     (Some(line), Some(column)) => Pos { line, column },
                     _ => Pos::of(params.span()),
                 };
-                self.items.push(Diagnostic { pos, message: format!("node `{}` ({}): {}", p.id, p.spec.name, e.message) });
+                self.items.push(Diagnostic {
+                    pos,
+                    message: format!("node `{}` ({}): {}", p.id, p.spec.name, e.message),
+                });
             }
             let inputs = self.inputs(p.id.as_str(), p.spec, p.map, &outputs_of, &unresolved);
-            out.push(NodeDecl { id: p.id.clone(), operator: p.spec, machine, inputs, outputs: p.outputs.clone(), params });
+            out.push(NodeDecl {
+                id: p.id.clone(),
+                operator: p.spec,
+                machine,
+                inputs,
+                outputs: p.outputs.clone(),
+                params,
+            });
         }
         out
     }
@@ -436,27 +614,45 @@ impl Checker {
     ) -> Vec<InputDecl> {
         let mut out = Vec::new();
         if let Some(inputs) = map.get_node("inputs") {
-            let Some(inputs) = self.mapping(inputs, "inputs") else { return out };
+            let Some(inputs) = self.mapping(inputs, "inputs") else {
+                return out;
+            };
             for (port_key, source) in inputs.iter() {
                 let port = port_key.as_str();
                 if !keys::is_valid_name(port) {
-                    self.error(port_key.span(), format!("input port `{port}` may only use letters, digits, `_` and `-`"));
+                    self.error(
+                        port_key.span(),
+                        format!("input port `{port}` may only use letters, digits, `_` and `-`"),
+                    );
                     continue;
                 }
                 let accepts = match spec.input_kind(port) {
                     Ok(kind) => kind,
                     Err(()) => {
                         let names = match spec.inputs {
-                            Ports::Fixed { ports, .. } if !ports.is_empty() => ports.iter().map(|p| p.name).collect::<Vec<_>>().join(", "),
+                            Ports::Fixed { ports, .. } if !ports.is_empty() => {
+                                ports.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+                            }
                             _ => "none".to_string(),
                         };
-                        self.error(port_key.span(), format!("operator {} has no input `{port}` (inputs: {names})", spec.name));
+                        self.error(
+                            port_key.span(),
+                            format!(
+                                "operator {} has no input `{port}` (inputs: {names})",
+                                spec.name
+                            ),
+                        );
                         continue;
                     }
                 };
-                let Some(wire) = self.scalar(source, &format!("input `{port}`")) else { continue };
+                let Some(wire) = self.scalar(source, &format!("input `{port}`")) else {
+                    continue;
+                };
                 let Some((up, up_out)) = wire.split_once('/') else {
-                    self.error(source.span(), format!("input `{port}` must name `node/output`, got `{wire}`"));
+                    self.error(
+                        source.span(),
+                        format!("input `{port}` must name `node/output`, got `{wire}`"),
+                    );
                     continue;
                 };
                 if unresolved.contains(up) {
@@ -468,8 +664,15 @@ impl Checker {
                     continue;
                 };
                 let Some((_, produced)) = up_outputs.iter().find(|(o, _)| o == up_out) else {
-                    let have = up_outputs.iter().map(|(o, _)| o.as_str()).collect::<Vec<_>>();
-                    let have = if have.is_empty() { "none".to_string() } else { have.join(", ") };
+                    let have = up_outputs
+                        .iter()
+                        .map(|(o, _)| o.as_str())
+                        .collect::<Vec<_>>();
+                    let have = if have.is_empty() {
+                        "none".to_string()
+                    } else {
+                        have.join(", ")
+                    };
                     self.error(source.span(), format!("input `{port}` is wired to `{wire}`, but node `{up}` has no output `{up_out}` (outputs: {have})"));
                     continue;
                 };
@@ -483,16 +686,32 @@ impl Checker {
                     }
                 }
                 if up == id {
-                    self.error(source.span(), format!("node `{id}` cannot consume its own output `{wire}`"));
+                    self.error(
+                        source.span(),
+                        format!("node `{id}` cannot consume its own output `{wire}`"),
+                    );
                     continue;
                 }
-                out.push(InputDecl { port: port.to_string(), upstream: up.to_string(), upstream_output: up_out.to_string(), kind: *produced });
+                out.push(InputDecl {
+                    port: port.to_string(),
+                    upstream: up.to_string(),
+                    upstream_output: up_out.to_string(),
+                    kind: *produced,
+                });
             }
         }
         if let Ports::Fixed { required, .. } = spec.inputs {
             for r in required {
-                if !out.iter().any(|i| i.port == *r) && !map.get_node("inputs").and_then(|n| n.as_mapping()).is_some_and(|m| m.get_node(r).is_some()) {
-                    self.error(map.span(), format!("node `{id}` ({}) needs its input `{r}` wired", spec.name));
+                if !out.iter().any(|i| i.port == *r)
+                    && !map
+                        .get_node("inputs")
+                        .and_then(|n| n.as_mapping())
+                        .is_some_and(|m| m.get_node(r).is_some())
+                {
+                    self.error(
+                        map.span(),
+                        format!("node `{id}` ({}) needs its input `{r}` wired", spec.name),
+                    );
                 }
             }
         }

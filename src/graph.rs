@@ -26,7 +26,11 @@ pub fn render(d: &Dataflow, format: Format) -> String {
                     let _ = writeln!(out, "  subgraph {m}[\"machine: {m}\"]");
                 }
                 for n in nodes {
-                    let _ = writeln!(out, "    {}[\"<b>{}</b><br/>{}\"]", n.id, n.id, n.operator.name);
+                    let _ = writeln!(
+                        out,
+                        "    {}[\"<b>{}</b><br/>{}\"]",
+                        n.id, n.id, n.operator.name
+                    );
                 }
                 if machine.is_some() {
                     let _ = writeln!(out, "  end");
@@ -34,18 +38,33 @@ pub fn render(d: &Dataflow, format: Format) -> String {
             }
             for n in &d.nodes {
                 for i in &n.inputs {
-                    let _ = writeln!(out, "  {} -- \"{} → {} ({})\" --> {}", i.upstream, i.upstream_output, i.port, i.kind, n.id);
+                    let _ = writeln!(
+                        out,
+                        "  {} -- \"{} → {} ({})\" --> {}",
+                        i.upstream, i.upstream_output, i.port, i.kind, n.id
+                    );
                 }
             }
         }
         Format::Dot => {
-            let _ = writeln!(out, "digraph \"{}\" {{\n  rankdir=LR;\n  node [shape=box];", d.name);
+            let _ = writeln!(
+                out,
+                "digraph \"{}\" {{\n  rankdir=LR;\n  node [shape=box];",
+                d.name
+            );
             for (machine, nodes) in &by_machine {
                 if let Some(m) = machine {
-                    let _ = writeln!(out, "  subgraph \"cluster_{m}\" {{\n    label=\"machine: {m}\";");
+                    let _ = writeln!(
+                        out,
+                        "  subgraph \"cluster_{m}\" {{\n    label=\"machine: {m}\";"
+                    );
                 }
                 for n in nodes {
-                    let _ = writeln!(out, "    \"{}\" [label=\"{}\\n{}\"];", n.id, n.id, n.operator.name);
+                    let _ = writeln!(
+                        out,
+                        "    \"{}\" [label=\"{}\\n{}\"];",
+                        n.id, n.id, n.operator.name
+                    );
                 }
                 if machine.is_some() {
                     let _ = writeln!(out, "  }}");
@@ -53,7 +72,11 @@ pub fn render(d: &Dataflow, format: Format) -> String {
             }
             for n in &d.nodes {
                 for i in &n.inputs {
-                    let _ = writeln!(out, "  \"{}\" -> \"{}\" [label=\"{} → {} ({})\"];", i.upstream, n.id, i.upstream_output, i.port, i.kind);
+                    let _ = writeln!(
+                        out,
+                        "  \"{}\" -> \"{}\" [label=\"{} → {} ({})\"];",
+                        i.upstream, n.id, i.upstream_output, i.port, i.kind
+                    );
                 }
             }
             let _ = writeln!(out, "}}");

@@ -11,7 +11,11 @@ use gasflow::{bench_transport, graph, registry};
 /// Teach a robot where to grasp with a few clicks: few-shot grasp-area segmentation and
 /// grasp planning, as YAML dataflows of operators over Zenoh.
 #[derive(Parser)]
-#[command(name = "gasflow", version, propagate_version = true, after_help = "\
+#[command(
+    name = "gasflow",
+    version,
+    propagate_version = true,
+    after_help = "\
 Examples:
   gasflow check dataflows/replay.yaml          validate a dataflow, errors as FILE:LINE:COL
   gasflow run dataflows/replay.yaml            run every node in this process
@@ -19,7 +23,8 @@ Examples:
   gasflow graph dataflows/replay.yaml          print the dataflow as a Mermaid flowchart
   gasflow operators                            list the operators, their ports and params
 
-The dataflow format is described in docs/dataflow.md.")]
+The dataflow format is described in docs/dataflow.md."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -124,7 +129,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -142,7 +148,10 @@ fn load(file: &PathBuf) -> anyhow::Result<Dataflow> {
 }
 
 fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
 }
 
 fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
@@ -155,23 +164,45 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             let mut ok = true;
             for file in &files {
                 match dataflow::load(file, registry::OPERATORS) {
-                    Ok(d) => println!("{}: ok (dataflow `{}`, {} nodes)", file.display(), d.name, d.nodes.len()),
+                    Ok(d) => println!(
+                        "{}: ok (dataflow `{}`, {} nodes)",
+                        file.display(),
+                        d.name,
+                        d.nodes.len()
+                    ),
                     Err(diagnostics) => {
                         ok = false;
                         eprintln!("{diagnostics}");
                     }
                 }
             }
-            Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+            Ok(if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
-        Command::Run { file, machine, startup_timeout, linger } => {
+        Command::Run {
+            file,
+            machine,
+            startup_timeout,
+            linger,
+        } => {
             let d = load(&file)?;
             let startup_timeout = match startup_timeout {
                 Some(s) if s > 0.0 && s.is_finite() => Duration::from_secs_f64(s),
-                Some(s) => anyhow::bail!("--startup-timeout must be a positive number of seconds, got {s}"),
-                None => d.startup_timeout.unwrap_or(runtime::DEFAULT_STARTUP_TIMEOUT),
+                Some(s) => {
+                    anyhow::bail!("--startup-timeout must be a positive number of seconds, got {s}")
+                }
+                None => d
+                    .startup_timeout
+                    .unwrap_or(runtime::DEFAULT_STARTUP_TIMEOUT),
             };
-            let options = RunOptions { machine, startup_timeout, linger: Duration::from_secs_f64(linger.max(0.0)) };
+            let options = RunOptions {
+                machine,
+                startup_timeout,
+                linger: Duration::from_secs_f64(linger.max(0.0)),
+            };
             match tokio_runtime()?.block_on(runtime::run(&d, &options))? {
                 Ending::Finished => Ok(ExitCode::SUCCESS),
                 Ending::Interrupted => Ok(ExitCode::from(130)),
@@ -182,9 +213,16 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Operators { name } => {
-            let specs: Vec<_> = registry::OPERATORS.iter().filter(|s| name.as_deref().is_none_or(|n| s.name == n)).collect();
+            let specs: Vec<_> = registry::OPERATORS
+                .iter()
+                .filter(|s| name.as_deref().is_none_or(|n| s.name == n))
+                .collect();
             if specs.is_empty() {
-                anyhow::bail!("no operator `{}` (known: {})", name.unwrap_or_default(), registry::names());
+                anyhow::bail!(
+                    "no operator `{}` (known: {})",
+                    name.unwrap_or_default(),
+                    registry::names()
+                );
             }
             for s in specs {
                 print_operator(s);
@@ -237,7 +275,11 @@ fn print_operator(s: &gasflow_node::OperatorSpec) {
                 println!("  inputs: none");
             }
             for p in ports {
-                let req = if required.contains(&p.name) { ", required" } else { "" };
+                let req = if required.contains(&p.name) {
+                    ", required"
+                } else {
+                    ""
+                };
                 println!("  input  {} ({}{req}): {}", p.name, p.kind, p.doc);
             }
         }

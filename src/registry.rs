@@ -18,5 +18,9 @@ pub fn find(name: &str) -> Option<&'static OperatorSpec> {
 }
 
 pub fn names() -> String {
-    OPERATORS.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
+    OPERATORS
+        .iter()
+        .map(|s| s.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }

@@ -37,15 +37,34 @@ pub enum Ending {
 
 /// The Zenoh configuration a machine of `dataflow` runs with.
 pub fn zenoh_config(dataflow: &Dataflow, machine: Option<&str>) -> anyhow::Result<zenoh::Config> {
-    let Some(name) = machine else { return Ok(gasflow_node::loopback_config()) };
+    let Some(name) = machine else {
+        return Ok(gasflow_node::loopback_config());
+    };
     let m = dataflow.machines.get(name).with_context(|| {
-        let declared = dataflow.machines.keys().cloned().collect::<Vec<_>>().join(", ");
-        format!("dataflow `{}` declares no machine `{name}` (machines: {declared})", dataflow.name)
+        let declared = dataflow
+            .machines
+            .keys()
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ");
+        format!(
+            "dataflow `{}` declares no machine `{name}` (machines: {declared})",
+            dataflow.name
+        )
     })?;
     match &m.zenoh {
-        ZenohSource::File(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow::anyhow!("machine `{name}`: cannot load the Zenoh configuration {}: {e}", path.display())),
-        ZenohSource::Inline { mode, listen, connect, multicast } => gasflow_node::zenoh_config(mode, listen, connect, *multicast)
+        ZenohSource::File(path) => zenoh::Config::from_file(path).map_err(|e| {
+            anyhow::anyhow!(
+                "machine `{name}`: cannot load the Zenoh configuration {}: {e}",
+                path.display()
+            )
+        }),
+        ZenohSource::Inline {
+            mode,
+            listen,
+            connect,
+            multicast,
+        } => gasflow_node::zenoh_config(mode, listen, connect, *multicast)
             .map_err(|e| anyhow::anyhow!("machine `{name}`: invalid zenoh settings: {e}")),
     }
 }
@@ -59,17 +78,38 @@ pub async fn run(dataflow: &Dataflow, options: &RunOptions) -> anyhow::Result<En
         .collect();
     if let Some(m) = &options.machine {
         if !dataflow.machines.contains_key(m) {
-            let declared = dataflow.machines.keys().cloned().collect::<Vec<_>>().join(", ");
-            bail!("dataflow `{}` declares no machine `{m}` (machines: {})", dataflow.name, if declared.is_empty() { "none".into() } else { declared });
+            let declared = dataflow
+                .machines
+                .keys()
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", ");
+            bail!(
+                "dataflow `{}` declares no machine `{m}` (machines: {})",
+                dataflow.name,
+                if declared.is_empty() {
+                    "none".into()
+                } else {
+                    declared
+                }
+            );
         }
         if local.is_empty() {
-            bail!("no node of dataflow `{}` is placed on machine `{m}`", dataflow.name);
+            bail!(
+                "no node of dataflow `{}` is placed on machine `{m}`",
+                dataflow.name
+            );
         }
     }
     let config = zenoh_config(dataflow, options.machine.as_deref())?;
-    let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
     let result = run_on(&session, dataflow, &local, options).await;
-    session.close().await.map_err(|e| anyhow::anyhow!("closing the Zenoh session: {e}"))?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the Zenoh session: {e}"))?;
     result
 }
 
@@ -90,14 +130,19 @@ async fn run_on(
     let mut nodes = Vec::new();
     let mut tokens = Vec::new();
     for decl in local {
-        let operator = (decl.operator.build)(&decl.params).map_err(|e| anyhow::anyhow!("node `{}`: {}", decl.id, e.message))?;
+        let operator = (decl.operator.build)(&decl.params)
+            .map_err(|e| anyhow::anyhow!("node `{}`: {}", decl.id, e.message))?;
         let wiring = NodeWiring {
             dataflow: dataflow.name.clone(),
             id: decl.id.clone(),
             inputs: decl
                 .inputs
                 .iter()
-                .map(|i| WiredInput { port: i.port.clone(), upstream: i.upstream.clone(), upstream_output: i.upstream_output.clone() })
+                .map(|i| WiredInput {
+                    port: i.port.clone(),
+                    upstream: i.upstream.clone(),
+                    upstream_output: i.upstream_output.clone(),
+                })
                 .collect(),
             outputs: decl.outputs.clone(),
         };
@@ -116,7 +161,9 @@ async fn run_on(
         let remaining = deadline.saturating_duration_since(Instant::now());
         match tokio::time::timeout(remaining, watch.recv_async()).await {
             Ok(Ok(sample)) => {
-                if let Some(id) = keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str()) {
+                if let Some(id) =
+                    keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str())
+                {
                     match sample.kind() {
                         SampleKind::Put => alive.insert(id.to_string()),
                         SampleKind::Delete => alive.remove(id),
@@ -128,13 +175,18 @@ async fn run_on(
                 let missing: Vec<String> = expected
                     .iter()
                     .filter(|id| !alive.contains(**id))
-                    .map(|id| match dataflow.node(id).and_then(|n| n.machine.as_deref()) {
-                        Some(m) => format!("`{id}` (machine `{m}`)"),
-                        None => format!("`{id}`"),
-                    })
+                    .map(
+                        |id| match dataflow.node(id).and_then(|n| n.machine.as_deref()) {
+                            Some(m) => format!("`{id}` (machine `{m}`)"),
+                            None => format!("`{id}`"),
+                        },
+                    )
                     .collect();
-                let machines: BTreeSet<&str> =
-                    expected.iter().filter(|id| !alive.contains(**id)).filter_map(|id| dataflow.node(id)?.machine.as_deref()).collect();
+                let machines: BTreeSet<&str> = expected
+                    .iter()
+                    .filter(|id| !alive.contains(**id))
+                    .filter_map(|id| dataflow.node(id)?.machine.as_deref())
+                    .collect();
                 let hint = if machines.is_empty() {
                     String::new()
                 } else {
@@ -142,7 +194,10 @@ async fn run_on(
                         .iter()
                         .map(|m| format!("`gasflow run {} --machine {m}`", dataflow.file.display()))
                         .collect();
-                    format!("; start {} and check that the machines' Zenoh endpoints reach each other", cmds.join(" and "))
+                    format!(
+                        "; start {} and check that the machines' Zenoh endpoints reach each other",
+                        cmds.join(" and ")
+                    )
                 };
                 bail!(
                     "dataflow `{}`: timed out after {:.1} s waiting for node(s) {} to come up{hint}",
@@ -194,7 +249,11 @@ async fn run_on(
         .nodes
         .iter()
         .filter(|n| !local_ids.contains(n.id.as_str()))
-        .filter(|n| n.inputs.iter().any(|i| local_ids.contains(i.upstream.as_str())))
+        .filter(|n| {
+            n.inputs
+                .iter()
+                .any(|i| local_ids.contains(i.upstream.as_str()))
+        })
         .map(|n| n.id.as_str())
         .filter(|id| alive.contains(*id))
         .collect();
@@ -203,13 +262,18 @@ async fn run_on(
         let remaining = deadline.saturating_duration_since(Instant::now());
         match tokio::time::timeout(remaining, watch.recv_async()).await {
             Ok(Ok(sample)) if sample.kind() == SampleKind::Delete => {
-                if let Some(id) = keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str()) {
+                if let Some(id) =
+                    keys::node_of_liveliness(&dataflow.name, sample.key_expr().as_str())
+                {
                     waiting.remove(id);
                 }
             }
             Ok(Ok(_)) => {}
             Ok(Err(_)) | Err(_) => {
-                tracing::warn!("consumers {waiting:?} still running after {:.0} s; leaving", options.linger.as_secs_f64());
+                tracing::warn!(
+                    "consumers {waiting:?} still running after {:.0} s; leaving",
+                    options.linger.as_secs_f64()
+                );
                 break;
             }
         }
@@ -221,7 +285,8 @@ async fn run_on(
 async fn shutdown_signal() {
     #[cfg(unix)]
     {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
         tokio::select! {
             _ = tokio::signal::ctrl_c() => {}
             _ = term.recv() => {}

@@ -15,13 +15,19 @@ fn check(yaml: &str) -> (bool, String) {
     let file = dir.path().join("df.yaml");
     std::fs::write(&file, yaml).unwrap();
     let out = gasflow().arg("check").arg(&file).output().unwrap();
-    (out.status.success(), text(&out).replace(&file.display().to_string(), "FILE"))
+    (
+        out.status.success(),
+        text(&out).replace(&file.display().to_string(), "FILE"),
+    )
 }
 
 fn assert_error(yaml: &str, expected: &str) {
     let (ok, out) = check(yaml);
     assert!(!ok, "accepted:\n{yaml}");
-    assert!(out.lines().any(|l| l == expected), "expected the line\n  {expected}\ngot\n{out}");
+    assert!(
+        out.lines().any(|l| l == expected),
+        "expected the line\n  {expected}\ngot\n{out}"
+    );
 }
 
 const VALID: &str = "name: replay
@@ -39,21 +45,35 @@ nodes:
 fn a_valid_dataflow_passes() {
     let (ok, out) = check(VALID);
     assert!(ok, "{out}");
-    assert!(out.contains("FILE: ok (dataflow `replay`, 2 nodes)"), "{out}");
+    assert!(
+        out.contains("FILE: ok (dataflow `replay`, 2 nodes)"),
+        "{out}"
+    );
 }
 
 #[test]
 fn shipped_dataflows_pass() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let files: Vec<_> = std::fs::read_dir(root.join("dataflows")).unwrap().map(|e| e.unwrap().path()).collect();
+    let files: Vec<_> = std::fs::read_dir(root.join("dataflows"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert!(!files.is_empty());
-    let out = gasflow().current_dir(root).arg("check").args(&files).output().unwrap();
+    let out = gasflow()
+        .current_dir(root)
+        .arg("check")
+        .args(&files)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", text(&out));
 }
 
 #[test]
 fn yaml_syntax_error() {
-    assert_error("name: replay\nnodes:\n  - id: [camera\n", "FILE:4:1: YAML syntax error: while parsing a flow sequence, expected ',' or ']'");
+    assert_error(
+        "name: replay\nnodes:\n  - id: [camera\n",
+        "FILE:4:1: YAML syntax error: while parsing a flow sequence, expected ',' or ']'",
+    );
 }
 
 #[test]
@@ -106,21 +126,39 @@ fn input_wired_to_a_missing_output() {
 
 #[test]
 fn duplicate_node_id() {
-    assert_error(&VALID.replace("id: record", "id: camera"), "FILE:6:9: duplicate node id `camera` (first defined at line 3)");
+    assert_error(
+        &VALID.replace("id: record", "id: camera"),
+        "FILE:6:9: duplicate node id `camera` (first defined at line 3)",
+    );
 }
 
 #[test]
 fn node_on_an_undeclared_machine() {
     let yaml = VALID
-        .replace("nodes:\n", "machines:\n  edge: { zenoh: { mode: peer } }\nnodes:\n")
-        .replace("    operator: camera/graspnet\n", "    operator: camera/graspnet\n    machine: edge\n")
-        .replace("    operator: record/files\n", "    operator: record/files\n    machine: cloud\n");
-    assert_error(&yaml, "FILE:11:14: node `record` is placed on undeclared machine `cloud` (declared machines: edge)");
+        .replace(
+            "nodes:\n",
+            "machines:\n  edge: { zenoh: { mode: peer } }\nnodes:\n",
+        )
+        .replace(
+            "    operator: camera/graspnet\n",
+            "    operator: camera/graspnet\n    machine: edge\n",
+        )
+        .replace(
+            "    operator: record/files\n",
+            "    operator: record/files\n    machine: cloud\n",
+        );
+    assert_error(
+        &yaml,
+        "FILE:11:14: node `record` is placed on undeclared machine `cloud` (declared machines: edge)",
+    );
 }
 
 #[test]
 fn unknown_field() {
-    assert_error(&VALID.replace("    inputs:", "    input:"), "FILE:8:5: unknown field `input` in a node (expected one of: id, operator, machine, inputs, outputs, params, description)");
+    assert_error(
+        &VALID.replace("    inputs:", "    input:"),
+        "FILE:8:5: unknown field `input` in a node (expected one of: id, operator, machine, inputs, outputs, params, description)",
+    );
 }
 
 // Connected ports whose message kinds differ: the shipped operators cannot yet be wired that
@@ -141,7 +179,14 @@ fn build_never_run(_: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsErr
 const MASK_CONSUMER: OperatorSpec = OperatorSpec {
     name: "test/mask-consumer",
     summary: "takes masks",
-    inputs: Ports::Fixed { ports: &[PortSpec { name: "mask", kind: MessageKind::Mask, doc: "" }], required: &["mask"] },
+    inputs: Ports::Fixed {
+        ports: &[PortSpec {
+            name: "mask",
+            kind: MessageKind::Mask,
+            doc: "",
+        }],
+        required: &["mask"],
+    },
     outputs: &[],
     params_doc: &[],
     source: false,
@@ -159,13 +204,22 @@ fn connected_ports_with_different_schemas() {
     );
     let unwired = yaml.replace("    inputs: { mask: camera/frame }\n", "");
     let err = gasflow::dataflow::parse(Path::new("FILE"), &unwired, registry).unwrap_err();
-    assert_eq!(err.to_string(), "FILE:6:7: node `sink` (test/mask-consumer) needs its input `mask` wired");
+    assert_eq!(
+        err.to_string(),
+        "FILE:6:7: node `sink` (test/mask-consumer) needs its input `mask` wired"
+    );
 }
 
 #[test]
 fn all_errors_are_reported_at_once() {
-    let yaml = VALID.replace("camera/graspnet", "camera/webcam").replace("id: record", "id: camera");
+    let yaml = VALID
+        .replace("camera/graspnet", "camera/webcam")
+        .replace("id: record", "id: camera");
     let (ok, out) = check(&yaml);
     assert!(!ok);
-    assert_eq!(out.lines().filter(|l| l.starts_with("FILE:")).count(), 2, "{out}");
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("FILE:")).count(),
+        2,
+        "{out}"
+    );
 }

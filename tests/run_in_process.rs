@@ -29,11 +29,22 @@ fn frames_reach_the_sink_byte_exact_and_the_run_ends() {
     assert_recorded_frames_exact(&scene, &dir.path().join("recorded"), "frames", 5);
     // The recorded Arrow stream is the message exactly as sent.
     let bytes = std::fs::read(dir.path().join("recorded/frames/000002.arrows")).unwrap();
-    let frame: gasflow_schemas::Frame = gasflow_schemas::decode(arrow_buffer::Buffer::from_vec(bytes)).unwrap();
-    assert_eq!((frame.index, frame.width, frame.height, frame.camera.as_str()), (2, 64, 48, "kinect"));
+    let frame: gasflow_schemas::Frame =
+        gasflow_schemas::decode(arrow_buffer::Buffer::from_vec(bytes)).unwrap();
+    assert_eq!(
+        (
+            frame.index,
+            frame.width,
+            frame.height,
+            frame.camera.as_str()
+        ),
+        (2, 64, 48, "kinect")
+    );
     assert!((frame.intrinsics[0] - 631.55).abs() < 1e-9);
     // Camera pose in the table frame = cam0_wrt_table * camera_poses[2].
-    assert!((frame.extrinsics[3] - 0.002).abs() < 1e-12 && (frame.extrinsics[11] - 0.6).abs() < 1e-12);
+    assert!(
+        (frame.extrinsics[3] - 0.002).abs() < 1e-12 && (frame.extrinsics[11] - 0.6).abs() < 1e-12
+    );
     let summary = std::fs::read_to_string(dir.path().join("recorded/summary.json")).unwrap();
     assert!(summary.contains("\"frames\": 5"), "{summary}");
 }
@@ -47,11 +58,21 @@ fn ctrl_c_stops_a_looping_dataflow() {
     // Wait until frames are flowing.
     let index = dir.path().join("recorded/index.jsonl");
     let start = Instant::now();
-    while std::fs::read_to_string(&index).map(|s| s.lines().count()).unwrap_or(0) < 5 {
-        assert!(start.elapsed() < Duration::from_secs(30), "no frames recorded");
+    while std::fs::read_to_string(&index)
+        .map(|s| s.lines().count())
+        .unwrap_or(0)
+        < 5
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no frames recorded"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
     let start = Instant::now();
     loop {
@@ -59,7 +80,10 @@ fn ctrl_c_stops_a_looping_dataflow() {
             assert_eq!(status.code(), Some(130), "exit status after Ctrl-C");
             break;
         }
-        assert!(start.elapsed() < Duration::from_secs(10), "gasflow run did not stop after SIGINT");
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "gasflow run did not stop after SIGINT"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -71,5 +95,8 @@ fn a_missing_scene_is_a_clear_error() {
     let out = gasflow().arg("run").arg(&file).output().unwrap();
     assert!(!out.status.success());
     let t = text(&out);
-    assert!(t.contains("node `camera` failed") && t.contains("no_such_scene"), "{t}");
+    assert!(
+        t.contains("node `camera` failed") && t.contains("no_such_scene"),
+        "{t}"
+    );
 }

@@ -76,7 +76,11 @@ fn edge_and_compute_exchange_frames_and_exit() {
     let edge_out = wait(edge, Duration::from_secs(60));
     let compute_out = wait(compute, Duration::from_secs(60));
     assert!(edge_out.status.success(), "edge: {}", text(&edge_out));
-    assert!(compute_out.status.success(), "compute: {}", text(&compute_out));
+    assert!(
+        compute_out.status.success(),
+        "compute: {}",
+        text(&compute_out)
+    );
     assert_recorded_frames_exact(&scene, &dir.path().join("recorded"), "frames", 4);
 }
 
@@ -91,7 +95,10 @@ fn a_node_that_never_comes_up_is_named_after_the_timeout() {
     assert!(!out.status.success());
     assert!(started.elapsed() >= Duration::from_millis(1500));
     let t = text(&out);
-    assert!(t.contains("timed out after 1.5 s waiting for node(s) `record` (machine `compute`)"), "{t}");
+    assert!(
+        t.contains("timed out after 1.5 s waiting for node(s) `record` (machine `compute`)"),
+        "{t}"
+    );
     assert!(t.contains("--machine compute"), "{t}");
 }
 
@@ -104,8 +111,15 @@ fn a_killed_producer_is_reported_by_its_consumer() {
     let mut edge = start(&file, "edge", &[]);
     let index = dir.path().join("recorded/index.jsonl");
     let start_t = Instant::now();
-    while std::fs::read_to_string(&index).map(|s| s.lines().count()).unwrap_or(0) < 3 {
-        assert!(start_t.elapsed() < Duration::from_secs(30), "no frames crossed");
+    while std::fs::read_to_string(&index)
+        .map(|s| s.lines().count())
+        .unwrap_or(0)
+        < 3
+    {
+        assert!(
+            start_t.elapsed() < Duration::from_secs(30),
+            "no frames crossed"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     edge.kill().unwrap(); // SIGKILL: no end-of-stream, no goodbye.
@@ -113,5 +127,8 @@ fn a_killed_producer_is_reported_by_its_consumer() {
     let out = wait(compute, Duration::from_secs(30));
     assert!(!out.status.success());
     let t = text(&out);
-    assert!(t.contains("node `record` failed") && t.contains("upstream node `camera` disappeared"), "{t}");
+    assert!(
+        t.contains("node `record` failed") && t.contains("upstream node `camera` disappeared"),
+        "{t}"
+    );
 }

@@ -15,10 +15,16 @@ pub enum DatasetError {
 
 impl DatasetError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     pub fn invalid(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
-        Self::Invalid { path: path.into(), what: what.into() }
+        Self::Invalid {
+            path: path.into(),
+            what: what.into(),
+        }
     }
 }

@@ -72,7 +72,12 @@ pub fn opt_binary(bytes: Option<Buffer>) -> ArrayRef {
 pub fn f64_fixed(values: &[f64]) -> ArrayRef {
     let data_type = fixed_list_type(DataType::Float64, values.len() as i32);
     let values: ArrayRef = Arc::new(Float64Array::from(values.to_vec()));
-    Arc::new(FixedSizeListArray::new(list_field(&data_type), values.len() as i32, values, None))
+    Arc::new(FixedSizeListArray::new(
+        list_field(&data_type),
+        values.len() as i32,
+        values,
+        None,
+    ))
 }
 
 /// One list whose items are the given array (which may be a fixed-size list itself).
@@ -97,7 +102,12 @@ pub fn bool_list(values: Vec<bool>) -> ArrayRef {
 /// A list of fixed-size lists of `len` values each: `values.len() / len` rows.
 pub fn fixed_rows(item: DataType, len: i32, values: ArrayRef) -> ArrayRef {
     let row_type = fixed_list_type(item, len);
-    let rows: ArrayRef = Arc::new(FixedSizeListArray::new(list_field(&row_type), len, values, None));
+    let rows: ArrayRef = Arc::new(FixedSizeListArray::new(
+        list_field(&row_type),
+        len,
+        values,
+        None,
+    ));
     list_of(row_type, rows)
 }
 
@@ -111,13 +121,19 @@ impl<'a> Row<'a> {
         self.batch
             .column_by_name(name)
             .and_then(|c| c.as_any().downcast_ref::<A>())
-            .ok_or_else(|| DecodeError::Field { field: name.to_string(), what: "missing or of the wrong type".into() })
+            .ok_or_else(|| DecodeError::Field {
+                field: name.to_string(),
+                what: "missing or of the wrong type".into(),
+            })
     }
 
     fn non_null<A: Array + 'static>(&self, name: &str) -> Result<&'a A, DecodeError> {
         let c = self.column::<A>(name)?;
         if c.is_null(0) {
-            return Err(DecodeError::Field { field: name.to_string(), what: "is null".into() });
+            return Err(DecodeError::Field {
+                field: name.to_string(),
+                what: "is null".into(),
+            });
         }
         Ok(c)
     }
@@ -166,11 +182,18 @@ impl<'a> Row<'a> {
     pub fn f64_fixed<const N: usize>(&self, name: &str) -> Result<[f64; N], DecodeError> {
         let c = self.non_null::<FixedSizeListArray>(name)?;
         let values = c.value(0);
-        let values = values.as_any().downcast_ref::<Float64Array>().ok_or_else(|| self.wrong(name))?;
-        values.values().as_ref().try_into().map_err(|_| DecodeError::Field {
-            field: name.to_string(),
-            what: format!("holds {} values, {N} expected", values.len()),
-        })
+        let values = values
+            .as_any()
+            .downcast_ref::<Float64Array>()
+            .ok_or_else(|| self.wrong(name))?;
+        values
+            .values()
+            .as_ref()
+            .try_into()
+            .map_err(|_| DecodeError::Field {
+                field: name.to_string(),
+                what: format!("holds {} values, {N} expected", values.len()),
+            })
     }
 
     fn list_values(&self, name: &str) -> Result<ArrayRef, DecodeError> {
@@ -179,45 +202,70 @@ impl<'a> Row<'a> {
 
     pub fn u16_list(&self, name: &str) -> Result<ScalarBuffer<u16>, DecodeError> {
         let values = self.list_values(name)?;
-        let values = values.as_any().downcast_ref::<UInt16Array>().ok_or_else(|| self.wrong(name))?;
+        let values = values
+            .as_any()
+            .downcast_ref::<UInt16Array>()
+            .ok_or_else(|| self.wrong(name))?;
         Ok(values.values().clone())
     }
 
     pub fn u32_list(&self, name: &str) -> Result<Vec<u32>, DecodeError> {
         let values = self.list_values(name)?;
-        let values = values.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| self.wrong(name))?;
+        let values = values
+            .as_any()
+            .downcast_ref::<UInt32Array>()
+            .ok_or_else(|| self.wrong(name))?;
         Ok(values.values().to_vec())
     }
 
     pub fn bool_list(&self, name: &str) -> Result<Vec<bool>, DecodeError> {
         let values = self.list_values(name)?;
-        let values = values.as_any().downcast_ref::<BooleanArray>().ok_or_else(|| self.wrong(name))?;
+        let values = values
+            .as_any()
+            .downcast_ref::<BooleanArray>()
+            .ok_or_else(|| self.wrong(name))?;
         Ok(values.iter().map(|v| v.unwrap_or(false)).collect())
     }
 
     /// A list of fixed-size rows of `N` values each (f32 or f64 items, as `A`).
-    pub fn fixed_rows<A, const N: usize>(&self, name: &str) -> Result<Vec<[A::Native; N]>, DecodeError>
+    pub fn fixed_rows<A, const N: usize>(
+        &self,
+        name: &str,
+    ) -> Result<Vec<[A::Native; N]>, DecodeError>
     where
         A: Array + 'static + PrimitiveValues,
     {
         let rows = self.list_values(name)?;
-        let rows = rows.as_any().downcast_ref::<FixedSizeListArray>().ok_or_else(|| self.wrong(name))?;
+        let rows = rows
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .ok_or_else(|| self.wrong(name))?;
         if rows.value_length() as usize != N {
             return Err(DecodeError::Field {
                 field: name.to_string(),
                 what: format!("rows of {} values, {N} expected", rows.value_length()),
             });
         }
-        let values = rows.values().as_any().downcast_ref::<A>().ok_or_else(|| self.wrong(name))?;
+        let values = rows
+            .values()
+            .as_any()
+            .downcast_ref::<A>()
+            .ok_or_else(|| self.wrong(name))?;
         let all = values.native_values();
         let start = rows.offset() * N;
         let end = start + rows.len() * N;
         let slice = all.get(start..end).ok_or_else(|| self.wrong(name))?;
-        Ok(slice.chunks_exact(N).map(|c| c.try_into().expect("chunk of N")).collect())
+        Ok(slice
+            .chunks_exact(N)
+            .map(|c| c.try_into().expect("chunk of N"))
+            .collect())
     }
 
     fn wrong(&self, name: &str) -> DecodeError {
-        DecodeError::Field { field: name.to_string(), what: "has items of the wrong type".into() }
+        DecodeError::Field {
+            field: name.to_string(),
+            what: "has items of the wrong type".into(),
+        }
     }
 }
 

@@ -45,7 +45,11 @@ impl Header {
         let producer = &producer[..producer.len().min(u16::MAX as usize)];
         let mut out = Vec::with_capacity(FIXED_LEN + producer.len());
         out.extend_from_slice(MAGIC);
-        out.push(if self.end_of_stream { FLAG_END_OF_STREAM } else { 0 });
+        out.push(if self.end_of_stream {
+            FLAG_END_OF_STREAM
+        } else {
+            0
+        });
         out.push(self.kind.map_or(0, MessageKind::code));
         out.extend_from_slice(&[0, 0]);
         out.extend_from_slice(&self.sequence.to_le_bytes());
@@ -73,11 +77,21 @@ impl Header {
         let declared = u16::from_le_bytes(bytes[24..26].try_into().expect("2 bytes")) as usize;
         let rest = &bytes[FIXED_LEN..];
         if rest.len() < declared {
-            return Err(HeaderError::TruncatedProducer { declared, available: rest.len() });
+            return Err(HeaderError::TruncatedProducer {
+                declared,
+                available: rest.len(),
+            });
         }
-        let producer =
-            std::str::from_utf8(&rest[..declared]).map_err(|_| HeaderError::ProducerNotUtf8)?.to_string();
-        Ok(Self { sequence, capture_time_ns, producer, kind, end_of_stream: flags & FLAG_END_OF_STREAM != 0 })
+        let producer = std::str::from_utf8(&rest[..declared])
+            .map_err(|_| HeaderError::ProducerNotUtf8)?
+            .to_string();
+        Ok(Self {
+            sequence,
+            capture_time_ns,
+            producer,
+            kind,
+            end_of_stream: flags & FLAG_END_OF_STREAM != 0,
+        })
     }
 }
 
@@ -97,9 +111,16 @@ mod tests {
         let bytes = h.to_bytes();
         assert_eq!(Header::from_bytes(&bytes).unwrap(), h);
         for n in 0..bytes.len() {
-            assert!(Header::from_bytes(&bytes[..n]).is_err(), "prefix of {n} bytes accepted");
+            assert!(
+                Header::from_bytes(&bytes[..n]).is_err(),
+                "prefix of {n} bytes accepted"
+            );
         }
-        let eos = Header { kind: None, end_of_stream: true, ..h };
+        let eos = Header {
+            kind: None,
+            end_of_stream: true,
+            ..h
+        };
         assert_eq!(Header::from_bytes(&eos.to_bytes()).unwrap(), eos);
     }
 }

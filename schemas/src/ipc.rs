@@ -20,9 +20,15 @@ pub enum DecodeError {
     #[error("the schema carries no `gasflow.kind` metadata naming a known message kind")]
     UnknownKind,
     #[error("expected a {expected} message, found a {found} message")]
-    WrongKind { expected: MessageKind, found: MessageKind },
+    WrongKind {
+        expected: MessageKind,
+        found: MessageKind,
+    },
     #[error("the schema does not match a {expected} message: found {found}")]
-    Schema { expected: MessageKind, found: String },
+    Schema {
+        expected: MessageKind,
+        found: String,
+    },
     #[error("a message is one row, found {0}")]
     Rows(usize),
     #[error("field `{field}` {what}")]
@@ -48,8 +54,11 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
 /// are exactly [`encode`]'s bytes.
 pub fn encode_segments<M: Message>(message: &M) -> Vec<Buffer> {
     let batch = message.to_batch();
-    let mut encoder = StreamEncoder::try_new(&batch.schema()).expect("message schemas are IPC-compatible");
-    let mut segments = encoder.encode(&batch).expect("a message batch always encodes");
+    let mut encoder =
+        StreamEncoder::try_new(&batch.schema()).expect("message schemas are IPC-compatible");
+    let mut segments = encoder
+        .encode(&batch)
+        .expect("a message batch always encodes");
     segments.extend(encoder.finish().expect("ending a stream cannot fail"));
     segments
 }
@@ -58,8 +67,11 @@ pub fn encode_segments<M: Message>(message: &M) -> Vec<Buffer> {
 pub fn decode_batch(bytes: Buffer) -> Result<RecordBatch, DecodeError> {
     // arrow validates what it decodes; the guard turns any panic it might still have on
     // adversarial input into an error instead of taking the node down.
-    catch_unwind(AssertUnwindSafe(|| decode_batch_unguarded(bytes)))
-        .unwrap_or_else(|_| Err(DecodeError::Ipc("the decoder rejected malformed input".into())))
+    catch_unwind(AssertUnwindSafe(|| decode_batch_unguarded(bytes))).unwrap_or_else(|_| {
+        Err(DecodeError::Ipc(
+            "the decoder rejected malformed input".into(),
+        ))
+    })
 }
 
 fn decode_batch_unguarded(mut bytes: Buffer) -> Result<RecordBatch, DecodeError> {
@@ -67,17 +79,26 @@ fn decode_batch_unguarded(mut bytes: Buffer) -> Result<RecordBatch, DecodeError>
     let mut batch = None;
     while !bytes.is_empty() {
         let before = bytes.len();
-        match decoder.decode(&mut bytes).map_err(|e| DecodeError::Ipc(e.to_string()))? {
+        match decoder
+            .decode(&mut bytes)
+            .map_err(|e| DecodeError::Ipc(e.to_string()))?
+        {
             Some(b) if batch.is_none() => batch = Some(b),
             Some(_) => return Err(DecodeError::TrailingData),
             None if bytes.len() == before => break,
             None => {}
         }
     }
-    decoder.finish().map_err(|e| DecodeError::Ipc(e.to_string()))?;
+    decoder
+        .finish()
+        .map_err(|e| DecodeError::Ipc(e.to_string()))?;
     let batch = batch.ok_or(DecodeError::Empty)?;
     // A fully validated batch: offsets in bounds, lengths consistent.
-    batch.columns().iter().try_for_each(|c| c.to_data().validate_full()).map_err(|e| DecodeError::Ipc(e.to_string()))?;
+    batch
+        .columns()
+        .iter()
+        .try_for_each(|c| c.to_data().validate_full())
+        .map_err(|e| DecodeError::Ipc(e.to_string()))?;
     Ok(batch)
 }
 
@@ -96,7 +117,10 @@ pub fn decode<M: Message>(bytes: Buffer) -> Result<M, DecodeError> {
     let batch = decode_batch(bytes)?;
     let found = kind_of(&batch)?;
     if found != M::KIND {
-        return Err(DecodeError::WrongKind { expected: M::KIND, found });
+        return Err(DecodeError::WrongKind {
+            expected: M::KIND,
+            found,
+        });
     }
     M::from_batch(&batch)
 }

@@ -23,12 +23,19 @@ pub fn liveliness_all(dataflow: &str) -> String {
 
 /// The node id in a liveliness key of `dataflow`, if it is one.
 pub fn node_of_liveliness<'a>(dataflow: &str, key: &'a str) -> Option<&'a str> {
-    key.strip_prefix("gasflow/")?.strip_prefix(dataflow)?.strip_prefix('/').filter(|n| !n.contains('/'))
+    key.strip_prefix("gasflow/")?
+        .strip_prefix(dataflow)?
+        .strip_prefix('/')
+        .filter(|n| !n.contains('/'))
 }
 
 /// Whether `name` may be used as a dataflow name, node id or port name.
 pub fn is_valid_name(name: &str) -> bool {
-    !name.is_empty() && name.len() <= 64 && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    !name.is_empty()
+        && name.len() <= 64
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
 #[cfg(test)]
@@ -37,9 +44,18 @@ mod tests {
 
     #[test]
     fn layout() {
-        assert_eq!(output("teach", "camera", "frame"), "gasflow/teach/camera/frame");
-        assert_eq!(rpc("teach", "segment", "predict"), "gasflow/teach/segment/rpc/predict");
-        assert_eq!(node_of_liveliness("teach", &liveliness("teach", "camera")), Some("camera"));
+        assert_eq!(
+            output("teach", "camera", "frame"),
+            "gasflow/teach/camera/frame"
+        );
+        assert_eq!(
+            rpc("teach", "segment", "predict"),
+            "gasflow/teach/segment/rpc/predict"
+        );
+        assert_eq!(
+            node_of_liveliness("teach", &liveliness("teach", "camera")),
+            Some("camera")
+        );
         assert_eq!(node_of_liveliness("teach", "gasflow/other/camera"), None);
         assert!(is_valid_name("scene_0000-a"));
         assert!(!is_valid_name("a/b") && !is_valid_name("*") && !is_valid_name(""));

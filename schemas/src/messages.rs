@@ -98,9 +98,16 @@ pub trait Message: Sized {
         let expected = Self::fields();
         let found = batch.schema();
         if found.fields().len() != expected.len()
-            || found.fields().iter().zip(&expected).any(|(f, e)| f.name() != e.name() || f.data_type() != e.data_type())
+            || found
+                .fields()
+                .iter()
+                .zip(&expected)
+                .any(|(f, e)| f.name() != e.name() || f.data_type() != e.data_type())
         {
-            return Err(DecodeError::Schema { expected: Self::KIND, found: found.to_string() });
+            return Err(DecodeError::Schema {
+                expected: Self::KIND,
+                found: found.to_string(),
+            });
         }
         if batch.num_rows() != 1 {
             return Err(DecodeError::Rows(batch.num_rows()));
@@ -121,7 +128,10 @@ fn image_len(width: u32, height: u32, channels: usize) -> Result<usize, DecodeEr
     (width as usize)
         .checked_mul(height as usize)
         .and_then(|n| n.checked_mul(channels))
-        .ok_or_else(|| DecodeError::Field { field: "width".into(), what: format!("{width}x{height} is too large") })
+        .ok_or_else(|| DecodeError::Field {
+            field: "width".into(),
+            what: format!("{width}x{height} is too large"),
+        })
 }
 
 fn check_len(field: &str, found: usize, expected: usize) -> Result<(), DecodeError> {
@@ -301,15 +311,30 @@ fn click_fields() -> [Field; 3] {
 }
 
 fn read_clicks(row: &Row<'_>, width: u32, height: u32) -> Result<Vec<Click>, DecodeError> {
-    let (xs, ys, pos) = (row.u32_list("click_x")?, row.u32_list("click_y")?, row.bool_list("click_positive")?);
+    let (xs, ys, pos) = (
+        row.u32_list("click_x")?,
+        row.u32_list("click_y")?,
+        row.bool_list("click_positive")?,
+    );
     if xs.len() != ys.len() || xs.len() != pos.len() {
-        return Err(DecodeError::Field { field: "click_x".into(), what: "click columns differ in length".into() });
+        return Err(DecodeError::Field {
+            field: "click_x".into(),
+            what: "click columns differ in length".into(),
+        });
     }
-    let clicks: Vec<Click> = xs.into_iter().zip(ys).zip(pos).map(|((x, y), positive)| Click { x, y, positive }).collect();
+    let clicks: Vec<Click> = xs
+        .into_iter()
+        .zip(ys)
+        .zip(pos)
+        .map(|((x, y), positive)| Click { x, y, positive })
+        .collect();
     if let Some(c) = clicks.iter().find(|c| c.x >= width || c.y >= height) {
         return Err(DecodeError::Field {
             field: "click_x".into(),
-            what: format!("click ({}, {}) lies outside the {width}x{height} image", c.x, c.y),
+            what: format!(
+                "click ({}, {}) lies outside the {width}x{height} image",
+                c.x, c.y
+            ),
         });
     }
     Ok(clicks)
@@ -468,8 +493,14 @@ impl Message for GraspSet {
             field("scene", DataType::Utf8),
             field("frame_index", DataType::UInt32),
             nullable("task", DataType::Utf8),
-            field("grasps", list_type(fixed_list_type(DataType::Float32, GRASP_ARRAY_LEN as i32))),
-            field("tcp_in_base", list_type(fixed_list_type(DataType::Float64, 16))),
+            field(
+                "grasps",
+                list_type(fixed_list_type(DataType::Float32, GRASP_ARRAY_LEN as i32)),
+            ),
+            field(
+                "tcp_in_base",
+                list_type(fixed_list_type(DataType::Float64, 16)),
+            ),
             nullable("reason", DataType::Utf8),
         ]
     }
@@ -481,7 +512,11 @@ impl Message for GraspSet {
             col::utf8(&self.scene),
             col::u32(self.frame_index),
             col::opt_utf8(self.task.as_deref()),
-            col::fixed_rows(DataType::Float32, GRASP_ARRAY_LEN as i32, Arc::new(Float32Array::from(grasps))),
+            col::fixed_rows(
+                DataType::Float32,
+                GRASP_ARRAY_LEN as i32,
+                Arc::new(Float32Array::from(grasps)),
+            ),
             col::fixed_rows(DataType::Float64, 16, Arc::new(Float64Array::from(poses))),
             col::opt_utf8(self.reason.as_deref()),
         ]

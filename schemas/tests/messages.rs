@@ -22,7 +22,18 @@ fn frame(width: u32, height: u32) -> Frame {
 }
 
 fn clicks() -> Vec<Click> {
-    vec![Click { x: 1, y: 2, positive: true }, Click { x: 3, y: 0, positive: false }]
+    vec![
+        Click {
+            x: 1,
+            y: 2,
+            positive: true,
+        },
+        Click {
+            x: 3,
+            y: 0,
+            positive: false,
+        },
+    ]
 }
 
 fn samples() -> Vec<(MessageKind, Vec<u8>)> {
@@ -51,7 +62,10 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
         scene: "s".into(),
         frame_index: 3,
         task: None,
-        grasps: vec![std::array::from_fn(|i| i as f32), std::array::from_fn(|i| -(i as f32))],
+        grasps: vec![
+            std::array::from_fn(|i| i as f32),
+            std::array::from_fn(|i| -(i as f32)),
+        ],
         tcp_in_base: vec![[1.0; 16], [2.0; 16]],
         reason: None,
     };
@@ -63,8 +77,14 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
         outcome: "success".into(),
         detail: "closed on the handle".into(),
     };
-    let click_msg =
-        Clicks { task: "t".into(), scene: "s".into(), frame_index: 1, width: 4, height: 3, clicks: clicks() };
+    let click_msg = Clicks {
+        task: "t".into(),
+        scene: "s".into(),
+        frame_index: 1,
+        width: 4,
+        height: 3,
+        clicks: clicks(),
+    };
     vec![
         (MessageKind::Frame, encode(&frame(8, 6))),
         (MessageKind::Mask, encode(&mask)),
@@ -86,7 +106,10 @@ fn frame_round_trip_is_byte_exact() {
 #[test]
 fn segments_concatenate_to_the_stream() {
     let f = frame(32, 16);
-    let joined: Vec<u8> = encode_segments(&f).iter().flat_map(|b| b.as_slice().to_vec()).collect();
+    let joined: Vec<u8> = encode_segments(&f)
+        .iter()
+        .flat_map(|b| b.as_slice().to_vec())
+        .collect();
     assert_eq!(joined, encode(&f));
 }
 
@@ -97,7 +120,11 @@ fn every_kind_round_trips_and_declares_its_kind() {
         assert_eq!(kind_of(&batch).unwrap(), kind);
         assert_eq!(batch.schema().fields(), kind.schema().fields());
         let again = encode_batch(&batch);
-        assert_eq!(decode_batch(Buffer::from_vec(again)).unwrap(), batch, "{kind}");
+        assert_eq!(
+            decode_batch(Buffer::from_vec(again)).unwrap(),
+            batch,
+            "{kind}"
+        );
     }
     let mask_bytes = &samples()[1].1;
     let err = decode::<Frame>(Buffer::from_vec(mask_bytes.clone())).unwrap_err();

@@ -14,12 +14,22 @@ pub fn write_scene(root: &Path, frames: u32, width: u32, height: u32) -> PathBuf
     std::fs::create_dir_all(cam.join("rgb")).unwrap();
     std::fs::create_dir_all(cam.join("depth")).unwrap();
     for f in 0..frames {
-        let rgb = image::RgbImage::from_fn(width, height, |x, y| image::Rgb([(x * 3 + f) as u8, (y * 5) as u8, (x ^ y ^ f) as u8]));
-        rgb.save(cam.join("rgb").join(format!("{f:04}.png"))).unwrap();
-        let depth = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(width, height, |x, y| {
-            image::Luma([if (x + y + f) % 17 == 0 { 0 } else { 400 + (x * 7 + y * 11 + f * 13) as u16 }])
+        let rgb = image::RgbImage::from_fn(width, height, |x, y| {
+            image::Rgb([(x * 3 + f) as u8, (y * 5) as u8, (x ^ y ^ f) as u8])
         });
-        depth.save(cam.join("depth").join(format!("{f:04}.png"))).unwrap();
+        rgb.save(cam.join("rgb").join(format!("{f:04}.png")))
+            .unwrap();
+        let depth =
+            image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(width, height, |x, y| {
+                image::Luma([if (x + y + f) % 17 == 0 {
+                    0
+                } else {
+                    400 + (x * 7 + y * 11 + f * 13) as u16
+                }])
+            });
+        depth
+            .save(cam.join("depth").join(format!("{f:04}.png")))
+            .unwrap();
     }
     let k = [631.55, 0.0, 638.43, 0.0, 631.21, 366.5, 0.0, 0.0, 1.0];
     write_f64_array(&cam.join("camK.npy"), &[3, 3], &k).unwrap();
@@ -33,7 +43,12 @@ pub fn write_scene(root: &Path, frames: u32, width: u32, height: u32) -> PathBuf
         p[3] = 0.001 * f as f64;
         poses.extend_from_slice(&p);
     }
-    write_f64_array(&cam.join("camera_poses.npy"), &[frames.max(256) as u64, 4, 4], &poses).unwrap();
+    write_f64_array(
+        &cam.join("camera_poses.npy"),
+        &[frames.max(256) as u64, 4, 4],
+        &poses,
+    )
+    .unwrap();
     let mut table = [0.0; 16];
     table[0] = 1.0;
     table[5] = -1.0;
@@ -51,23 +66,51 @@ pub fn gasflow() -> Command {
 }
 
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 pub fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
 
 /// Asserts that every recorded frame in `record_dir/<port>` equals the scene's source images.
 pub fn assert_recorded_frames_exact(scene: &Path, record_dir: &Path, port: &str, frames: u32) {
     for f in 0..frames {
-        let src_rgb = image::open(scene.join(format!("kinect/rgb/{f:04}.png"))).unwrap().to_rgb8();
-        let got_rgb = image::open(record_dir.join(format!("{port}/{f:06}_rgb.png"))).unwrap().to_rgb8();
-        assert_eq!(src_rgb.as_raw(), got_rgb.as_raw(), "rgb of frame {f} differs");
-        let src_depth = image::open(scene.join(format!("kinect/depth/{f:04}.png"))).unwrap().into_luma16();
-        let got_depth = image::open(record_dir.join(format!("{port}/{f:06}_depth.png"))).unwrap().into_luma16();
-        assert_eq!(src_depth.as_raw(), got_depth.as_raw(), "depth of frame {f} differs");
+        let src_rgb = image::open(scene.join(format!("kinect/rgb/{f:04}.png")))
+            .unwrap()
+            .to_rgb8();
+        let got_rgb = image::open(record_dir.join(format!("{port}/{f:06}_rgb.png")))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(
+            src_rgb.as_raw(),
+            got_rgb.as_raw(),
+            "rgb of frame {f} differs"
+        );
+        let src_depth = image::open(scene.join(format!("kinect/depth/{f:04}.png")))
+            .unwrap()
+            .into_luma16();
+        let got_depth = image::open(record_dir.join(format!("{port}/{f:06}_depth.png")))
+            .unwrap()
+            .into_luma16();
+        assert_eq!(
+            src_depth.as_raw(),
+            got_depth.as_raw(),
+            "depth of frame {f} differs"
+        );
     }
     let index = std::fs::read_to_string(record_dir.join("index.jsonl")).unwrap();
-    assert_eq!(index.lines().count(), frames as usize, "index.jsonl: {index}");
+    assert_eq!(
+        index.lines().count(),
+        frames as usize,
+        "index.jsonl: {index}"
+    );
 }

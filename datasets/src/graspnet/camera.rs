@@ -46,13 +46,18 @@ impl SceneCamera {
         if !dir.is_dir() {
             return Err(DatasetError::invalid(
                 &dir,
-                format!("no such camera directory (expected a GraspNet scene with a `{camera}/` folder)"),
+                format!(
+                    "no such camera directory (expected a GraspNet scene with a `{camera}/` folder)"
+                ),
             ));
         }
         let k_path = dir.join("camK.npy");
         let k = read_float_array(&k_path)?;
         if k.shape != [3, 3] {
-            return Err(DatasetError::invalid(&k_path, format!("expected shape [3, 3], found {:?}", k.shape)));
+            return Err(DatasetError::invalid(
+                &k_path,
+                format!("expected shape [3, 3], found {:?}", k.shape),
+            ));
         }
         let poses_path = dir.join("camera_poses.npy");
         let poses = read_float_array(&poses_path)?;
@@ -62,12 +67,19 @@ impl SceneCamera {
                 format!("expected shape [N, 4, 4], found {:?}", poses.shape),
             ));
         }
-        let camera_poses = poses.data.chunks_exact(16).map(|c| c.try_into().expect("chunk of 16")).collect();
+        let camera_poses = poses
+            .data
+            .chunks_exact(16)
+            .map(|c| c.try_into().expect("chunk of 16"))
+            .collect();
         let table_path = dir.join("cam0_wrt_table.npy");
         let cam0_wrt_table = if table_path.exists() {
             let t = read_float_array(&table_path)?;
             if t.shape != [4, 4] {
-                return Err(DatasetError::invalid(&table_path, format!("expected shape [4, 4], found {:?}", t.shape)));
+                return Err(DatasetError::invalid(
+                    &table_path,
+                    format!("expected shape [4, 4], found {:?}", t.shape),
+                ));
             }
             Some(t.data.try_into().expect("16 values"))
         } else {
@@ -88,7 +100,10 @@ impl SceneCamera {
         }
         frames.sort_unstable();
         if frames.is_empty() {
-            return Err(DatasetError::invalid(&rgb_dir, "no frames (expected files named NNNN.png)"));
+            return Err(DatasetError::invalid(
+                &rgb_dir,
+                "no frames (expected files named NNNN.png)",
+            ));
         }
         Ok(Self {
             dir,
@@ -122,7 +137,10 @@ impl SceneCamera {
         let pose = self.camera_poses.get(frame as usize).ok_or_else(|| {
             DatasetError::invalid(
                 self.dir.join("camera_poses.npy"),
-                format!("holds {} poses, frame {frame} has none", self.camera_poses.len()),
+                format!(
+                    "holds {} poses, frame {frame} has none",
+                    self.camera_poses.len()
+                ),
             )
         })?;
         Ok(match &self.cam0_wrt_table {
@@ -146,7 +164,9 @@ fn open_png(path: &Path) -> Result<image::DynamicImage, DatasetError> {
     let reader = image::ImageReader::open(path).map_err(|e| DatasetError::io(path, e))?;
     let mut reader = reader;
     reader.set_format(image::ImageFormat::Png);
-    reader.decode().map_err(|e| DatasetError::invalid(path, format!("not a readable PNG: {e}")))
+    reader
+        .decode()
+        .map_err(|e| DatasetError::invalid(path, format!("not a readable PNG: {e}")))
 }
 
 /// Reads an 8-bit RGB PNG (RGBA and grey are converted; 16-bit is refused).
@@ -162,18 +182,27 @@ pub fn read_rgb_png(path: &Path) -> Result<RgbImage, DatasetError> {
             ));
         }
     };
-    Ok(RgbImage { width: img.width(), height: img.height(), data: img.into_raw() })
+    Ok(RgbImage {
+        width: img.width(),
+        height: img.height(),
+        data: img.into_raw(),
+    })
 }
 
 /// Reads a 16-bit single-channel depth PNG (millimetres).
 pub fn read_depth_png(path: &Path) -> Result<DepthImage, DatasetError> {
     match open_png(path)? {
-        image::DynamicImage::ImageLuma16(i) => {
-            Ok(DepthImage { width: i.width(), height: i.height(), data: i.into_raw() })
-        }
+        image::DynamicImage::ImageLuma16(i) => Ok(DepthImage {
+            width: i.width(),
+            height: i.height(),
+            data: i.into_raw(),
+        }),
         other => Err(DatasetError::invalid(
             path,
-            format!("expected a 16-bit single-channel depth image, found {:?}", other.color()),
+            format!(
+                "expected a 16-bit single-channel depth image, found {:?}",
+                other.color()
+            ),
         )),
     }
 }

@@ -13,4 +13,7 @@ pub use camera::{DepthImage, RgbImage, SceneCamera, read_depth_png, read_rgb_png
 pub use grasp_label::{Grasp, GraspLabels, decode_object_grasps, for_each_label_point};
 pub use mat::{MatArray, MatClass, MatFile, read_mat, write_mat};
 pub use ply::{Mesh, read_ply, write_ply};
-pub use scene::{FrameMeta, GraspNetRoot, LabelImage, Scene, read_label_png, read_meta, read_object_id_list, write_meta};
+pub use scene::{
+    FrameMeta, GraspNetRoot, LabelImage, Scene, read_label_png, read_meta, read_object_id_list,
+    write_meta,
+};

@@ -24,7 +24,9 @@ pub fn read_float_array(path: &Path) -> Result<FloatArray, DatasetError> {
     let type_str = npy.dtype().descr();
     let data = match type_str.as_str() {
         "'<f8'" => npy.into_vec::<f64>(),
-        "'<f4'" => npy.into_vec::<f32>().map(|v| v.into_iter().map(f64::from).collect()),
+        "'<f4'" => npy
+            .into_vec::<f32>()
+            .map(|v| v.into_iter().map(f64::from).collect()),
         other => {
             return Err(DatasetError::invalid(
                 path,
@@ -37,7 +39,10 @@ pub fn read_float_array(path: &Path) -> Result<FloatArray, DatasetError> {
     if data.len() as u64 != expected {
         return Err(DatasetError::invalid(
             path,
-            format!("shape {shape:?} needs {expected} values, file holds {}", data.len()),
+            format!(
+                "shape {shape:?} needs {expected} values, file holds {}",
+                data.len()
+            ),
         ));
     }
     Ok(FloatArray { shape, data })
@@ -53,7 +58,9 @@ pub fn write_f64_array(path: &Path, shape: &[u64], data: &[f64]) -> Result<(), D
             .writer(&mut out)
             .begin_nd()
             .map_err(|e| DatasetError::io(path, e))?;
-        writer.extend(data.iter().copied()).map_err(|e| DatasetError::io(path, e))?;
+        writer
+            .extend(data.iter().copied())
+            .map_err(|e| DatasetError::io(path, e))?;
         writer.finish().map_err(|e| DatasetError::io(path, e))?;
     }
     std::fs::write(path, out).map_err(|e| DatasetError::io(path, e))

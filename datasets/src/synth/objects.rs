@@ -66,8 +66,16 @@ impl ObjectKind {
                 .iter()
                 .position(|p| *p == name)
                 .map(|i| i as u8)
-                .ok_or_else(|| format!("a {} has no part `{name}` (parts: {})", self.name(), parts.join(", "))),
-            None => self.grasp_part().ok_or_else(|| format!("a {} has no grasp part: name one with `part`", self.name())),
+                .ok_or_else(|| {
+                    format!(
+                        "a {} has no part `{name}` (parts: {})",
+                        self.name(),
+                        parts.join(", ")
+                    )
+                }),
+            None => self.grasp_part().ok_or_else(|| {
+                format!("a {} has no grasp part: name one with `part`", self.name())
+            }),
         }
     }
 

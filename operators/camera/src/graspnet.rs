@@ -7,15 +7,25 @@ use std::time::Duration;
 use anyhow::Context;
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_datasets::graspnet::SceneCamera;
-use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns, parse_params};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
+    parse_params,
+};
 use gasflow_schemas::{Frame, MessageKind};
 use serde::Deserialize;
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "camera/graspnet",
     summary: "Replays the RGB-D frames of a GraspNet-1Billion scene (real or generated).",
-    inputs: Ports::Fixed { ports: &[], required: &[] },
-    outputs: &[PortSpec { name: "frame", kind: MessageKind::Frame, doc: "RGB + depth (mm) + intrinsics + camera pose" }],
+    inputs: Ports::Fixed {
+        ports: &[],
+        required: &[],
+    },
+    outputs: &[PortSpec {
+        name: "frame",
+        kind: MessageKind::Frame,
+        doc: "RGB + depth (mm) + intrinsics + camera pose",
+    }],
     params_doc: &[
         "scene (path, required): the scene directory, e.g. data/scenes/scene_0000 (relative to the working directory)",
         "camera (kinect | realsense, default kinect): which camera's frames to replay",
@@ -66,7 +76,10 @@ fn default_camera() -> Camera {
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
     if !(p.rate_hz.is_finite() && p.rate_hz >= 0.0) {
-        return Err(ParamsError::at(params.span(), format!("params.rate_hz must be >= 0, got {}", p.rate_hz)));
+        return Err(ParamsError::at(
+            params.span(),
+            format!("params.rate_hz must be >= 0, got {}", p.rate_hz),
+        ));
     }
     Ok(Box::new(GraspnetCamera { params: p }))
 }
@@ -90,13 +103,21 @@ async fn replay(p: Params, node: Node) -> anyhow::Result<()> {
     let frames = match &p.frames {
         Some(list) => {
             if let Some(missing) = list.iter().find(|f| !scene.frames.contains(f)) {
-                anyhow::bail!("scene {} has no {camera} frame {missing} (it has {} frames)", p.scene.display(), scene.frames.len());
+                anyhow::bail!(
+                    "scene {} has no {camera} frame {missing} (it has {} frames)",
+                    p.scene.display(),
+                    scene.frames.len()
+                );
             }
             list.clone()
         }
         None => scene.frames.clone(),
     };
-    let scene_name = p.scene.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let scene_name = p
+        .scene
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut ticker = (p.rate_hz > 0.0).then(|| {
         let mut t = tokio::time::interval(Duration::from_secs_f64(1.0 / p.rate_hz));
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);

@@ -10,7 +10,9 @@ use anyhow::Context;
 use gasflow_datasets::graspnet::scene::read_label_png;
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::{parts_path, read_parts};
-use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+};
 use gasflow_schemas::{Frame, Mask, MessageKind};
 use serde::Deserialize;
 
@@ -20,10 +22,18 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     name: "camera/part-mask",
     summary: "Ground-truth grasp-area masks of a generated scene's frames, from its part labels (an oracle segmenter).",
     inputs: Ports::Fixed {
-        ports: &[PortSpec { name: "frame", kind: MessageKind::Frame, doc: "frames of that scene (from camera/graspnet)" }],
+        ports: &[PortSpec {
+            name: "frame",
+            kind: MessageKind::Frame,
+            doc: "frames of that scene (from camera/graspnet)",
+        }],
         required: &["frame"],
     },
-    outputs: &[PortSpec { name: "mask", kind: MessageKind::Mask, doc: "the part's pixels of every object of the kind (255), per frame" }],
+    outputs: &[PortSpec {
+        name: "mask",
+        kind: MessageKind::Mask,
+        doc: "the part's pixels of every object of the kind (255), per frame",
+    }],
     params_doc: &[
         "scene (path, required): the generated scene directory, e.g. data/graspnet/scenes/scene_0000",
         "camera (kinect | realsense, default kinect)",
@@ -54,7 +64,10 @@ fn kinect() -> Camera {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
-    let part = p.kind.part_index(p.part.as_deref()).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    let part = p
+        .kind
+        .part_index(p.part.as_deref())
+        .map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
     Ok(Box::new(PartMask { params: p, part }))
 }
 
@@ -71,16 +84,30 @@ impl Operator for PartMask {
 
 async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
     let p = &op.params;
-    let task = p.task.clone().unwrap_or_else(|| format!("{}_{}", p.kind.name(), p.kind.parts()[op.part as usize]));
-    let root = p.scene.parent().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_default();
+    let task = p
+        .task
+        .clone()
+        .unwrap_or_else(|| format!("{}_{}", p.kind.name(), p.kind.parts()[op.part as usize]));
+    let root = p
+        .scene
+        .parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
     let camera_dir = p.scene.join(p.camera.dir_name());
     // Model id -> whether it is of the kind, read once per model.
     let mut of_kind: HashMap<u8, bool> = HashMap::new();
     while let Some(input) = node.recv().await? {
         let frame: Frame = input.decode()?;
-        let labels = read_label_png(&camera_dir.join("label").join(format!("{:04}.png", frame.index)))?;
+        let labels = read_label_png(
+            &camera_dir
+                .join("label")
+                .join(format!("{:04}.png", frame.index)),
+        )?;
         let parts = read_label_png(&parts_path(&camera_dir, frame.index))?;
-        if (labels.width, labels.height) != (frame.width, frame.height) || (parts.width, parts.height) != (frame.width, frame.height) {
+        if (labels.width, labels.height) != (frame.width, frame.height)
+            || (parts.width, parts.height) != (frame.width, frame.height)
+        {
             anyhow::bail!(
                 "scene {}: the label images of frame {} are not {}x{} like the frame",
                 p.scene.display(),
@@ -92,8 +119,12 @@ async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
         for &label in &labels.data {
             if label > 0 && !of_kind.contains_key(&label) {
                 let model = label - 1;
-                let path = root.join("models").join(format!("{model:03}")).join("parts.json");
-                let parts_file = read_parts(&path).with_context(|| format!("object {model} of scene {}", p.scene.display()))?;
+                let path = root
+                    .join("models")
+                    .join(format!("{model:03}"))
+                    .join("parts.json");
+                let parts_file = read_parts(&path)
+                    .with_context(|| format!("object {model} of scene {}", p.scene.display()))?;
                 of_kind.insert(label, parts_file.kind == p.kind);
             }
         }
@@ -101,7 +132,13 @@ async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
             .data
             .iter()
             .zip(&parts.data)
-            .map(|(&l, &part)| if l > 0 && of_kind[&l] && part == op.part + 1 { 255 } else { 0 })
+            .map(|(&l, &part)| {
+                if l > 0 && of_kind[&l] && part == op.part + 1 {
+                    255
+                } else {
+                    0
+                }
+            })
             .collect();
         let message = Mask {
             scene: frame.scene.clone(),
@@ -112,7 +149,8 @@ async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
             mask,
             probability: None,
         };
-        node.send("mask", &message, input.header.capture_time_ns).await?;
+        node.send("mask", &message, input.header.capture_time_ns)
+            .await?;
     }
     Ok(())
 }

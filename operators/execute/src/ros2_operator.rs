@@ -3,7 +3,10 @@
 //! gripper command on the Zenoh keys the bridge maps to the configured topics, then reports
 //! what it sent or why it refused.
 
-use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns, parse_params};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
+    parse_params,
+};
 use gasflow_schemas::{GraspSet, MessageKind};
 
 use crate::{Ros2Config, ros2_payloads, ros2_result};
@@ -12,7 +15,11 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     name: "execute/ros2",
     summary: "Sends the best safe grasp of each set as a ROS 2 PoseStamped + gripper command through zenoh-bridge-ros2dds.",
     inputs: Ports::Fixed {
-        ports: &[PortSpec { name: "grasps", kind: MessageKind::GraspSet, doc: "grasp sets (best first), tcp_in_base in the robot base frame" }],
+        ports: &[PortSpec {
+            name: "grasps",
+            kind: MessageKind::GraspSet,
+            doc: "grasp sets (best first), tcp_in_base in the robot base frame",
+        }],
         required: &["grasps"],
     },
     outputs: &[PortSpec {
@@ -33,7 +40,8 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let cfg: Ros2Config = parse_params(params)?;
-    cfg.validate().map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    cfg.validate()
+        .map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
     Ok(Box::new(Ros2Executor { cfg }))
 }
 
@@ -56,7 +64,12 @@ async fn run(cfg: Ros2Config, mut node: Node) -> anyhow::Result<()> {
                 node.put_external(key, bytes.clone()).await?;
             }
         }
-        node.send("result", &ros2_result(&set, &sent, &cfg), input.header.capture_time_ns).await?;
+        node.send(
+            "result",
+            &ros2_result(&set, &sent, &cfg),
+            input.header.capture_time_ns,
+        )
+        .await?;
     }
     Ok(())
 }

@@ -52,8 +52,16 @@ pub fn check_topic(field: &str, topic: &str) -> Result<(), String> {
     let key = zenoh_key_for_topic(topic);
     let ok = !key.is_empty()
         && key.split('/').all(|c| !c.is_empty())
-        && key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/' || c == '~');
-    if ok { Ok(()) } else { Err(format!("{field} `{topic}` is not a ROS 2 topic name such as /gasflow/grasp_pose")) }
+        && key
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/' || c == '~');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "{field} `{topic}` is not a ROS 2 topic name such as /gasflow/grasp_pose"
+        ))
+    }
 }
 
 impl Ros2Config {
@@ -62,18 +70,27 @@ impl Ros2Config {
         check_topic("topic", &self.topic)?;
         check_topic("gripper_topic", &self.gripper_topic)?;
         if zenoh_key_for_topic(&self.topic) == zenoh_key_for_topic(&self.gripper_topic) {
-            return Err(format!("topic and gripper_topic must differ, both are `{}`", self.topic));
+            return Err(format!(
+                "topic and gripper_topic must differ, both are `{}`",
+                self.topic
+            ));
         }
         if self.frame_id.is_empty() {
             return Err("frame_id must not be empty".into());
         }
-        for (name, v) in [("gripper_speed", self.gripper_speed), ("gripper_force", self.gripper_force)] {
+        for (name, v) in [
+            ("gripper_speed", self.gripper_speed),
+            ("gripper_force", self.gripper_force),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{name} must be positive, got {v}"));
             }
         }
         if !(self.gripper_epsilon.is_finite() && self.gripper_epsilon >= 0.0) {
-            return Err(format!("gripper_epsilon must be >= 0, got {}", self.gripper_epsilon));
+            return Err(format!(
+                "gripper_epsilon must be >= 0, got {}",
+                self.gripper_epsilon
+            ));
         }
         crate::sim_operator::check_safety(&self.safety)
     }
@@ -105,8 +122,12 @@ pub fn ros2_payloads(
     let rank = selection.executable[0];
     let width = set.grasps[rank as usize][1] as f64;
     let (position, orientation) = position_quaternion(&pose4(&set.tcp_in_base[rank as usize]));
-    let pose =
-        PoseStamped { stamp: Time::from_nanos(captured_ns), frame_id: cfg.frame_id.clone(), position, orientation };
+    let pose = PoseStamped {
+        stamp: Time::from_nanos(captured_ns),
+        frame_id: cfg.frame_id.clone(),
+        position,
+        orientation,
+    };
     let gripper = GripperCommand {
         width,
         epsilon_inner: cfg.gripper_epsilon,
@@ -116,15 +137,32 @@ pub fn ros2_payloads(
     };
     let payloads = vec![
         (zenoh_key_for_topic(&cfg.topic).to_string(), pose.to_cdr()),
-        (zenoh_key_for_topic(&cfg.gripper_topic).to_string(), gripper.to_cdr()),
+        (
+            zenoh_key_for_topic(&cfg.gripper_topic).to_string(),
+            gripper.to_cdr(),
+        ),
     ];
-    let skipped = if selection.skipped.is_empty() { String::new() } else { describe_skips(&selection.skipped) };
-    Ok(Ros2Send { rank, pose, gripper, payloads, skipped })
+    let skipped = if selection.skipped.is_empty() {
+        String::new()
+    } else {
+        describe_skips(&selection.skipped)
+    };
+    Ok(Ros2Send {
+        rank,
+        pose,
+        gripper,
+        payloads,
+        skipped,
+    })
 }
 
 /// The execution result `execute/ros2` publishes: outcome `sent` (`success` = true means the
 /// goal was sent, not that the robot grasped), or `refused` / `no_grasp` / `error`.
-pub fn ros2_result(set: &GraspSet, sent: &Result<Ros2Send, NotExecutable>, cfg: &Ros2Config) -> ExecutionResult {
+pub fn ros2_result(
+    set: &GraspSet,
+    sent: &Result<Ros2Send, NotExecutable>,
+    cfg: &Ros2Config,
+) -> ExecutionResult {
     match sent {
         Err(e) => e.to_result(set),
         Ok(s) => {

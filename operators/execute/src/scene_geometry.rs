@@ -26,7 +26,12 @@ pub enum GeometryError {
     #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error("{}: {} triangles but {} part labels in {}", .mesh.display(), .triangles, .labels, .parts.display())]
-    PartCount { mesh: PathBuf, parts: PathBuf, triangles: usize, labels: usize },
+    PartCount {
+        mesh: PathBuf,
+        parts: PathBuf,
+        triangles: usize,
+        labels: usize,
+    },
     #[error("frame {frame}: {source}")]
     Sim {
         frame: u32,
@@ -71,7 +76,10 @@ impl FrameGeometry {
     pub fn describe(&self, object: usize, part: u32) -> String {
         match self.models.get(object) {
             Some(Some(m)) => {
-                let part = m.parts.get(part as usize).map_or_else(|| format!("part {part}"), Clone::clone);
+                let part = m
+                    .parts
+                    .get(part as usize)
+                    .map_or_else(|| format!("part {part}"), Clone::clone);
                 format!("{} {:03} ({part})", m.kind.name(), m.id)
             }
             Some(None) => "the table".into(),
@@ -92,13 +100,29 @@ pub struct SceneGeometry {
 
 impl SceneGeometry {
     /// Opens `scene_dir` (`<root>/scenes/scene_NNNN`) for camera `camera` (`kinect`).
-    pub fn open(scene_dir: &Path, camera: &str, with_table: bool) -> Result<SceneGeometry, GeometryError> {
+    pub fn open(
+        scene_dir: &Path,
+        camera: &str,
+        with_table: bool,
+    ) -> Result<SceneGeometry, GeometryError> {
         let bad = || GeometryError::BadSceneDir(scene_dir.to_path_buf());
-        let name = scene_dir.file_name().and_then(|n| n.to_str()).ok_or_else(bad)?.to_string();
-        let number: u32 = name.strip_prefix("scene_").and_then(|n| n.parse().ok()).ok_or_else(bad)?;
+        let name = scene_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .ok_or_else(bad)?
+            .to_string();
+        let number: u32 = name
+            .strip_prefix("scene_")
+            .and_then(|n| n.parse().ok())
+            .ok_or_else(bad)?;
         let root = scene_dir.parent().and_then(Path::parent).ok_or_else(bad)?;
         let scene = GraspNetRoot::new(root).open_scene(number, camera)?;
-        Ok(SceneGeometry { scene, name, with_table, models: HashMap::new() })
+        Ok(SceneGeometry {
+            scene,
+            name,
+            with_table,
+            models: HashMap::new(),
+        })
     }
 
     /// Model `id`, read on first use.
@@ -156,8 +180,13 @@ impl SceneGeometry {
             objects.push(table_mesh(rigid_inverse(&table_from_camera)));
             models.push(None);
         }
-        let scene = SimScene::new(&objects).map_err(|source| GeometryError::Sim { frame, source })?;
-        Ok(FrameGeometry { frame, scene, models })
+        let scene =
+            SimScene::new(&objects).map_err(|source| GeometryError::Sim { frame, source })?;
+        Ok(FrameGeometry {
+            frame,
+            scene,
+            models,
+        })
     }
 }
 
@@ -182,7 +211,12 @@ mod tests {
     #[allow(clippy::needless_range_loop)]
     fn rigid_inverse_undoes_the_transform() {
         let (c, s) = (0.6f64, 0.8f64);
-        let p: Pose4 = [[c, -s, 0.0, 0.1], [s, c, 0.0, -0.2], [0.0, 0.0, 1.0, 0.3], [0.0, 0.0, 0.0, 1.0]];
+        let p: Pose4 = [
+            [c, -s, 0.0, 0.1],
+            [s, c, 0.0, -0.2],
+            [0.0, 0.0, 1.0, 0.3],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
         let q = rigid_inverse(&p);
         for i in 0..4 {
             for j in 0..4 {
@@ -194,7 +228,9 @@ mod tests {
 
     #[test]
     fn a_directory_not_named_like_a_scene_is_an_error() {
-        let e = SceneGeometry::open(Path::new("somewhere/else"), "kinect", true).err().unwrap();
+        let e = SceneGeometry::open(Path::new("somewhere/else"), "kinect", true)
+            .err()
+            .unwrap();
         assert!(e.to_string().contains("scene_NNNN"), "{e}");
     }
 }

@@ -51,20 +51,36 @@ impl NotExecutable {
 /// A person-readable summary of skipped grasps: one reason when they all share it (a stale set
 /// is stale for every grasp), else the first few by rank.
 pub fn describe_skips(skips: &[(u32, Skip)]) -> String {
-    if let Some((_, Skip::Refused(first @ (Refusal::Stale { .. } | Refusal::FromTheFuture { .. })))) = skips.first() {
-        let all_time = skips
-            .iter()
-            .all(|(_, s)| matches!(s, Skip::Refused(Refusal::Stale { .. } | Refusal::FromTheFuture { .. })));
+    if let Some((
+        _,
+        Skip::Refused(first @ (Refusal::Stale { .. } | Refusal::FromTheFuture { .. })),
+    )) = skips.first()
+    {
+        let all_time = skips.iter().all(|(_, s)| {
+            matches!(
+                s,
+                Skip::Refused(Refusal::Stale { .. } | Refusal::FromTheFuture { .. })
+            )
+        });
         if all_time {
             return format!("refused all {} grasps: {first}", skips.len());
         }
     }
     const SHOWN: usize = 3;
-    let mut parts: Vec<String> = skips.iter().take(SHOWN).map(|(rank, s)| format!("rank {rank}: {s}")).collect();
+    let mut parts: Vec<String> = skips
+        .iter()
+        .take(SHOWN)
+        .map(|(rank, s)| format!("rank {rank}: {s}"))
+        .collect();
     if skips.len() > SHOWN {
         parts.push(format!("and {} more", skips.len() - SHOWN));
     }
-    format!("refused {} grasp{}: {}", skips.len(), if skips.len() == 1 { "" } else { "s" }, parts.join("; "))
+    format!(
+        "refused {} grasp{}: {}",
+        skips.len(),
+        if skips.len() == 1 { "" } else { "s" },
+        parts.join("; ")
+    )
 }
 
 /// The grasps of a set that pass the safety checks, best first, and those skipped.
@@ -80,9 +96,17 @@ pub struct Selection {
 /// (both ns since the Unix epoch): the TCP position in the robot base frame
 /// (`set.tcp_in_base`) against the workspace box, the opening (array entry 1) against the
 /// gripper's maximum, the capture time against the time-to-live.
-pub fn select(set: &GraspSet, captured_ns: u64, now_ns: u64, cfg: &SafetyConfig) -> Result<Selection, NotExecutable> {
+pub fn select(
+    set: &GraspSet,
+    captured_ns: u64,
+    now_ns: u64,
+    cfg: &SafetyConfig,
+) -> Result<Selection, NotExecutable> {
     if set.grasps.is_empty() {
-        let reason = set.reason.clone().unwrap_or_else(|| "the grasp set is empty (no reason given)".into());
+        let reason = set
+            .reason
+            .clone()
+            .unwrap_or_else(|| "the grasp set is empty (no reason given)".into());
         return Err(NotExecutable::NoGrasp { reason });
     }
     if set.tcp_in_base.len() != set.grasps.len() {
@@ -96,13 +120,24 @@ pub fn select(set: &GraspSet, captured_ns: u64, now_ns: u64, cfg: &SafetyConfig)
     let mut skipped = Vec::new();
     for (rank, (array, tcp)) in set.grasps.iter().zip(&set.tcp_in_base).enumerate() {
         let rank = rank as u32;
-        let verdict = grasp_from_array(array).map_err(Skip::Malformed).and_then(|_| {
-            let tcp = pose4(tcp);
-            if !is_rigid(&tcp) {
-                return Err(Skip::Malformed("`tcp_in_base` is not a rigid transform".into()));
-            }
-            check([tcp[0][3], tcp[1][3], tcp[2][3]], array[1] as f64, captured_ns, now_ns, cfg).map_err(Skip::Refused)
-        });
+        let verdict = grasp_from_array(array)
+            .map_err(Skip::Malformed)
+            .and_then(|_| {
+                let tcp = pose4(tcp);
+                if !is_rigid(&tcp) {
+                    return Err(Skip::Malformed(
+                        "`tcp_in_base` is not a rigid transform".into(),
+                    ));
+                }
+                check(
+                    [tcp[0][3], tcp[1][3], tcp[2][3]],
+                    array[1] as f64,
+                    captured_ns,
+                    now_ns,
+                    cfg,
+                )
+                .map_err(Skip::Refused)
+            });
         match verdict {
             Ok(()) => executable.push(rank),
             Err(skip) => skipped.push((rank, skip)),
@@ -111,7 +146,10 @@ pub fn select(set: &GraspSet, captured_ns: u64, now_ns: u64, cfg: &SafetyConfig)
     if executable.is_empty() {
         return Err(NotExecutable::Refused { skips: skipped });
     }
-    Ok(Selection { executable, skipped })
+    Ok(Selection {
+        executable,
+        skipped,
+    })
 }
 
 /// A row-major 16-array as a 4x4 pose.
@@ -127,7 +165,8 @@ pub fn grasp_from_array(a: &[f32; GRASP_ARRAY_LEN]) -> Result<Grasp, String> {
     if a.iter().any(|v| !v.is_finite()) {
         return Err("a value is not finite".into());
     }
-    let rotation: [[f32; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|c| a[4 + 3 * r + c]));
+    let rotation: [[f32; 3]; 3] =
+        std::array::from_fn(|r| std::array::from_fn(|c| a[4 + 3 * r + c]));
     let mut worst = 0.0f32;
     for i in 0..3 {
         for j in 0..3 {
@@ -136,10 +175,13 @@ pub fn grasp_from_array(a: &[f32; GRASP_ARRAY_LEN]) -> Result<Grasp, String> {
         }
     }
     let r = &rotation;
-    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
         + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
     if worst > 1e-3 || (det - 1.0).abs() > 1e-3 {
-        return Err(format!("R is not a rotation (orthonormality error {worst:.2e}, determinant {det:.4})"));
+        return Err(format!(
+            "R is not a rotation (orthonormality error {worst:.2e}, determinant {det:.4})"
+        ));
     }
     if a[1] < 0.0 || a[3] < 0.0 || a[2] <= 0.0 {
         return Err(format!(
@@ -196,7 +238,14 @@ mod tests {
     }
 
     fn set(grasps: Vec<[f32; 17]>, tcps: Vec<[f64; 16]>) -> GraspSet {
-        GraspSet { scene: "s".into(), frame_index: 3, task: None, grasps, tcp_in_base: tcps, reason: None }
+        GraspSet {
+            scene: "s".into(),
+            frame_index: 3,
+            task: None,
+            grasps,
+            tcp_in_base: tcps,
+            reason: None,
+        }
     }
 
     #[test]
@@ -205,7 +254,11 @@ mod tests {
         assert_eq!(grasp_from_array(&a).unwrap().to_graspnet_array(), a);
         let mut bad = a;
         bad[4] = 2.0;
-        assert!(grasp_from_array(&bad).unwrap_err().contains("not a rotation"));
+        assert!(
+            grasp_from_array(&bad)
+                .unwrap_err()
+                .contains("not a rotation")
+        );
         bad = a;
         bad[13] = f32::NAN;
         assert!(grasp_from_array(&bad).is_err());
@@ -216,12 +269,20 @@ mod tests {
 
     #[test]
     fn refused_grasps_are_skipped_and_the_rest_kept_in_rank_order() {
-        let s =
-            set(vec![array(0.05), array(0.09), array(0.05), array(0.05)], vec![tcp(0.5), tcp(0.5), tcp(0.0), tcp(0.6)]);
+        let s = set(
+            vec![array(0.05), array(0.09), array(0.05), array(0.05)],
+            vec![tcp(0.5), tcp(0.5), tcp(0.0), tcp(0.6)],
+        );
         let sel = select(&s, NOW, NOW, &SafetyConfig::default()).unwrap();
         assert_eq!(sel.executable, vec![0, 3]);
-        assert!(matches!(sel.skipped[0], (1, Skip::Refused(Refusal::TooWide { .. }))));
-        assert!(matches!(sel.skipped[1], (2, Skip::Refused(Refusal::OutsideWorkspace { .. }))));
+        assert!(matches!(
+            sel.skipped[0],
+            (1, Skip::Refused(Refusal::TooWide { .. }))
+        ));
+        assert!(matches!(
+            sel.skipped[1],
+            (2, Skip::Refused(Refusal::OutsideWorkspace { .. }))
+        ));
     }
 
     #[test]
@@ -229,20 +290,36 @@ mod tests {
         let s = set(vec![array(0.05), array(0.05)], vec![tcp(0.5), tcp(0.5)]);
         let e = select(&s, NOW - 5_000_000_000, NOW, &SafetyConfig::default()).unwrap_err();
         let r = e.to_result(&s);
-        assert_eq!((r.outcome.as_str(), r.success, r.grasp_rank), ("refused", false, None));
-        assert!(r.detail.starts_with("refused all 2 grasps: grasp is 5.000 s old"), "{}", r.detail);
+        assert_eq!(
+            (r.outcome.as_str(), r.success, r.grasp_rank),
+            ("refused", false, None)
+        );
+        assert!(
+            r.detail
+                .starts_with("refused all 2 grasps: grasp is 5.000 s old"),
+            "{}",
+            r.detail
+        );
     }
 
     #[test]
     fn empty_and_inconsistent_sets() {
         let mut s = set(vec![], vec![]);
         s.reason = Some("the mask is empty".into());
-        let r = select(&s, NOW, NOW, &SafetyConfig::default()).unwrap_err().to_result(&s);
+        let r = select(&s, NOW, NOW, &SafetyConfig::default())
+            .unwrap_err()
+            .to_result(&s);
         assert_eq!(r.outcome, "no_grasp");
         assert!(r.detail.contains("the mask is empty"));
         let s = set(vec![array(0.05)], vec![]);
-        let r = select(&s, NOW, NOW, &SafetyConfig::default()).unwrap_err().to_result(&s);
+        let r = select(&s, NOW, NOW, &SafetyConfig::default())
+            .unwrap_err()
+            .to_result(&s);
         assert_eq!(r.outcome, "error");
-        assert!(r.detail.contains("1 grasps but 0 TCP poses"), "{}", r.detail);
+        assert!(
+            r.detail.contains("1 grasps but 0 TCP poses"),
+            "{}",
+            r.detail
+        );
     }
 }

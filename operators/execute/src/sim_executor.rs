@@ -47,10 +47,20 @@ pub struct SimExecutor {
 
 impl SimExecutor {
     pub fn new(geometry: SceneGeometry, settings: SimSettings) -> SimExecutor {
-        SimExecutor { geometry, settings, last: None }
+        SimExecutor {
+            geometry,
+            settings,
+            last: None,
+        }
     }
 
-    fn result(set: &GraspSet, rank: Option<u32>, success: bool, outcome: &str, detail: String) -> ExecutionResult {
+    fn result(
+        set: &GraspSet,
+        rank: Option<u32>,
+        success: bool,
+        outcome: &str,
+        detail: String,
+    ) -> ExecutionResult {
         ExecutionResult {
             scene: set.scene.clone(),
             frame_index: set.frame_index,
@@ -77,12 +87,19 @@ impl SimExecutor {
             Ok(s) => s,
             Err(e) => return e.to_result(set),
         };
-        if self.last.as_ref().is_none_or(|g| g.frame != set.frame_index) {
+        if self
+            .last
+            .as_ref()
+            .is_none_or(|g| g.frame != set.frame_index)
+        {
             self.last = None;
             match self.geometry.frame(set.frame_index) {
                 Ok(g) => self.last = Some(g),
                 Err(e) => {
-                    let detail = format!("scene `{}` frame {}: {e}", self.geometry.name, set.frame_index);
+                    let detail = format!(
+                        "scene `{}` frame {}: {e}",
+                        self.geometry.name, set.frame_index
+                    );
                     return Self::result(set, None, false, "error", detail);
                 }
             }
@@ -91,13 +108,18 @@ impl SimExecutor {
         let s = &self.settings;
         let targets = frame.objects_of_kind(s.kind);
         if targets.is_empty() {
-            let detail =
-                format!("frame {} of scene `{}` holds no {}", set.frame_index, self.geometry.name, s.kind.name());
+            let detail = format!(
+                "frame {} of scene `{}` holds no {}",
+                set.frame_index,
+                self.geometry.name,
+                s.kind.name()
+            );
             return Self::result(set, None, false, "no_target", detail);
         }
         let mut attempts: Vec<Attempt> = Vec::new();
         for &rank in selection.executable.iter().take(s.attempts.max(1)) {
-            let grasp = grasp_from_array(&set.grasps[rank as usize]).expect("select checked the array");
+            let grasp =
+                grasp_from_array(&set.grasps[rank as usize]).expect("select checked the array");
             let attempt = simulate_grasp(frame, &targets, &grasp, rank, s);
             let done = attempt.success;
             attempts.push(attempt);
@@ -105,7 +127,10 @@ impl SimExecutor {
                 break;
             }
         }
-        let last = attempts.last().expect("select returns at least one executable grasp").clone();
+        let last = attempts
+            .last()
+            .expect("select returns at least one executable grasp")
+            .clone();
         let mut detail = Vec::new();
         if !selection.skipped.is_empty() {
             detail.push(describe_skips(&selection.skipped));
@@ -114,15 +139,34 @@ impl SimExecutor {
             detail.push(format!("rank {}: {} ({})", a.rank, a.outcome, a.detail));
         }
         detail.push(format!("rank {}: {}", last.rank, last.detail));
-        Self::result(set, Some(last.rank), last.success, last.outcome, detail.join("; "))
+        Self::result(
+            set,
+            Some(last.rank),
+            last.success,
+            last.outcome,
+            detail.join("; "),
+        )
     }
 }
 
 /// Simulates one grasp (camera frame) against the frame's ground truth; `targets` are the
 /// objects of the target kind (the part must be theirs).
-pub fn simulate_grasp(frame: &FrameGeometry, targets: &[usize], grasp: &Grasp, rank: u32, s: &SimSettings) -> Attempt {
+pub fn simulate_grasp(
+    frame: &FrameGeometry,
+    targets: &[usize],
+    grasp: &Grasp,
+    rank: u32,
+    s: &SimSettings,
+) -> Attempt {
     let part = Some(s.part);
-    let mut outcome = frame.scene.simulate(grasp, &TargetPart { object: targets[0], part }, &s.hand);
+    let mut outcome = frame.scene.simulate(
+        grasp,
+        &TargetPart {
+            object: targets[0],
+            part,
+        },
+        &s.hand,
+    );
     // With several objects of the kind, the target is the one the jaws touch.
     if outcome.collision.is_none()
         && !outcome.on_target
@@ -130,19 +174,45 @@ pub fn simulate_grasp(frame: &FrameGeometry, targets: &[usize], grasp: &Grasp, r
         && c[0].object != targets[0]
         && targets.contains(&c[0].object)
     {
-        outcome = frame.scene.simulate(grasp, &TargetPart { object: c[0].object, part }, &s.hand);
+        outcome = frame.scene.simulate(
+            grasp,
+            &TargetPart {
+                object: c[0].object,
+                part,
+            },
+            &s.hand,
+        );
     }
-    let target_name = format!("{}'s {}", s.kind.name(), s.kind.parts().get(s.part as usize).unwrap_or(&"?"));
-    let attempt = |success, outcome, detail| Attempt { rank, success, outcome, detail };
+    let target_name = format!(
+        "{}'s {}",
+        s.kind.name(),
+        s.kind.parts().get(s.part as usize).unwrap_or(&"?")
+    );
+    let attempt = |success, outcome, detail| Attempt {
+        rank,
+        success,
+        outcome,
+        detail,
+    };
     if let Some(c) = outcome.collision {
         return attempt(false, "collision", format!("the hand collides: {c}"));
     }
     let Some(contacts) = outcome.contacts else {
-        return attempt(false, "no_contact", "a jaw closes without touching anything".into());
+        return attempt(
+            false,
+            "no_contact",
+            "a jaw closes without touching anything".into(),
+        );
     };
-    let (a, b) =
-        (frame.describe(contacts[0].object, contacts[0].part), frame.describe(contacts[1].object, contacts[1].part));
-    let touched = if a == b { format!("both jaws on {a}") } else { format!("jaws on {a} and {b}") };
+    let (a, b) = (
+        frame.describe(contacts[0].object, contacts[0].part),
+        frame.describe(contacts[1].object, contacts[1].part),
+    );
+    let touched = if a == b {
+        format!("both jaws on {a}")
+    } else {
+        format!("jaws on {a} and {b}")
+    };
     if !outcome.on_target {
         return attempt(
             false,
@@ -155,15 +225,25 @@ pub fn simulate_grasp(frame: &FrameGeometry, targets: &[usize], grasp: &Grasp, r
         attempt(
             true,
             "success",
-            format!("force closure on the {target_name} at mu {mu:.2} <= {} ({touched})", s.friction),
+            format!(
+                "force closure on the {target_name} at mu {mu:.2} <= {} ({touched})",
+                s.friction
+            ),
         )
     } else if mu.is_finite() {
         attempt(
             false,
             "no_closure",
-            format!("the contacts on the {target_name} need mu {mu:.2} for force closure, more than {}", s.friction),
+            format!(
+                "the contacts on the {target_name} need mu {mu:.2} for force closure, more than {}",
+                s.friction
+            ),
         )
     } else {
-        attempt(false, "no_closure", format!("the contacts on the {target_name} are in force closure at no friction"))
+        attempt(
+            false,
+            "no_closure",
+            format!("the contacts on the {target_name} are in force closure at no friction"),
+        )
     }
 }

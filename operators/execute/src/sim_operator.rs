@@ -11,7 +11,10 @@ use gasflow_camera::graspnet::Camera;
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_grasp::PandaHand;
 use gasflow_grasp::safety::SafetyConfig;
-use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns, parse_params};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
+    parse_params,
+};
 use gasflow_schemas::{GraspSet, MessageKind};
 use serde::Deserialize;
 
@@ -86,19 +89,26 @@ fn yes() -> bool {
     true
 }
 
-
 /// Checks that the safety limits make sense: a positive time-to-live and maximum width, a
 /// non-empty workspace box.
 pub fn check_safety(s: &SafetyConfig) -> Result<(), String> {
     if !(s.ttl_s.is_finite() && s.ttl_s > 0.0) {
-        return Err(format!("safety.ttl_s must be a positive number of seconds, got {}", s.ttl_s));
+        return Err(format!(
+            "safety.ttl_s must be a positive number of seconds, got {}",
+            s.ttl_s
+        ));
     }
     if !(s.max_width.is_finite() && s.max_width > 0.0) {
-        return Err(format!("safety.max_width must be positive (metres), got {}", s.max_width));
+        return Err(format!(
+            "safety.max_width must be positive (metres), got {}",
+            s.max_width
+        ));
     }
-    if (0..3)
-        .any(|i| s.workspace_min[i].is_nan() || s.workspace_max[i].is_nan() || s.workspace_min[i] > s.workspace_max[i])
-    {
+    if (0..3).any(|i| {
+        s.workspace_min[i].is_nan()
+            || s.workspace_max[i].is_nan()
+            || s.workspace_min[i] > s.workspace_max[i]
+    }) {
         return Err(format!(
             "safety.workspace_min {:?} must be <= workspace_max {:?}",
             s.workspace_min, s.workspace_max
@@ -111,7 +121,10 @@ pub fn check_safety(s: &SafetyConfig) -> Result<(), String> {
 pub fn settings(p: &Params) -> Result<SimSettings, String> {
     let part = u32::from(p.kind.part_index(p.part.as_deref())?);
     if !(p.friction.is_finite() && p.friction > 0.0) {
-        return Err(format!("friction must be a positive number, got {}", p.friction));
+        return Err(format!(
+            "friction must be a positive number, got {}",
+            p.friction
+        ));
     }
     if p.attempts == 0 {
         return Err("attempts must be at least 1".into());
@@ -129,8 +142,12 @@ pub fn settings(p: &Params) -> Result<SimSettings, String> {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
-    let settings = settings(&p).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
-    Ok(Box::new(SimOperator { params: p, settings }))
+    let settings =
+        settings(&p).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    Ok(Box::new(SimOperator {
+        params: p,
+        settings,
+    }))
 }
 
 pub struct SimOperator {

@@ -26,7 +26,9 @@ fn array(width: f32) -> [f32; 17] {
 fn tcp(yaw: f64, t: [f64; 3]) -> [f64; 16] {
     let (c, s) = (yaw.cos(), yaw.sin());
     // Rz(yaw) * Rx(pi)
-    [c, s, 0.0, t[0], s, -c, 0.0, t[1], 0.0, 0.0, -1.0, t[2], 0.0, 0.0, 0.0, 1.0]
+    [
+        c, s, 0.0, t[0], s, -c, 0.0, t[1], 0.0, 0.0, -1.0, t[2], 0.0, 0.0, 0.0, 1.0,
+    ]
 }
 
 fn set(grasps: Vec<[f32; 17]>, tcps: Vec<[f64; 16]>) -> GraspSet {
@@ -76,14 +78,21 @@ fn the_pose_cdr_decodes_back_to_the_tcp_pose() {
         (captured / 1_000_000_000, captured % 1_000_000_000)
     );
     for (i, want) in [0.45, -0.1, 0.12].into_iter().enumerate() {
-        assert!((pose.position[i] - want).abs() < 1e-12, "{:?}", pose.position);
+        assert!(
+            (pose.position[i] - want).abs() < 1e-12,
+            "{:?}",
+            pose.position
+        );
     }
     let norm: f64 = pose.orientation.iter().map(|v| v * v).sum::<f64>().sqrt();
     assert!((norm - 1.0).abs() < 1e-9);
     let r = quat_matrix(pose.orientation);
     for row in 0..3 {
         for col in 0..3 {
-            assert!((r[row * 3 + col] - m[row * 4 + col]).abs() < 1e-9, "rotation {r:?} vs {m:?}");
+            assert!(
+                (r[row * 3 + col] - m[row * 4 + col]).abs() < 1e-9,
+                "rotation {r:?} vs {m:?}"
+            );
         }
     }
 
@@ -91,29 +100,54 @@ fn the_pose_cdr_decodes_back_to_the_tcp_pose() {
     assert_eq!(key, "gasflow/gripper");
     let g = GripperCommand::from_cdr(bytes).unwrap();
     assert!((g.width - 0.045).abs() < 1e-7, "{g:?}");
-    assert_eq!(g, GripperCommand::for_width(g.width), "the default gripper settings");
+    assert_eq!(
+        g,
+        GripperCommand::for_width(g.width),
+        "the default gripper settings"
+    );
 
     let result = ros2_result(&s, &Ok(sent), &cfg);
-    assert_eq!((result.outcome.as_str(), result.success, result.grasp_rank), ("sent", true, Some(0)));
-    assert!(result.detail.contains("/gasflow/grasp_pose"), "{}", result.detail);
+    assert_eq!(
+        (result.outcome.as_str(), result.success, result.grasp_rank),
+        ("sent", true, Some(0))
+    );
+    assert!(
+        result.detail.contains("/gasflow/grasp_pose"),
+        "{}",
+        result.detail
+    );
 }
 
 #[test]
 fn the_best_safe_grasp_is_sent_and_refusals_are_reported() {
-    let cfg = Ros2Config { topic: "/robot/target".into(), frame_id: "world".into(), ..Ros2Config::default() };
+    let cfg = Ros2Config {
+        topic: "/robot/target".into(),
+        frame_id: "world".into(),
+        ..Ros2Config::default()
+    };
     cfg.validate().unwrap();
     // Rank 0 is outside the workspace, rank 1 too wide, rank 2 is fine.
     let s = set(
         vec![array(0.04), array(0.09), array(0.03)],
-        vec![tcp(0.0, [1.5, 0.0, 0.1]), tcp(0.0, [0.5, 0.0, 0.1]), tcp(0.3, [0.5, 0.1, 0.1])],
+        vec![
+            tcp(0.0, [1.5, 0.0, 0.1]),
+            tcp(0.0, [0.5, 0.0, 0.1]),
+            tcp(0.3, [0.5, 0.1, 0.1]),
+        ],
     );
     let sent = ros2_payloads(&s, NOW, NOW, &cfg).unwrap();
     assert_eq!(sent.rank, 2);
     assert_eq!(sent.payloads[0].0, "robot/target");
     let pose = PoseStamped::from_cdr(&sent.payloads[0].1).unwrap();
-    assert_eq!((pose.frame_id.as_str(), pose.position), ("world", [0.5, 0.1, 0.1]));
+    assert_eq!(
+        (pose.frame_id.as_str(), pose.position),
+        ("world", [0.5, 0.1, 0.1])
+    );
     let result = ros2_result(&s, &Ok(sent), &cfg);
-    assert_eq!((result.outcome.as_str(), result.grasp_rank), ("sent", Some(2)));
+    assert_eq!(
+        (result.outcome.as_str(), result.grasp_rank),
+        ("sent", Some(2))
+    );
     assert!(
         result.detail.contains("rank 0: TCP position") && result.detail.contains("rank 1: opening"),
         "{}",
@@ -122,13 +156,24 @@ fn the_best_safe_grasp_is_sent_and_refusals_are_reported() {
 
     // A stale set: nothing is sent.
     let stale = ros2_payloads(&s, NOW - 3_000_000_000, NOW, &cfg);
-    assert!(matches!(stale, Err(NotExecutable::Refused { .. })), "{stale:?}");
+    assert!(
+        matches!(stale, Err(NotExecutable::Refused { .. })),
+        "{stale:?}"
+    );
     let result = ros2_result(&s, &stale, &cfg);
-    assert_eq!((result.outcome.as_str(), result.success, result.grasp_rank), ("refused", false, None));
+    assert_eq!(
+        (result.outcome.as_str(), result.success, result.grasp_rank),
+        ("refused", false, None)
+    );
     assert!(result.detail.contains("time-to-live"), "{}", result.detail);
 
     // An empty set.
-    let empty = GraspSet { grasps: vec![], tcp_in_base: vec![], reason: Some("the mask is empty".into()), ..s.clone() };
+    let empty = GraspSet {
+        grasps: vec![],
+        tcp_in_base: vec![],
+        reason: Some("the mask is empty".into()),
+        ..s.clone()
+    };
     let result = ros2_result(&empty, &ros2_payloads(&empty, NOW, NOW, &cfg), &cfg);
     assert_eq!(result.outcome, "no_grasp");
 }
@@ -136,12 +181,21 @@ fn the_best_safe_grasp_is_sent_and_refusals_are_reported() {
 #[test]
 fn bad_topics_and_settings_are_rejected() {
     for topic in ["", "/", "/a//b", "/gasflow/*", "/a/b/", "/ünï"] {
-        let cfg = Ros2Config { topic: topic.into(), ..Ros2Config::default() };
+        let cfg = Ros2Config {
+            topic: topic.into(),
+            ..Ros2Config::default()
+        };
         assert!(cfg.validate().unwrap_err().contains("topic"), "{topic:?}");
     }
-    let same = Ros2Config { gripper_topic: "gasflow/grasp_pose".into(), ..Ros2Config::default() };
+    let same = Ros2Config {
+        gripper_topic: "gasflow/grasp_pose".into(),
+        ..Ros2Config::default()
+    };
     assert!(same.validate().unwrap_err().contains("differ"));
-    let slow = Ros2Config { gripper_speed: 0.0, ..Ros2Config::default() };
+    let slow = Ros2Config {
+        gripper_speed: 0.0,
+        ..Ros2Config::default()
+    };
     assert!(slow.validate().unwrap_err().contains("gripper_speed"));
 }
 
@@ -153,15 +207,35 @@ async fn the_operator_publishes_the_pose_on_the_bridge_key() {
     use gasflow_schemas::{ExecutionResult, MessageKind};
 
     let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
-    let bridge = session.declare_subscriber("gasflow/grasp_pose").await.unwrap();
+    let bridge = session
+        .declare_subscriber("gasflow/grasp_pose")
+        .await
+        .unwrap();
     let wire = |id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]| {
         NodeWiring::new("ros2-test", id, inputs, outputs)
     };
-    let (feeder, _t1) = declare_node(&session, &wire("planner", &[], &[("grasps", MessageKind::GraspSet)])).await.unwrap();
-    let (node, _t2) = declare_node(&session, &wire("robot", &[("grasps", "planner", "grasps")], &[("result", MessageKind::ExecutionResult)]))
-        .await
-        .unwrap();
-    let (mut sink, _t3) = declare_node(&session, &wire("sink", &[("result", "robot", "result")], &[])).await.unwrap();
+    let (feeder, _t1) = declare_node(
+        &session,
+        &wire("planner", &[], &[("grasps", MessageKind::GraspSet)]),
+    )
+    .await
+    .unwrap();
+    let (node, _t2) = declare_node(
+        &session,
+        &wire(
+            "robot",
+            &[("grasps", "planner", "grasps")],
+            &[("result", MessageKind::ExecutionResult)],
+        ),
+    )
+    .await
+    .unwrap();
+    let (mut sink, _t3) = declare_node(
+        &session,
+        &wire("sink", &[("result", "robot", "result")], &[]),
+    )
+    .await
+    .unwrap();
     let params = marked_yaml::parse_yaml(0, "frame_id: panda_link0\n").unwrap();
     let operator = (gasflow_execute::ros2_operator::SPEC.build)(&params).unwrap();
     let outputs = node.outputs_handle();
@@ -172,18 +246,45 @@ async fn the_operator_publishes_the_pose_on_the_bridge_key() {
     });
 
     let s = set(vec![array(0.045)], vec![tcp(0.3, [0.5, 0.05, 0.2])]);
-    feeder.send("grasps", &s, gasflow_node::now_ns()).await.unwrap();
-    feeder.output("grasps").unwrap().send(&s, gasflow_node::now_ns() - 60_000_000_000).await.unwrap();
+    feeder
+        .send("grasps", &s, gasflow_node::now_ns())
+        .await
+        .unwrap();
+    feeder
+        .output("grasps")
+        .unwrap()
+        .send(&s, gasflow_node::now_ns() - 60_000_000_000)
+        .await
+        .unwrap();
     feeder.outputs_handle().close_all().await.unwrap();
 
-    let pose_bytes = bridge.recv_async().await.unwrap().payload().to_bytes().into_owned();
+    let pose_bytes = bridge
+        .recv_async()
+        .await
+        .unwrap()
+        .payload()
+        .to_bytes()
+        .into_owned();
     let pose = PoseStamped::from_cdr(&pose_bytes).unwrap();
-    assert!((pose.position[0] - 0.5).abs() < 1e-12 && (pose.position[2] - 0.2).abs() < 1e-12, "{pose:?}");
+    assert!(
+        (pose.position[0] - 0.5).abs() < 1e-12 && (pose.position[2] - 0.2).abs() < 1e-12,
+        "{pose:?}"
+    );
 
     let first: ExecutionResult = sink.recv().await.unwrap().unwrap().decode().unwrap();
-    assert_eq!((first.outcome.as_str(), first.success, first.grasp_rank), ("sent", true, Some(0)), "{}", first.detail);
+    assert_eq!(
+        (first.outcome.as_str(), first.success, first.grasp_rank),
+        ("sent", true, Some(0)),
+        "{}",
+        first.detail
+    );
     let stale: ExecutionResult = sink.recv().await.unwrap().unwrap().decode().unwrap();
-    assert_eq!((stale.outcome.as_str(), stale.success), ("refused", false), "{}", stale.detail);
+    assert_eq!(
+        (stale.outcome.as_str(), stale.success),
+        ("refused", false),
+        "{}",
+        stale.detail
+    );
     assert!(sink.recv().await.unwrap().is_none());
     task.await.unwrap().unwrap();
     // The stale set sent nothing to the bridge.

@@ -17,21 +17,52 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     let learner = MetaLearner::new(config, &Device::flex()).unwrap();
     checkpoint::save(&learner, dir.path()).unwrap();
 
-    let task = &generate_tasks(&SyntheticTasks { tasks: 1, images_per_task: 4, size: 32 }, 3)[0];
+    let task = &generate_tasks(
+        &SyntheticTasks {
+            tasks: 1,
+            images_per_task: 4,
+            size: 32,
+        },
+        3,
+    )[0];
     let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
-    let w = |id: &str, i: &[(&str, &str, &str)], o: &[(&str, MessageKind)]| NodeWiring::new("fewshot-test", id, i, o);
-    let (feeder, _t1) = declare_node(&session, &w("feeder", &[], &[("frame", MessageKind::Frame), ("demo", MessageKind::Demonstration)]))
-        .await
-        .unwrap();
-    let (node, _t2) = declare_node(
+    let w = |id: &str, i: &[(&str, &str, &str)], o: &[(&str, MessageKind)]| {
+        NodeWiring::new("fewshot-test", id, i, o)
+    };
+    let (feeder, _t1) = declare_node(
         &session,
-        &w("segment", &[("frame", "feeder", "frame"), ("demonstration", "feeder", "demo")], &[("mask", MessageKind::Mask)]),
+        &w(
+            "feeder",
+            &[],
+            &[
+                ("frame", MessageKind::Frame),
+                ("demo", MessageKind::Demonstration),
+            ],
+        ),
     )
     .await
     .unwrap();
-    let (mut sink, _t3) = declare_node(&session, &w("sink", &[("mask", "segment", "mask")], &[])).await.unwrap();
+    let (node, _t2) = declare_node(
+        &session,
+        &w(
+            "segment",
+            &[
+                ("frame", "feeder", "frame"),
+                ("demonstration", "feeder", "demo"),
+            ],
+            &[("mask", MessageKind::Mask)],
+        ),
+    )
+    .await
+    .unwrap();
+    let (mut sink, _t3) = declare_node(&session, &w("sink", &[("mask", "segment", "mask")], &[]))
+        .await
+        .unwrap();
     let yaml = format!("checkpoint: {}\nsteps: 3\n", dir.path().display());
-    let operator = (gasflow_fewshot::segment_operator::SPEC.build)(&marked_yaml::parse_yaml(0, &yaml).unwrap()).unwrap();
+    let operator = (gasflow_fewshot::segment_operator::SPEC.build)(
+        &marked_yaml::parse_yaml(0, &yaml).unwrap(),
+    )
+    .unwrap();
     let outputs = node.outputs_handle();
     let running = tokio::spawn(async move {
         let r = operator.run(node).await;
@@ -71,10 +102,27 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     feeder.send("frame", &frame(2), now_ns()).await.unwrap();
     feeder.outputs_handle().close_all().await.unwrap();
 
-    let mask: Mask = sink.recv().await.unwrap().expect("a predicted mask").decode().unwrap();
-    assert_eq!((mask.frame_index, mask.width, mask.height, mask.task.as_deref()), (2, 32, 32, Some("grip")));
+    let mask: Mask = sink
+        .recv()
+        .await
+        .unwrap()
+        .expect("a predicted mask")
+        .decode()
+        .unwrap();
+    assert_eq!(
+        (
+            mask.frame_index,
+            mask.width,
+            mask.height,
+            mask.task.as_deref()
+        ),
+        (2, 32, 32, Some("grip"))
+    );
     assert_eq!(mask.probability.as_ref().map(Vec::len), Some(32 * 32));
     assert!(mask.mask.iter().all(|&v| v == 0 || v == 255));
-    assert!(sink.recv().await.unwrap().is_none(), "one mask: the first frame came before any demonstration");
+    assert!(
+        sink.recv().await.unwrap().is_none(),
+        "one mask: the first frame came before any demonstration"
+    );
     running.await.unwrap().unwrap();
 }

@@ -4,7 +4,10 @@
 
 use std::collections::{HashMap, VecDeque};
 
-use gasflow_node::{Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns, parse_params};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
+    parse_params,
+};
 use gasflow_schemas::{Frame, GraspSet as GraspSetMessage, Mask as MaskMessage, MessageKind};
 use serde::Deserialize;
 
@@ -15,12 +18,24 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     summary: "Plans 6-DOF Panda grasps whose contacts lie inside the mask, collision-checked against the whole scene.",
     inputs: Ports::Fixed {
         ports: &[
-            PortSpec { name: "frame", kind: MessageKind::Frame, doc: "RGB-D frames (depth and intrinsics are used)" },
-            PortSpec { name: "mask", kind: MessageKind::Mask, doc: "the grasp area, for a frame received on `frame`" },
+            PortSpec {
+                name: "frame",
+                kind: MessageKind::Frame,
+                doc: "RGB-D frames (depth and intrinsics are used)",
+            },
+            PortSpec {
+                name: "mask",
+                kind: MessageKind::Mask,
+                doc: "the grasp area, for a frame received on `frame`",
+            },
         ],
         required: &["frame", "mask"],
     },
-    outputs: &[PortSpec { name: "grasps", kind: MessageKind::GraspSet, doc: "grasps best first, camera and robot base frames" }],
+    outputs: &[PortSpec {
+        name: "grasps",
+        kind: MessageKind::GraspSet,
+        doc: "grasps best first, camera and robot base frames",
+    }],
     params_doc: &[
         "planner (mapping, default the planner's defaults): any PlannerConfig field, e.g. { top_k: 10, mask_tolerance_px: 2 }",
         "base_from_frame_pose (bool, default false): use each frame's camera pose (table frame) as the hand-eye transform instead of planner.base_from_camera",
@@ -48,7 +63,10 @@ fn default_keep() -> usize {
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
     if p.keep_frames == 0 {
-        return Err(ParamsError::at(params.span(), "params.keep_frames must be at least 1"));
+        return Err(ParamsError::at(
+            params.span(),
+            "params.keep_frames must be at least 1",
+        ));
     }
     Ok(Box::new(PlannerOperator { params: p }))
 }
@@ -96,8 +114,11 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         for (frame, mask) in ready {
             let cfg = p.planner.clone();
             let from_pose = p.base_from_frame_pose;
-            let set = tokio::task::spawn_blocking(move || plan_message(&frame, &mask, cfg, from_pose)).await?;
-            node.send("grasps", &set, input.header.capture_time_ns).await?;
+            let set =
+                tokio::task::spawn_blocking(move || plan_message(&frame, &mask, cfg, from_pose))
+                    .await?;
+            node.send("grasps", &set, input.header.capture_time_ns)
+                .await?;
         }
     }
     // Masks whose frame never came are answered too, so no request goes unanswered.
@@ -109,7 +130,9 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                 task: mask.task,
                 grasps: Vec::new(),
                 tcp_in_base: Vec::new(),
-                reason: Some(format!("frame {index} of scene `{scene}` never arrived on input `frame`")),
+                reason: Some(format!(
+                    "frame {index} of scene `{scene}` never arrived on input `frame`"
+                )),
             };
             node.send("grasps", &set, now_ns()).await?;
         }
@@ -118,7 +141,12 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
 }
 
 /// Plans on one frame and mask; any failure becomes the set's reason.
-pub fn plan_message(frame: &Frame, mask: &MaskMessage, mut cfg: PlannerConfig, base_from_frame_pose: bool) -> GraspSetMessage {
+pub fn plan_message(
+    frame: &Frame,
+    mask: &MaskMessage,
+    mut cfg: PlannerConfig,
+    base_from_frame_pose: bool,
+) -> GraspSetMessage {
     let mut out = GraspSetMessage {
         scene: frame.scene.clone(),
         frame_index: frame.index,
@@ -128,20 +156,37 @@ pub fn plan_message(frame: &Frame, mask: &MaskMessage, mut cfg: PlannerConfig, b
         reason: None,
     };
     if (frame.depth_scale - 1000.0).abs() > f32::EPSILON {
-        out.reason = Some(format!("depth must be in millimetres (depth_scale 1000), got depth_scale {}", frame.depth_scale));
+        out.reason = Some(format!(
+            "depth must be in millimetres (depth_scale 1000), got depth_scale {}",
+            frame.depth_scale
+        ));
         return out;
     }
     if base_from_frame_pose {
-        cfg.base_from_camera = std::array::from_fn(|r| std::array::from_fn(|c| frame.extrinsics[r * 4 + c]));
+        cfg.base_from_camera =
+            std::array::from_fn(|r| std::array::from_fn(|c| frame.extrinsics[r * 4 + c]));
     }
     let k = frame.intrinsics;
-    let intrinsics = Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]);
-    let depth = DepthImage { width: frame.width, height: frame.height, data: frame.depth.to_vec() };
-    let binary = Mask { width: mask.width, height: mask.height, data: mask.mask.clone() };
+    let intrinsics =
+        Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]);
+    let depth = DepthImage {
+        width: frame.width,
+        height: frame.height,
+        data: frame.depth.to_vec(),
+    };
+    let binary = Mask {
+        width: mask.width,
+        height: mask.height,
+        data: mask.mask.clone(),
+    };
     match plan_grasps(&depth, &binary, &intrinsics, &cfg) {
         Ok(set) => {
             out.grasps = set.graspnet_arrays();
-            out.tcp_in_base = set.grasps.iter().map(|g| std::array::from_fn(|i| g.panda_base.tcp[i / 4][i % 4])).collect();
+            out.tcp_in_base = set
+                .grasps
+                .iter()
+                .map(|g| std::array::from_fn(|i| g.panda_base.tcp[i / 4][i % 4]))
+                .collect();
             if out.grasps.is_empty() {
                 out.reason = Some("no grasp survived the checks".into());
             }

@@ -23,7 +23,13 @@ async fn plans_inside_masks_received_over_zenoh() {
     let mask: Vec<u8> = scene
         .labels
         .iter()
-        .map(|&l| if target.part.map_or(l / 16 == label / 16, |p| l == label + p) { 255 } else { 0 })
+        .map(|&l| {
+            if target.part.map_or(l / 16 == label / 16, |p| l == label + p) {
+                255
+            } else {
+                0
+            }
+        })
         .collect();
     let i = scene.intrinsics;
     let frame = Frame {
@@ -35,7 +41,17 @@ async fn plans_inside_masks_received_over_zenoh() {
         rgb: Buffer::from_vec(vec![0u8; (w * h * 3) as usize]),
         depth: ScalarBuffer::from(scene.depth.data.clone()),
         depth_scale: 1000.0,
-        intrinsics: [i.fx as f64, 0.0, i.cx as f64, 0.0, i.fy as f64, i.cy as f64, 0.0, 0.0, 1.0],
+        intrinsics: [
+            i.fx as f64,
+            0.0,
+            i.cx as f64,
+            0.0,
+            i.fy as f64,
+            i.cy as f64,
+            0.0,
+            0.0,
+            1.0,
+        ],
         extrinsics: std::array::from_fn(|k| if k % 5 == 0 { 1.0 } else { 0.0 }),
     };
     let mask_msg = |data: Vec<u8>| Mask {
@@ -48,12 +64,28 @@ async fn plans_inside_masks_received_over_zenoh() {
         probability: None,
     };
 
-    let (feeder, _t1) = declare_node(&session, &wire("feeder", &[], &[("frame", MessageKind::Frame), ("mask", MessageKind::Mask)]))
-        .await
-        .unwrap();
-    let planner_wiring = wire("planner", &[("frame", "feeder", "frame"), ("mask", "feeder", "mask")], &[("grasps", MessageKind::GraspSet)]);
+    let (feeder, _t1) = declare_node(
+        &session,
+        &wire(
+            "feeder",
+            &[],
+            &[("frame", MessageKind::Frame), ("mask", MessageKind::Mask)],
+        ),
+    )
+    .await
+    .unwrap();
+    let planner_wiring = wire(
+        "planner",
+        &[("frame", "feeder", "frame"), ("mask", "feeder", "mask")],
+        &[("grasps", MessageKind::GraspSet)],
+    );
     let (planner, _t2) = declare_node(&session, &planner_wiring).await.unwrap();
-    let (mut sink, _t3) = declare_node(&session, &wire("sink", &[("grasps", "planner", "grasps")], &[])).await.unwrap();
+    let (mut sink, _t3) = declare_node(
+        &session,
+        &wire("sink", &[("grasps", "planner", "grasps")], &[]),
+    )
+    .await
+    .unwrap();
 
     let params = marked_yaml::parse_yaml(0, "planner:\n  top_k: 5\n").unwrap();
     let operator = (SPEC.build)(&params).unwrap();
@@ -64,23 +96,64 @@ async fn plans_inside_masks_received_over_zenoh() {
         r
     });
 
-    feeder.send("mask", &mask_msg(mask.clone()), now_ns()).await.unwrap();
+    feeder
+        .send("mask", &mask_msg(mask.clone()), now_ns())
+        .await
+        .unwrap();
     feeder.send("frame", &frame, now_ns()).await.unwrap();
-    feeder.send("mask", &mask_msg(vec![0; (w * h) as usize]), now_ns()).await.unwrap();
+    feeder
+        .send("mask", &mask_msg(vec![0; (w * h) as usize]), now_ns())
+        .await
+        .unwrap();
     feeder.outputs_handle().close_all().await.unwrap();
 
-    let first: GraspSet = sink.recv().await.unwrap().expect("a grasp set").decode().unwrap();
+    let first: GraspSet = sink
+        .recv()
+        .await
+        .unwrap()
+        .expect("a grasp set")
+        .decode()
+        .unwrap();
     assert_eq!(first.reason, None);
-    assert!((1..=5).contains(&first.grasps.len()), "{} grasps", first.grasps.len());
+    assert!(
+        (1..=5).contains(&first.grasps.len()),
+        "{} grasps",
+        first.grasps.len()
+    );
     assert_eq!(first.grasps.len(), first.tcp_in_base.len());
-    assert_eq!((first.scene.as_str(), first.frame_index, first.task.as_deref()), ("synthetic", 4, Some("mug_handle")));
+    assert_eq!(
+        (
+            first.scene.as_str(),
+            first.frame_index,
+            first.task.as_deref()
+        ),
+        ("synthetic", 4, Some("mug_handle"))
+    );
     // Scores are in GraspNet's convention (1.1 - mu), best first.
     assert!(first.grasps.windows(2).all(|g| g[0][0] >= g[1][0]) || first.grasps.len() == 1);
 
-    let second: GraspSet = sink.recv().await.unwrap().expect("a second grasp set").decode().unwrap();
+    let second: GraspSet = sink
+        .recv()
+        .await
+        .unwrap()
+        .expect("a second grasp set")
+        .decode()
+        .unwrap();
     assert!(second.grasps.is_empty());
-    assert!(second.reason.as_deref().unwrap_or_default().to_lowercase().contains("empty"), "{:?}", second.reason);
+    assert!(
+        second
+            .reason
+            .as_deref()
+            .unwrap_or_default()
+            .to_lowercase()
+            .contains("empty"),
+        "{:?}",
+        second.reason
+    );
 
-    assert!(sink.recv().await.unwrap().is_none(), "the planner closes its output when its inputs close");
+    assert!(
+        sink.recv().await.unwrap().is_none(),
+        "the planner closes its output when its inputs close"
+    );
     task.await.unwrap().unwrap();
 }

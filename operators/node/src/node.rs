@@ -21,8 +21,14 @@ pub enum NodeError {
     #[error("node `{node}` has no output `{output}`")]
     NoSuchOutput { node: String, output: String },
     #[error("output `{output}` carries {expected} messages, not {found}")]
-    WrongKind { output: String, expected: MessageKind, found: MessageKind },
-    #[error("upstream node `{upstream}` disappeared before ending its stream to {ports} (did its process die?)")]
+    WrongKind {
+        output: String,
+        expected: MessageKind,
+        found: MessageKind,
+    },
+    #[error(
+        "upstream node `{upstream}` disappeared before ending its stream to {ports} (did its process die?)"
+    )]
     UpstreamVanished { upstream: String, ports: String },
     #[error("publishing on `{key}` failed: {reason}")]
     Publish { key: String, reason: String },
@@ -45,8 +51,10 @@ pub struct Input {
 
 impl Input {
     pub fn decode<M: Message>(&self) -> Result<M, NodeError> {
-        gasflow_schemas::decode(self.payload.clone())
-            .map_err(|source| NodeError::Decode { port: self.port.clone(), source })
+        gasflow_schemas::decode(self.payload.clone()).map_err(|source| NodeError::Decode {
+            port: self.port.clone(),
+            source,
+        })
     }
 }
 
@@ -82,31 +90,55 @@ impl Output {
     }
 
     /// Sends a message; returns its sequence number.
-    pub async fn send<M: Message>(&self, message: &M, capture_time_ns: u64) -> Result<u64, NodeError> {
+    pub async fn send<M: Message>(
+        &self,
+        message: &M,
+        capture_time_ns: u64,
+    ) -> Result<u64, NodeError> {
         if M::KIND != self.kind {
-            return Err(NodeError::WrongKind { output: self.name.clone(), expected: self.kind, found: M::KIND });
+            return Err(NodeError::WrongKind {
+                output: self.name.clone(),
+                expected: self.kind,
+                found: M::KIND,
+            });
         }
         let mut payload = ZBytes::writer();
         for segment in encode_segments(message) {
             payload.append(ZBytes::from(bytes::Bytes::from_owner(segment)));
         }
-        self.put(Some(M::KIND), payload.finish(), capture_time_ns).await
+        self.put(Some(M::KIND), payload.finish(), capture_time_ns)
+            .await
     }
 
     /// Tells every consumer that nothing more will come on this output.
     pub async fn close(&self) -> Result<(), NodeError> {
-        self.put(None, ZBytes::new(), crate::now_ns()).await.map(|_| ())
+        self.put(None, ZBytes::new(), crate::now_ns())
+            .await
+            .map(|_| ())
     }
 
-    async fn put(&self, kind: Option<MessageKind>, payload: ZBytes, capture_time_ns: u64) -> Result<u64, NodeError> {
+    async fn put(
+        &self,
+        kind: Option<MessageKind>,
+        payload: ZBytes,
+        capture_time_ns: u64,
+    ) -> Result<u64, NodeError> {
         let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
-        let header =
-            Header { sequence, capture_time_ns, producer: self.producer.clone(), kind, end_of_stream: kind.is_none() };
+        let header = Header {
+            sequence,
+            capture_time_ns,
+            producer: self.producer.clone(),
+            kind,
+            end_of_stream: kind.is_none(),
+        };
         self.publisher
             .put(payload)
             .attachment(header.to_bytes())
             .await
-            .map_err(|e| NodeError::Publish { key: self.key.clone(), reason: e.to_string() })?;
+            .map_err(|e| NodeError::Publish {
+                key: self.key.clone(),
+                reason: e.to_string(),
+            })?;
         Ok(sequence)
     }
 }
@@ -149,9 +181,29 @@ impl Node {
         outputs: HashMap<String, Output>,
         events: (mpsc::Sender<Event>, mpsc::Receiver<Event>),
     ) -> Self {
-        let ports = inputs.into_iter().map(|(port, upstream)| (port, PortState { upstream, open: true })).collect();
+        let ports = inputs
+            .into_iter()
+            .map(|(port, upstream)| {
+                (
+                    port,
+                    PortState {
+                        upstream,
+                        open: true,
+                    },
+                )
+            })
+            .collect();
         let outputs = Arc::new(Outputs(outputs));
-        Self { id, dataflow, events: events.1, events_tx: events.0, ports, outputs, tasks: Vec::new(), session: None }
+        Self {
+            id,
+            dataflow,
+            events: events.1,
+            events_tx: events.0,
+            ports,
+            outputs,
+            tasks: Vec::new(),
+            session: None,
+        }
     }
 
     pub fn id(&self) -> &str {
@@ -175,11 +227,19 @@ impl Node {
     pub fn output(&self, name: &str) -> Result<&Output, NodeError> {
         self.outputs
             .get(name)
-            .ok_or_else(|| NodeError::NoSuchOutput { node: self.id.clone(), output: name.to_string() })
+            .ok_or_else(|| NodeError::NoSuchOutput {
+                node: self.id.clone(),
+                output: name.to_string(),
+            })
     }
 
     /// Sends `message` on output `name`.
-    pub async fn send<M: Message>(&self, name: &str, message: &M, capture_time_ns: u64) -> Result<u64, NodeError> {
+    pub async fn send<M: Message>(
+        &self,
+        name: &str,
+        message: &M,
+        capture_time_ns: u64,
+    ) -> Result<u64, NodeError> {
         self.output(name)?.send(message, capture_time_ns).await
     }
 
@@ -187,12 +247,18 @@ impl Node {
     /// (e.g. the CDR of a ROS 2 message on the key `zenoh-bridge-ros2dds` maps to a topic).
     /// Never dropped: like outputs, it blocks rather than lose the message.
     pub async fn put_external(&self, key: &str, payload: Vec<u8>) -> Result<(), NodeError> {
-        let session = self.session.as_ref().ok_or_else(|| NodeError::Publish { key: key.to_string(), reason: "the node has no session".into() })?;
+        let session = self.session.as_ref().ok_or_else(|| NodeError::Publish {
+            key: key.to_string(),
+            reason: "the node has no session".into(),
+        })?;
         session
             .put(key, payload)
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
-            .map_err(|e| NodeError::Publish { key: key.to_string(), reason: e.to_string() })
+            .map_err(|e| NodeError::Publish {
+                key: key.to_string(),
+                reason: e.to_string(),
+            })
     }
 
     /// The next input. `Ok(None)` once every input port is closed by its producer (at once
@@ -202,7 +268,9 @@ impl Node {
             if self.ports.values().all(|p| !p.open) {
                 return Ok(None);
             }
-            let Some(event) = self.events.recv().await else { return Ok(None) };
+            let Some(event) = self.events.recv().await else {
+                return Ok(None);
+            };
             match event {
                 Event::Data(input) => {
                     if self.ports.get(&input.port).is_some_and(|p| p.open) {
@@ -230,7 +298,11 @@ impl Node {
                         .collect();
                     if !open.is_empty() {
                         open.sort_unstable();
-                        let ports = open.iter().map(|p| format!("input `{p}`")).collect::<Vec<_>>().join(", ");
+                        let ports = open
+                            .iter()
+                            .map(|p| format!("input `{p}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ");
                         return Err(NodeError::UpstreamVanished { upstream, ports });
                     }
                 }

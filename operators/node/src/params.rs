@@ -16,21 +16,30 @@ pub struct ParamsError {
 impl ParamsError {
     pub fn at(span: &Span, message: impl Into<String>) -> Self {
         let start = span.start();
-        Self { message: message.into(), line: start.map(|m| m.line()), column: start.map(|m| m.column()) }
+        Self {
+            message: message.into(),
+            line: start.map(|m| m.line()),
+            column: start.map(|m| m.column()),
+        }
     }
 }
 
 /// Deserialises `params` into `P` (which should be `#[serde(deny_unknown_fields)]`).
 pub fn parse_params<P: DeserializeOwned>(params: &Node) -> Result<P, ParamsError> {
     marked_yaml::from_node::<P>(params).map_err(|e| {
-        let path = e.path().filter(|p| !p.is_empty() && *p != ".").map(str::to_string);
+        let path = e
+            .path()
+            .filter(|p| !p.is_empty() && *p != ".")
+            .map(str::to_string);
         let inner = e.into_inner();
         let span = match inner.start_mark() {
             Some(m) => Span::new_start(m),
             None => params.span().clone(),
         };
         let message = match (&inner, path) {
-            (marked_yaml::Error::UnknownFieldError(..), _) | (_, None) => format!("params: {inner}"),
+            (marked_yaml::Error::UnknownFieldError(..), _) | (_, None) => {
+                format!("params: {inner}")
+            }
             (_, Some(path)) => format!("params.{path}: {inner}"),
         };
         ParamsError::at(&span, message)

@@ -19,7 +19,10 @@ pub struct PortSpec {
 #[derive(Clone, Copy, Debug)]
 pub enum Ports {
     /// Exactly these ports (all optional to wire unless `required`).
-    Fixed { ports: &'static [PortSpec], required: &'static [&'static str] },
+    Fixed {
+        ports: &'static [PortSpec],
+        required: &'static [&'static str],
+    },
     /// Any port name, carrying any kind of message (sinks such as recorders).
     Any,
 }
@@ -63,7 +66,11 @@ impl OperatorSpec {
     pub fn input_kind(&self, name: &str) -> Result<Option<MessageKind>, ()> {
         match self.inputs {
             Ports::Any => Ok(None),
-            Ports::Fixed { ports, .. } => ports.iter().find(|p| p.name == name).map(|p| Some(p.kind)).ok_or(()),
+            Ports::Fixed { ports, .. } => ports
+                .iter()
+                .find(|p| p.name == name)
+                .map(|p| Some(p.kind))
+                .ok_or(()),
         }
     }
 }

@@ -41,7 +41,12 @@ pub struct NodeWiring {
 
 impl NodeWiring {
     /// A wiring from plain strings: inputs as `(port, upstream node, upstream output)`.
-    pub fn new(dataflow: &str, id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]) -> Self {
+    pub fn new(
+        dataflow: &str,
+        id: &str,
+        inputs: &[(&str, &str, &str)],
+        outputs: &[(&str, MessageKind)],
+    ) -> Self {
         Self {
             dataflow: dataflow.to_string(),
             id: id.to_string(),
@@ -53,16 +58,32 @@ impl NodeWiring {
                     upstream_output: output.to_string(),
                 })
                 .collect(),
-            outputs: outputs.iter().map(|(name, kind)| (name.to_string(), *kind)).collect(),
+            outputs: outputs
+                .iter()
+                .map(|(name, kind)| (name.to_string(), *kind))
+                .collect(),
         }
     }
 }
 
 /// A Zenoh configuration from the common settings: mode (`peer`, `client`, `router`),
 /// endpoints to listen on and to connect to, and multicast scouting on or off.
-pub fn zenoh_config(mode: &str, listen: &[String], connect: &[String], multicast: bool) -> zenoh::Result<zenoh::Config> {
+pub fn zenoh_config(
+    mode: &str,
+    listen: &[String],
+    connect: &[String],
+    multicast: bool,
+) -> zenoh::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
-    let list = |l: &[String]| format!("[{}]", l.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
+    let list = |l: &[String]| {
+        format!(
+            "[{}]",
+            l.iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    };
     config.insert_json5("mode", &format!("{mode:?}"))?;
     config.insert_json5("listen/endpoints", &list(listen))?;
     config.insert_json5("connect/endpoints", &list(connect))?;
@@ -72,13 +93,17 @@ pub fn zenoh_config(mode: &str, listen: &[String], connect: &[String], multicast
 
 /// The embedded default: peer mode, listening on loopback only, no multicast scouting.
 pub fn loopback_config() -> zenoh::Config {
-    zenoh_config("peer", &["tcp/127.0.0.1:0".to_string()], &[], false).expect("the loopback settings are valid")
+    zenoh_config("peer", &["tcp/127.0.0.1:0".to_string()], &[], false)
+        .expect("the loopback settings are valid")
 }
 
 /// Declares the node's publishers and subscribers on `session`, then its liveliness token
 /// (so that once the token is visible, the node is ready to receive). The caller keeps the
 /// token for as long as the node counts as alive.
-pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Result<(Node, LivelinessToken)> {
+pub async fn declare_node(
+    session: &Session,
+    wiring: &NodeWiring,
+) -> zenoh::Result<(Node, LivelinessToken)> {
     let mut outputs = HashMap::new();
     for (name, kind) in &wiring.outputs {
         let key = keys::output(&wiring.dataflow, &wiring.id, name);
@@ -101,13 +126,25 @@ pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Resu
         );
     }
     let (tx, rx) = mpsc::channel(INPUT_QUEUE);
-    let ports = wiring.inputs.iter().map(|i| (i.port.clone(), i.upstream.clone()));
-    let mut node = Node::new(wiring.id.clone(), wiring.dataflow.clone(), ports, outputs, (tx.clone(), rx));
+    let ports = wiring
+        .inputs
+        .iter()
+        .map(|i| (i.port.clone(), i.upstream.clone()));
+    let mut node = Node::new(
+        wiring.id.clone(),
+        wiring.dataflow.clone(),
+        ports,
+        outputs,
+        (tx.clone(), rx),
+    );
     node.session = Some(session.clone());
 
     for input in &wiring.inputs {
         let key = keys::output(&wiring.dataflow, &input.upstream, &input.upstream_output);
-        let subscriber = session.declare_subscriber(key.clone()).with(FifoChannel::new(INPUT_QUEUE)).await?;
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .with(FifoChannel::new(INPUT_QUEUE))
+            .await?;
         let (tx, port) = (tx.clone(), input.port.clone());
         node.tasks.push(tokio::spawn(async move {
             while let Ok(sample) = subscriber.recv_async().await {
@@ -137,16 +174,28 @@ pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Resu
 
     if !wiring.inputs.is_empty() {
         let upstreams: Vec<String> = wiring.inputs.iter().map(|i| i.upstream.clone()).collect();
-        let watch = session.liveliness().declare_subscriber(keys::liveliness_all(&wiring.dataflow)).await?;
+        let watch = session
+            .liveliness()
+            .declare_subscriber(keys::liveliness_all(&wiring.dataflow))
+            .await?;
         let dataflow = wiring.dataflow.clone();
         node.tasks.push(tokio::spawn(async move {
             while let Ok(sample) = watch.recv_async().await {
                 if sample.kind() != SampleKind::Delete {
                     continue;
                 }
-                let Some(id) = keys::node_of_liveliness(&dataflow, sample.key_expr().as_str()) else { continue };
+                let Some(id) = keys::node_of_liveliness(&dataflow, sample.key_expr().as_str())
+                else {
+                    continue;
+                };
                 if upstreams.iter().any(|u| u == id) {
-                    if tx.send(Event::UpstreamGone { upstream: id.to_string() }).await.is_err() {
+                    if tx
+                        .send(Event::UpstreamGone {
+                            upstream: id.to_string(),
+                        })
+                        .await
+                        .is_err()
+                    {
                         break;
                     }
                 }
@@ -154,7 +203,10 @@ pub async fn declare_node(session: &Session, wiring: &NodeWiring) -> zenoh::Resu
         }));
     }
 
-    let token = session.liveliness().declare_token(keys::liveliness(&wiring.dataflow, &wiring.id)).await?;
+    let token = session
+        .liveliness()
+        .declare_token(keys::liveliness(&wiring.dataflow, &wiring.id))
+        .await?;
     Ok((node, token))
 }
 
@@ -175,9 +227,15 @@ fn payload_buffer(payload: ZBytes) -> Buffer {
     match contiguous {
         // SAFETY: the pointer and length describe the single slice of `payload`, which is
         // immutable and is kept alive by the buffer's owner for as long as the buffer exists.
-        Some((ptr, len)) => unsafe { Buffer::from_custom_allocation(ptr, len, Arc::new(PayloadOwner(payload))) },
+        Some((ptr, len)) => unsafe {
+            Buffer::from_custom_allocation(ptr, len, Arc::new(PayloadOwner(payload)))
+        },
         None => {
-            tracing::debug!(slices = payload.slices().count(), bytes = payload.len(), "payload arrived in pieces: copied");
+            tracing::debug!(
+                slices = payload.slices().count(),
+                bytes = payload.len(),
+                "payload arrived in pieces: copied"
+            );
             Buffer::from_vec(payload.to_bytes().into_owned())
         }
     }

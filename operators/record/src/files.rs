@@ -8,7 +8,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use gasflow_node::{Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, Ports, now_ns, parse_params};
+use gasflow_node::{
+    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, Ports, now_ns, parse_params,
+};
 use gasflow_schemas::{Frame, Mask, MessageKind, decode_batch, kind_of};
 use serde::Deserialize;
 
@@ -38,7 +40,9 @@ fn yes() -> bool {
 }
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
-    Ok(Box::new(RecordFiles { params: parse_params(params)? }))
+    Ok(Box::new(RecordFiles {
+        params: parse_params(params)?,
+    }))
 }
 
 pub struct RecordFiles {
@@ -52,7 +56,8 @@ impl Operator for RecordFiles {
 }
 
 async fn record(p: Params, mut node: Node) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&p.dir).with_context(|| format!("record/files: cannot create {}", p.dir.display()))?;
+    std::fs::create_dir_all(&p.dir)
+        .with_context(|| format!("record/files: cannot create {}", p.dir.display()))?;
     let index_path = p.dir.join("index.jsonl");
     let mut index = std::fs::OpenOptions::new()
         .create(true)
@@ -62,11 +67,16 @@ async fn record(p: Params, mut node: Node) -> anyhow::Result<()> {
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     while let Some(input) = node.recv().await? {
         let (dir, images) = (p.dir.clone(), p.images);
-        let entry = tokio::task::spawn_blocking(move || write_message(&dir, &input, images)).await??;
-        *counts.entry(entry["port"].as_str().unwrap_or_default().to_string()).or_default() += 1;
-        writeln!(index, "{entry}").with_context(|| format!("record/files: cannot append to {}", index_path.display()))?;
+        let entry =
+            tokio::task::spawn_blocking(move || write_message(&dir, &input, images)).await??;
+        *counts
+            .entry(entry["port"].as_str().unwrap_or_default().to_string())
+            .or_default() += 1;
+        writeln!(index, "{entry}")
+            .with_context(|| format!("record/files: cannot append to {}", index_path.display()))?;
     }
-    let summary = serde_json::json!({ "node": node.id(), "messages": counts, "finished_ns": now_ns() });
+    let summary =
+        serde_json::json!({ "node": node.id(), "messages": counts, "finished_ns": now_ns() });
     let summary_path = p.dir.join("summary.json");
     std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("record/files: cannot write {}", summary_path.display()))?;
@@ -76,7 +86,8 @@ async fn record(p: Params, mut node: Node) -> anyhow::Result<()> {
 /// Writes one message; returns its index entry.
 fn write_message(dir: &Path, input: &Input, images: bool) -> anyhow::Result<serde_json::Value> {
     let port_dir = dir.join(&input.port);
-    std::fs::create_dir_all(&port_dir).with_context(|| format!("cannot create {}", port_dir.display()))?;
+    std::fs::create_dir_all(&port_dir)
+        .with_context(|| format!("cannot create {}", port_dir.display()))?;
     let stem = format!("{:06}", input.header.sequence);
     let arrow_path = port_dir.join(format!("{stem}.arrows"));
     std::fs::write(&arrow_path, input.payload.as_slice())
@@ -86,8 +97,14 @@ fn write_message(dir: &Path, input: &Input, images: bool) -> anyhow::Result<serd
     let mut problem = None;
     if images {
         let rendered = match kind {
-            Ok(MessageKind::Frame) => input.decode::<Frame>().map_err(anyhow::Error::from).and_then(|f| write_frame(&port_dir, &stem, &f)),
-            Ok(MessageKind::Mask) => input.decode::<Mask>().map_err(anyhow::Error::from).and_then(|m| write_mask(&port_dir, &stem, &m)),
+            Ok(MessageKind::Frame) => input
+                .decode::<Frame>()
+                .map_err(anyhow::Error::from)
+                .and_then(|f| write_frame(&port_dir, &stem, &f)),
+            Ok(MessageKind::Mask) => input
+                .decode::<Mask>()
+                .map_err(anyhow::Error::from)
+                .and_then(|m| write_mask(&port_dir, &stem, &m)),
             _ => Ok(Vec::new()),
         };
         match rendered {
@@ -109,23 +126,41 @@ fn write_message(dir: &Path, input: &Input, images: bool) -> anyhow::Result<serd
 }
 
 fn rel(dir: &Path, path: &Path) -> String {
-    path.strip_prefix(dir).unwrap_or(path).to_string_lossy().into_owned()
+    path.strip_prefix(dir)
+        .unwrap_or(path)
+        .to_string_lossy()
+        .into_owned()
 }
 
 fn write_frame(dir: &Path, stem: &str, f: &Frame) -> anyhow::Result<Vec<PathBuf>> {
     let rgb_path = dir.join(format!("{stem}_rgb.png"));
-    image::save_buffer(&rgb_path, &f.rgb, f.width, f.height, image::ExtendedColorType::Rgb8)
-        .with_context(|| format!("cannot write {}", rgb_path.display()))?;
+    image::save_buffer(
+        &rgb_path,
+        &f.rgb,
+        f.width,
+        f.height,
+        image::ExtendedColorType::Rgb8,
+    )
+    .with_context(|| format!("cannot write {}", rgb_path.display()))?;
     let depth_path = dir.join(format!("{stem}_depth.png"));
-    let depth = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(f.width, f.height, f.depth.to_vec())
-        .context("depth does not match the frame size")?;
-    depth.save(&depth_path).with_context(|| format!("cannot write {}", depth_path.display()))?;
+    let depth =
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(f.width, f.height, f.depth.to_vec())
+            .context("depth does not match the frame size")?;
+    depth
+        .save(&depth_path)
+        .with_context(|| format!("cannot write {}", depth_path.display()))?;
     Ok(vec![rgb_path, depth_path])
 }
 
 fn write_mask(dir: &Path, stem: &str, m: &Mask) -> anyhow::Result<Vec<PathBuf>> {
     let path = dir.join(format!("{stem}_mask.png"));
-    image::save_buffer(&path, &m.mask, m.width, m.height, image::ExtendedColorType::L8)
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    image::save_buffer(
+        &path,
+        &m.mask,
+        m.width,
+        m.height,
+        image::ExtendedColorType::L8,
+    )
+    .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(vec![path])
 }

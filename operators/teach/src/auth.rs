@@ -41,7 +41,10 @@ impl TokenSet {
         for (index, t) in tokens.iter().enumerate() {
             let t = t.as_ref();
             if t.len() < MIN_TOKEN_LEN {
-                return Err(TokenError::TooShort { index, len: t.len() });
+                return Err(TokenError::TooShort {
+                    index,
+                    len: t.len(),
+                });
             }
             hashes.push(hash_token(t));
         }

@@ -73,7 +73,12 @@ pub fn load_pairs(dir: &Path) -> anyhow::Result<Vec<(String, RgbImage, GroundTru
     let images_dir = dir.join("images");
     let masks_dir = dir.join("masks");
     let mut names: Vec<String> = std::fs::read_dir(&images_dir)
-        .with_context(|| format!("reading {}: expected a directory of PNG images", images_dir.display()))?
+        .with_context(|| {
+            format!(
+                "reading {}: expected a directory of PNG images",
+                images_dir.display()
+            )
+        })?
         .filter_map(|e| e.ok())
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .filter(|n| n.to_ascii_lowercase().ends_with(".png"))
@@ -86,28 +91,62 @@ pub fn load_pairs(dir: &Path) -> anyhow::Result<Vec<(String, RgbImage, GroundTru
     for name in names {
         let ip = images_dir.join(&name);
         let mp = masks_dir.join(&name);
-        let img = image::open(&ip).with_context(|| format!("decoding image {}", ip.display()))?.to_rgb8();
-        let mask = image::open(&mp).with_context(|| format!("decoding mask {} (one mask per image, same name)", mp.display()))?.to_luma8();
+        let img = image::open(&ip)
+            .with_context(|| format!("decoding image {}", ip.display()))?
+            .to_rgb8();
+        let mask = image::open(&mp)
+            .with_context(|| {
+                format!(
+                    "decoding mask {} (one mask per image, same name)",
+                    mp.display()
+                )
+            })?
+            .to_luma8();
         if img.dimensions() != mask.dimensions() {
-            bail!("{}: image is {:?} but mask {} is {:?}", ip.display(), img.dimensions(), mp.display(), mask.dimensions());
+            bail!(
+                "{}: image is {:?} but mask {} is {:?}",
+                ip.display(),
+                img.dimensions(),
+                mp.display(),
+                mask.dimensions()
+            );
         }
         let (w, h) = img.dimensions();
-        let stem = name.trim_end_matches(".png").trim_end_matches(".PNG").to_string();
-        let rgb = RgbImage::new(w, h, img.into_raw()).with_context(|| format!("image {}", ip.display()))?;
-        pairs.push((stem, rgb, GroundTruth { width: w as usize, height: h as usize, data: mask.into_raw() }));
+        let stem = name
+            .trim_end_matches(".png")
+            .trim_end_matches(".PNG")
+            .to_string();
+        let rgb = RgbImage::new(w, h, img.into_raw())
+            .with_context(|| format!("image {}", ip.display()))?;
+        pairs.push((
+            stem,
+            rgb,
+            GroundTruth {
+                width: w as usize,
+                height: h as usize,
+                data: mask.into_raw(),
+            },
+        ));
     }
     Ok(pairs)
 }
 
 /// Runs the protocol on every pair with the given segmenter settings.
-pub fn bench(pairs: &[(String, RgbImage, GroundTruth)], config: &SegmenterConfig, max_clicks: usize, progress: &ProgressBar) -> anyhow::Result<Vec<SampleRun>> {
+pub fn bench(
+    pairs: &[(String, RgbImage, GroundTruth)],
+    config: &SegmenterConfig,
+    max_clicks: usize,
+    progress: &ProgressBar,
+) -> anyhow::Result<Vec<SampleRun>> {
     let mut runs = Vec::new();
     for (name, image, truth) in pairs {
         progress.set_message(name.clone());
         let start = Instant::now();
         let index = ImageIndex::new(image, config).with_context(|| format!("image {name}"))?;
         let setup = start.elapsed().as_secs_f64();
-        let mut run = run_sample(name, truth, max_clicks, 0.90, |clicks| index.segment(clicks, None).probability.data);
+        let mut run = run_sample(name, truth, max_clicks, 0.90, |clicks| {
+            index.segment(clicks, None).probability.data
+        });
         run.setup_seconds = setup;
         runs.push(run);
         progress.inc(1);
@@ -122,8 +161,14 @@ pub fn run_bench_clicks(args: BenchClicksArgs) -> anyhow::Result<()> {
     let config: SegmenterConfig = match &args.config {
         None => SegmenterConfig::default(),
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON object of segmenter settings", p.display()))?
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| {
+                format!(
+                    "{}: expected a JSON object of segmenter settings",
+                    p.display()
+                )
+            })?
         }
     };
     let mut pairs = load_pairs(&args.images)?;
@@ -131,21 +176,47 @@ pub fn run_bench_clicks(args: BenchClicksArgs) -> anyhow::Result<()> {
         pairs.truncate(n);
     }
     let total = pairs.len() as u64 * if args.baseline { 2 } else { 1 };
-    let progress = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
-    progress.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} {elapsed_precise} {msg}").expect("valid template"));
+    let progress = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    progress.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} {elapsed_precise} {msg}")
+            .expect("valid template"),
+    );
     let runs = bench(&pairs, &config, args.max_clicks, &progress)?;
     let baseline_config = SegmenterConfig::graph_cut_baseline();
-    let baseline_runs = if args.baseline { Some(bench(&pairs, &baseline_config, args.max_clicks, &progress)?) } else { None };
+    let baseline_runs = if args.baseline {
+        Some(bench(&pairs, &baseline_config, args.max_clicks, &progress)?)
+    } else {
+        None
+    };
     progress.finish_and_clear();
     let summary = summarise(&runs, args.max_clicks);
-    let baseline_summary = baseline_runs.as_ref().map(|r| summarise(r, args.max_clicks));
-    println!("{}", format_table(&args.images, &summary, baseline_summary.as_ref()));
+    let baseline_summary = baseline_runs
+        .as_ref()
+        .map(|r| summarise(r, args.max_clicks));
+    println!(
+        "{}",
+        format_table(&args.images, &summary, baseline_summary.as_ref())
+    );
     if let Some(out) = &args.json {
         let baseline = match (&baseline_runs, &baseline_summary) {
-            (Some(runs), Some(summary)) => Some(BaselineReport { config: &baseline_config, summary, runs }),
+            (Some(runs), Some(summary)) => Some(BaselineReport {
+                config: &baseline_config,
+                summary,
+                runs,
+            }),
             _ => None,
         };
-        let report = Report { images: args.images.display().to_string(), config: &config, summary: &summary, runs: &runs, baseline };
+        let report = Report {
+            images: args.images.display().to_string(),
+            config: &config,
+            summary: &summary,
+            runs: &runs,
+            baseline,
+        };
         let text = serde_json::to_string_pretty(&report)?;
         std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
     }
@@ -159,21 +230,64 @@ pub fn format_table(dir: &Path, s: &NocSummary, baseline: Option<&NocSummary>) -
     let rows: Vec<Row> = vec![
         ("NoC@85".into(), Box::new(|s: &NocSummary| s.noc85), 2),
         ("NoC@90".into(), Box::new(|s: &NocSummary| s.noc90), 2),
-        (format!("images reaching {} clicks @90", s.max_clicks), Box::new(|s: &NocSummary| s.failures90 as f64), 0),
-        ("mIoU after 5 clicks".into(), Box::new(|s: &NocSummary| s.miou_at_5), 3),
-        ("seconds per click, wall (mean)".into(), Box::new(|s: &NocSummary| s.seconds_per_click), 4),
-        ("seconds per click, CPU (mean)".into(), Box::new(|s: &NocSummary| s.cpu_seconds_per_click), 4),
-        ("seconds per click, CPU (max)".into(), Box::new(|s: &NocSummary| s.max_cpu_seconds_per_click), 4),
-        ("CPU s/click at >=640x480 (mean)".into(), Box::new(|s: &NocSummary| s.cpu_seconds_per_click_vga.unwrap_or(f64::NAN)), 4),
-        ("CPU s/click at >=640x480 (max)".into(), Box::new(|s: &NocSummary| s.max_cpu_seconds_per_click_vga.unwrap_or(f64::NAN)), 4),
-        ("setup seconds per image (mean)".into(), Box::new(|s: &NocSummary| s.setup_seconds), 4),
+        (
+            format!("images reaching {} clicks @90", s.max_clicks),
+            Box::new(|s: &NocSummary| s.failures90 as f64),
+            0,
+        ),
+        (
+            "mIoU after 5 clicks".into(),
+            Box::new(|s: &NocSummary| s.miou_at_5),
+            3,
+        ),
+        (
+            "seconds per click, wall (mean)".into(),
+            Box::new(|s: &NocSummary| s.seconds_per_click),
+            4,
+        ),
+        (
+            "seconds per click, CPU (mean)".into(),
+            Box::new(|s: &NocSummary| s.cpu_seconds_per_click),
+            4,
+        ),
+        (
+            "seconds per click, CPU (max)".into(),
+            Box::new(|s: &NocSummary| s.max_cpu_seconds_per_click),
+            4,
+        ),
+        (
+            "CPU s/click at >=640x480 (mean)".into(),
+            Box::new(|s: &NocSummary| s.cpu_seconds_per_click_vga.unwrap_or(f64::NAN)),
+            4,
+        ),
+        (
+            "CPU s/click at >=640x480 (max)".into(),
+            Box::new(|s: &NocSummary| s.max_cpu_seconds_per_click_vga.unwrap_or(f64::NAN)),
+            4,
+        ),
+        (
+            "setup seconds per image (mean)".into(),
+            Box::new(|s: &NocSummary| s.setup_seconds),
+            4,
+        ),
     ];
-    let mut out = format!("click protocol on {} ({} images, at most {} clicks)\n", dir.display(), s.samples, s.max_clicks);
+    let mut out = format!(
+        "click protocol on {} ({} images, at most {} clicks)\n",
+        dir.display(),
+        s.samples,
+        s.max_clicks
+    );
     out += &format!("{:<34}{:>10}", "metric", "value");
     if baseline.is_some() {
         out += &format!("{:>12}{:>8}", "baseline", "ratio");
     }
-    let cell = |v: f64, digits: usize| if v.is_finite() { format!("{v:.digits$}") } else { "-".to_string() };
+    let cell = |v: f64, digits: usize| {
+        if v.is_finite() {
+            format!("{v:.digits$}")
+        } else {
+            "-".to_string()
+        }
+    };
     for (name, get, digits) in &rows {
         let v = get(s);
         out += &format!("\n{name:<34}{:>10}", cell(v, *digits));

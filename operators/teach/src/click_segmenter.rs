@@ -18,13 +18,13 @@ use std::collections::BinaryHeap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::TeachError;
 use crate::colour_model::ColourModel;
 use crate::lab::image_to_lab;
 use crate::max_flow::FlowGraph;
 use crate::raster::{Mask, ProbabilityMap, RgbImage};
 use crate::region_graph::{FORWARD, RegionGraph, colour_distance2, contrast_beta};
 use crate::slic::slic;
-use crate::TeachError;
 
 /// One click: pixel coordinates (x to the right, y down, from the top-left pixel) and its sign.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -103,7 +103,14 @@ impl SegmenterConfig {
     /// superpixels and band, the models seeded by the geodesic partition of the clicks, but no
     /// border seed, no geodesic term and no star convexity.
     pub fn graph_cut_baseline() -> Self {
-        Self { border_offset: -1.0, geodesic_weight: 0.0, star_convexity: false, smoothness: 50.0, refine_smoothness: 50.0, ..Self::default() }
+        Self {
+            border_offset: -1.0,
+            geodesic_weight: 0.0,
+            star_convexity: false,
+            smoothness: 50.0,
+            refine_smoothness: 50.0,
+            ..Self::default()
+        }
     }
 }
 
@@ -117,7 +124,14 @@ pub struct Segmentation {
 
 impl Segmentation {
     pub fn empty(width: u32, height: u32) -> Self {
-        Self { mask: Mask::empty(width, height), probability: ProbabilityMap { width, height, data: vec![0.0; width as usize * height as usize] } }
+        Self {
+            mask: Mask::empty(width, height),
+            probability: ProbabilityMap {
+                width,
+                height,
+                data: vec![0.0; width as usize * height as usize],
+            },
+        }
     }
 }
 
@@ -141,7 +155,14 @@ impl ImageIndex {
         image.validate()?;
         let (width, height) = (image.width as usize, image.height as usize);
         let lab = image_to_lab(&image.data);
-        let sp = slic(&lab, width, height, config.superpixels, config.compactness, config.slic_iterations);
+        let sp = slic(
+            &lab,
+            width,
+            height,
+            config.superpixels,
+            config.compactness,
+            config.slic_iterations,
+        );
         let beta = contrast_beta(&image.data, width, height);
         let graph = RegionGraph::build(&sp, &image.data, &lab, beta);
         let mut sample_start = vec![0usize];
@@ -152,11 +173,23 @@ impl ImageIndex {
             let step = px.len() as f64 / k.max(1) as f64;
             for i in 0..k {
                 let p = px[((i as f64 + 0.5) * step) as usize] as usize;
-                sample_colours.push([image.data[p * 3] as f32, image.data[p * 3 + 1] as f32, image.data[p * 3 + 2] as f32]);
+                sample_colours.push([
+                    image.data[p * 3] as f32,
+                    image.data[p * 3 + 1] as f32,
+                    image.data[p * 3 + 2] as f32,
+                ]);
             }
             sample_start.push(sample_colours.len());
         }
-        Ok(Self { width, height, rgb: image.data.clone(), graph, sample_start, sample_colours, config: config.clone() })
+        Ok(Self {
+            width,
+            height,
+            rgb: image.data.clone(),
+            graph,
+            sample_start,
+            sample_colours,
+            config: config.clone(),
+        })
     }
 
     pub fn width(&self) -> u32 {
@@ -179,13 +212,22 @@ impl ImageIndex {
     /// Checks that a click lies on the image.
     pub fn check_click(&self, click: &Click) -> Result<(), TeachError> {
         if click.x as usize >= self.width || click.y as usize >= self.height {
-            return Err(TeachError::ClickOutside { x: click.x, y: click.y, width: self.width as u32, height: self.height as u32 });
+            return Err(TeachError::ClickOutside {
+                x: click.x,
+                y: click.y,
+                width: self.width as u32,
+                height: self.height as u32,
+            });
         }
         Ok(())
     }
 
     fn rgb_at(&self, p: usize) -> [f32; 3] {
-        [self.rgb[p * 3] as f32, self.rgb[p * 3 + 1] as f32, self.rgb[p * 3 + 2] as f32]
+        [
+            self.rgb[p * 3] as f32,
+            self.rgb[p * 3 + 1] as f32,
+            self.rgb[p * 3 + 2] as f32,
+        ]
     }
 
     /// Sample colours of region `r`.
@@ -196,8 +238,13 @@ impl ImageIndex {
     /// Segments with the given clicks (clicks outside the image are ignored) and optional
     /// prior object probability (same size as the image).
     pub fn segment(&self, clicks: &[Click], prior: Option<&ProbabilityMap>) -> Segmentation {
-        let clicks: Vec<Click> = clicks.iter().copied().filter(|c| self.check_click(c).is_ok()).collect();
-        let prior = prior.filter(|p| p.width as usize == self.width && p.height as usize == self.height);
+        let clicks: Vec<Click> = clicks
+            .iter()
+            .copied()
+            .filter(|c| self.check_click(c).is_ok())
+            .collect();
+        let prior =
+            prior.filter(|p| p.width as usize == self.width && p.height as usize == self.height);
         let g = &self.graph;
         let n = g.count;
         let cfg = &self.config;
@@ -211,15 +258,24 @@ impl ImageIndex {
         let mut neg = vec![false; n];
         for c in &clicks {
             let r = g.labels[c.y as usize * self.width + c.x as usize] as usize;
-            if c.positive { pos[r] = true } else { neg[r] = true }
+            if c.positive {
+                pos[r] = true
+            } else {
+                neg[r] = true
+            }
         }
         let hard_pos: Vec<bool> = (0..n).map(|r| pos[r] && !neg[r]).collect();
         let hard_neg: Vec<bool> = (0..n).map(|r| neg[r] && !pos[r]).collect();
 
         let pos_sources: Vec<(usize, f32)> = (0..n).filter(|&r| pos[r]).map(|r| (r, 0.0)).collect();
-        let mut neg_sources: Vec<(usize, f32)> = (0..n).filter(|&r| hard_neg[r]).map(|r| (r, 0.0)).collect();
+        let mut neg_sources: Vec<(usize, f32)> =
+            (0..n).filter(|&r| hard_neg[r]).map(|r| (r, 0.0)).collect();
         if cfg.border_offset >= 0.0 {
-            neg_sources.extend((0..n).filter(|&r| g.border_pixels[r] > 0 && !pos[r] && !neg[r]).map(|r| (r, cfg.border_offset)));
+            neg_sources.extend(
+                (0..n)
+                    .filter(|&r| g.border_pixels[r] > 0 && !pos[r] && !neg[r])
+                    .map(|r| (r, cfg.border_offset)),
+            );
         }
         let (d_pos, pred) = self.geodesic(&pos_sources);
         let (d_neg, _) = self.geodesic(&neg_sources);
@@ -236,10 +292,13 @@ impl ImageIndex {
             })
             .collect();
         let prior_fg: Option<Vec<f64>> = prior.map(|p| {
-            (0..n).map(|r| {
-                let px = g.region_pixels(r);
-                px.iter().map(|&i| p.data[i as usize] as f64).sum::<f64>() / px.len().max(1) as f64
-            }).collect()
+            (0..n)
+                .map(|r| {
+                    let px = g.region_pixels(r);
+                    px.iter().map(|&i| p.data[i as usize] as f64).sum::<f64>()
+                        / px.len().max(1) as f64
+                })
+                .collect()
         });
 
         let mut label: Vec<bool> = (0..n)
@@ -249,7 +308,11 @@ impl ImageIndex {
                 } else if hard_neg[r] {
                     false
                 } else if let Some(p) = &prior_fg {
-                    if pos_sources.is_empty() { p[r] > 0.5 } else { geo_fg[r] > 0.5 || p[r] > 0.5 }
+                    if pos_sources.is_empty() {
+                        p[r] > 0.5
+                    } else {
+                        geo_fg[r] > 0.5 || p[r] > 0.5
+                    }
                 } else {
                     geo_fg[r] > 0.5
                 }
@@ -324,7 +387,14 @@ impl ImageIndex {
                 probability[i] = 0.49 * (1.0 - confidence);
             }
         }
-        Segmentation { mask, probability: ProbabilityMap { width: self.width as u32, height: self.height as u32, data: probability } }
+        Segmentation {
+            mask,
+            probability: ProbabilityMap {
+                width: self.width as u32,
+                height: self.height as u32,
+                data: probability,
+            },
+        }
     }
 
     fn split_samples(&self, label: &[bool]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
@@ -368,7 +438,13 @@ impl ImageIndex {
 
     /// Pixel-level graph cut in a band of `refine_band` pixels around the boundary of `coarse`
     /// and around the clicks; pixels outside the band keep their label and act as terminals.
-    fn refine(&self, coarse: &[bool], clicks: &[Click], fg: &ColourModel, bg: &ColourModel) -> Vec<bool> {
+    fn refine(
+        &self,
+        coarse: &[bool],
+        clicks: &[Click],
+        fg: &ColourModel,
+        bg: &ColourModel,
+    ) -> Vec<bool> {
         let (w, h) = (self.width, self.height);
         let cfg = &self.config;
         let b = cfg.refine_band as isize;
@@ -377,7 +453,8 @@ impl ImageIndex {
         for y in 0..h {
             for x in 0..w {
                 let p = y * w + x;
-                let edge = (x + 1 < w && coarse[p] != coarse[p + 1]) || (y + 1 < h && coarse[p] != coarse[p + w]);
+                let edge = (x + 1 < w && coarse[p] != coarse[p + 1])
+                    || (y + 1 < h && coarse[p] != coarse[p + w]);
                 if edge {
                     for xx in (x as isize - b).max(0)..=(x as isize + 1 + b).min(w as isize - 1) {
                         row[y * w + xx as usize] = true;
@@ -449,7 +526,9 @@ impl ImageIndex {
                         continue;
                     }
                     let q = ny as usize * w + nx as usize;
-                    let weight = cfg.refine_smoothness * (-beta * colour_distance2(&self.rgb, p, q)).exp() as f64 / len as f64;
+                    let weight = cfg.refine_smoothness
+                        * (-beta * colour_distance2(&self.rgb, p, q)).exp() as f64
+                        / len as f64;
                     if band[q] {
                         // Each band pair once, from the forward offset.
                         if (sx, sy) == (dx, dy) {

@@ -2,9 +2,9 @@
 //! click re-solves from the full click list (so the result never depends on the click history's
 //! timing), and undo / redo restore the exact earlier segmentations.
 
-use crate::click_segmenter::{Click, ImageIndex, SegmenterConfig, Segmentation};
-use crate::raster::{ProbabilityMap, RgbImage};
 use crate::TeachError;
+use crate::click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
+use crate::raster::{ProbabilityMap, RgbImage};
 
 pub struct ClickSession {
     index: ImageIndex,
@@ -21,16 +21,30 @@ impl ClickSession {
     pub fn new(image: &RgbImage, config: &SegmenterConfig) -> Result<Self, TeachError> {
         let index = ImageIndex::new(image, config)?;
         let empty = Segmentation::empty(index.width(), index.height());
-        Ok(Self { index, prior: None, clicks: Vec::new(), history: vec![empty], redo: Vec::new() })
+        Ok(Self {
+            index,
+            prior: None,
+            clicks: Vec::new(),
+            history: vec![empty],
+            redo: Vec::new(),
+        })
     }
 
     /// Sets (or clears) a prior object probability, e.g. the current prediction of the task's
     /// model; this restarts the session (clicks and redo are dropped) and the prior alone becomes
     /// the segmentation before the first click.
-    pub fn set_prior(&mut self, prior: Option<ProbabilityMap>) -> Result<&Segmentation, TeachError> {
+    pub fn set_prior(
+        &mut self,
+        prior: Option<ProbabilityMap>,
+    ) -> Result<&Segmentation, TeachError> {
         if let Some(p) = &prior {
             if p.width != self.index.width() || p.height != self.index.height() {
-                return Err(TeachError::SizeMismatch { width: self.index.width(), height: self.index.height(), mask_width: p.width, mask_height: p.height });
+                return Err(TeachError::SizeMismatch {
+                    width: self.index.width(),
+                    height: self.index.height(),
+                    mask_width: p.width,
+                    mask_height: p.height,
+                });
             }
             ProbabilityMap::new(p.width, p.height, p.data.clone())?;
         }

@@ -36,7 +36,9 @@ impl ColourModel {
         let subsample: Vec<[f32; 3]>;
         let samples = if samples.len() > MAX_FIT_SAMPLES {
             let step = samples.len() as f64 / MAX_FIT_SAMPLES as f64;
-            subsample = (0..MAX_FIT_SAMPLES).map(|i| samples[(i as f64 * step) as usize]).collect();
+            subsample = (0..MAX_FIT_SAMPLES)
+                .map(|i| samples[(i as f64 * step) as usize])
+                .collect();
             &subsample[..]
         } else {
             samples
@@ -63,7 +65,9 @@ impl ColourModel {
         for _ in 0..6 {
             for (i, s) in samples.iter().enumerate() {
                 let s = to64(*s);
-                assign[i] = (0..means.len()).min_by(|&a, &b| dist2(s, means[a]).total_cmp(&dist2(s, means[b]))).unwrap();
+                assign[i] = (0..means.len())
+                    .min_by(|&a, &b| dist2(s, means[a]).total_cmp(&dist2(s, means[b])))
+                    .unwrap();
             }
             let mut sums = vec![[0.0f64; 4]; means.len()];
             for (i, s) in samples.iter().enumerate() {
@@ -90,9 +94,25 @@ impl ColourModel {
 
     fn broad() -> Self {
         let var = 80.0f64 * 80.0;
-        let inverse = [1.0 / var, 0.0, 0.0, 0.0, 1.0 / var, 0.0, 0.0, 0.0, 1.0 / var];
+        let inverse = [
+            1.0 / var,
+            0.0,
+            0.0,
+            0.0,
+            1.0 / var,
+            0.0,
+            0.0,
+            0.0,
+            1.0 / var,
+        ];
         let log_norm = -0.5 * (var * var * var).ln() - 1.5 * (2.0 * std::f64::consts::PI).ln();
-        Self { components: vec![Component { mean: [127.5; 3], inverse, log_norm }] }
+        Self {
+            components: vec![Component {
+                mean: [127.5; 3],
+                inverse,
+                log_norm,
+            }],
+        }
     }
 
     fn from_assignment(samples: &[[f32; 3]], assign: &[usize], k: usize) -> Self {
@@ -125,8 +145,14 @@ impl ColourModel {
                 c[8] / n - m[2] * m[2] + REGULARISATION,
             ];
             let (inverse, det) = invert_symmetric(cov);
-            let log_norm = (n / total).ln() - 0.5 * det.max(1e-12).ln() - 1.5 * (2.0 * std::f64::consts::PI).ln();
-            components.push(Component { mean: m, inverse, log_norm });
+            let log_norm = (n / total).ln()
+                - 0.5 * det.max(1e-12).ln()
+                - 1.5 * (2.0 * std::f64::consts::PI).ln();
+            components.push(Component {
+                mean: m,
+                inverse,
+                log_norm,
+            });
         }
         if components.is_empty() {
             return Self::broad();
@@ -135,15 +161,24 @@ impl ColourModel {
     }
 
     fn component_log(&self, c: &Component, x: [f32; 3]) -> f64 {
-        let d = [x[0] as f64 - c.mean[0], x[1] as f64 - c.mean[1], x[2] as f64 - c.mean[2]];
+        let d = [
+            x[0] as f64 - c.mean[0],
+            x[1] as f64 - c.mean[1],
+            x[2] as f64 - c.mean[2],
+        ];
         let i = &c.inverse;
-        let q = d[0] * (i[0] * d[0] + i[1] * d[1] + i[2] * d[2]) + d[1] * (i[3] * d[0] + i[4] * d[1] + i[5] * d[2]) + d[2] * (i[6] * d[0] + i[7] * d[1] + i[8] * d[2]);
+        let q = d[0] * (i[0] * d[0] + i[1] * d[1] + i[2] * d[2])
+            + d[1] * (i[3] * d[0] + i[4] * d[1] + i[5] * d[2])
+            + d[2] * (i[6] * d[0] + i[7] * d[1] + i[8] * d[2]);
         c.log_norm - 0.5 * q
     }
 
     fn best_component(&self, x: [f32; 3]) -> usize {
         (0..self.components.len())
-            .max_by(|&a, &b| self.component_log(&self.components[a], x).total_cmp(&self.component_log(&self.components[b], x)))
+            .max_by(|&a, &b| {
+                self.component_log(&self.components[a], x)
+                    .total_cmp(&self.component_log(&self.components[b], x))
+            })
             .unwrap()
     }
 
@@ -180,7 +215,20 @@ fn invert_symmetric(c: [f64; 6]) -> ([f64; 9], f64) {
     let m22 = a * d - b * b;
     let det = a * m00 + b * m01 + cc * m02;
     let inv = 1.0 / det.max(1e-12);
-    ([m00 * inv, m01 * inv, m02 * inv, m01 * inv, m11 * inv, m12 * inv, m02 * inv, m12 * inv, m22 * inv], det)
+    (
+        [
+            m00 * inv,
+            m01 * inv,
+            m02 * inv,
+            m01 * inv,
+            m11 * inv,
+            m12 * inv,
+            m02 * inv,
+            m12 * inv,
+            m22 * inv,
+        ],
+        det,
+    )
 }
 
 #[cfg(test)]
@@ -189,8 +237,12 @@ mod tests {
 
     #[test]
     fn red_samples_prefer_red() {
-        let reds: Vec<[f32; 3]> = (0..50).map(|i| [200.0 + (i % 10) as f32, 20.0, 30.0 + (i % 5) as f32]).collect();
-        let blues: Vec<[f32; 3]> = (0..50).map(|i| [10.0, 40.0 + (i % 7) as f32, 220.0]).collect();
+        let reds: Vec<[f32; 3]> = (0..50)
+            .map(|i| [200.0 + (i % 10) as f32, 20.0, 30.0 + (i % 5) as f32])
+            .collect();
+        let blues: Vec<[f32; 3]> = (0..50)
+            .map(|i| [10.0, 40.0 + (i % 7) as f32, 220.0])
+            .collect();
         let (r, b) = (ColourModel::fit(&reds, 5), ColourModel::fit(&blues, 5));
         let x = [205.0, 22.0, 31.0];
         assert!(r.cost(x) < b.cost(x));

@@ -14,7 +14,17 @@ pub enum TeachError {
     #[error("prior value {value} at index {index} is not a probability in [0, 1]")]
     BadPriorValue { index: usize, value: f32 },
     #[error("click ({x}, {y}) lies outside the {width}x{height} image")]
-    ClickOutside { x: u32, y: u32, width: u32, height: u32 },
+    ClickOutside {
+        x: u32,
+        y: u32,
+        width: u32,
+        height: u32,
+    },
     #[error("mask is {mask_width}x{mask_height} pixels but the image is {width}x{height}")]
-    SizeMismatch { width: u32, height: u32, mask_width: u32, mask_height: u32 },
+    SizeMismatch {
+        width: u32,
+        height: u32,
+        mask_width: u32,
+        mask_height: u32,
+    },
 }

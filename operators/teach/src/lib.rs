@@ -21,7 +21,7 @@ pub mod task_store;
 pub mod web_api;
 pub mod web_operator;
 
-pub use click_segmenter::{Click, ImageIndex, SegmenterConfig, Segmentation};
+pub use click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
 pub use click_session::ClickSession;
 pub use error::TeachError;
 pub use raster::{Mask, ProbabilityMap, RgbImage};

@@ -31,7 +31,13 @@ enum Tree {
 
 impl FlowGraph {
     pub fn new(nodes: usize) -> Self {
-        Self { terminal: vec![0.0; nodes], first: vec![NONE; nodes], next: Vec::new(), head: Vec::new(), cap: Vec::new() }
+        Self {
+            terminal: vec![0.0; nodes],
+            first: vec![NONE; nodes],
+            next: Vec::new(),
+            head: Vec::new(),
+            cap: Vec::new(),
+        }
     }
 
     /// Terminal weights of `node`: `to_source` is paid when the node ends on the sink side,
@@ -137,7 +143,13 @@ impl FlowGraph {
             }
             current = Some(i);
             self.augment(middle, &mut parent, &mut orphans);
-            self.adopt(&mut orphans, &mut tree, &mut parent, &mut active, &mut is_active);
+            self.adopt(
+                &mut orphans,
+                &mut tree,
+                &mut parent,
+                &mut active,
+                &mut is_active,
+            );
         }
         tree.iter().map(|&t| t == Tree::Source).collect()
     }
@@ -221,7 +233,14 @@ impl FlowGraph {
         }
     }
 
-    fn adopt(&mut self, orphans: &mut Vec<usize>, tree: &mut [Tree], parent: &mut [usize], active: &mut VecDeque<usize>, is_active: &mut [bool]) {
+    fn adopt(
+        &mut self,
+        orphans: &mut Vec<usize>,
+        tree: &mut [Tree],
+        parent: &mut [usize],
+        active: &mut VecDeque<usize>,
+        is_active: &mut [bool],
+    ) {
         while let Some(i) = orphans.pop() {
             let side = tree[i];
             let mut a = self.first[i];
@@ -230,7 +249,11 @@ impl FlowGraph {
                 let j = self.head[a];
                 // Source tree: flow comes j -> i, so the arc j -> i (a ^ 1) needs residual;
                 // sink tree: flow goes i -> j along a.
-                let residual = if side == Tree::Source { self.cap[a ^ 1] } else { self.cap[a] };
+                let residual = if side == Tree::Source {
+                    self.cap[a ^ 1]
+                } else {
+                    self.cap[a]
+                };
                 if tree[j] == side && residual > EPS && self.rooted(j, parent) {
                     parent[i] = a;
                     adopted = true;
@@ -247,7 +270,11 @@ impl FlowGraph {
             while a != NONE {
                 let j = self.head[a];
                 if tree[j] == side {
-                    let residual = if side == Tree::Source { self.cap[a ^ 1] } else { self.cap[a] };
+                    let residual = if side == Tree::Source {
+                        self.cap[a ^ 1]
+                    } else {
+                        self.cap[a]
+                    };
                     if residual > EPS && !is_active[j] {
                         is_active[j] = true;
                         active.push_back(j);
@@ -287,7 +314,9 @@ mod tests {
     fn matches_brute_force_on_random_graphs() {
         let mut state = 99u64;
         let mut rand = move || {
-            state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
             ((state >> 33) % 1000) as f64 / 100.0
         };
         for _ in 0..200 {
@@ -325,8 +354,13 @@ mod tests {
             }
             let cut = g.min_cut();
             let got = energy(&|i| cut[i]);
-            let best = (0..1u32 << n).map(|m| energy(&|i| m >> i & 1 == 1)).fold(f64::INFINITY, f64::min);
-            assert!((got - best).abs() < 1e-6, "cut energy {got}, minimum {best}");
+            let best = (0..1u32 << n)
+                .map(|m| energy(&|i| m >> i & 1 == 1))
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                (got - best).abs() < 1e-6,
+                "cut energy {got}, minimum {best}"
+            );
         }
     }
 }

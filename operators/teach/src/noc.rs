@@ -50,15 +50,23 @@ pub fn iou(prediction: &[bool], truth: &GroundTruth) -> f64 {
         inter += (p && t) as u64;
         union += (p || t) as u64;
     }
-    if union == 0 { 1.0 } else { inter as f64 / union as f64 }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
 }
 
 /// The protocol's next click for `prediction`, never on an already clicked pixel; None when there
 /// is no error left outside clicked pixels.
 pub fn next_click(prediction: &[bool], truth: &GroundTruth, clicked: &[Click]) -> Option<Click> {
     let n = truth.width * truth.height;
-    let fn_mask: Vec<bool> = (0..n).map(|i| !truth.ignored(i) && truth.object(i) && !prediction[i]).collect();
-    let fp_mask: Vec<bool> = (0..n).map(|i| !truth.ignored(i) && !truth.object(i) && prediction[i]).collect();
+    let fn_mask: Vec<bool> = (0..n)
+        .map(|i| !truth.ignored(i) && truth.object(i) && !prediction[i])
+        .collect();
+    let fp_mask: Vec<bool> = (0..n)
+        .map(|i| !truth.ignored(i) && !truth.object(i) && prediction[i])
+        .collect();
     let mut fn_dt = distance_to_outside(&fn_mask, truth.width, truth.height);
     let mut fp_dt = distance_to_outside(&fp_mask, truth.width, truth.height);
     for c in clicked {
@@ -82,7 +90,11 @@ pub fn next_click(prediction: &[bool], truth: &GroundTruth, clicked: &[Click]) -
     }
     let positive = fd > pd;
     let i = if positive { fi } else { pi };
-    Some(Click { x: (i % truth.width) as u32, y: (i / truth.width) as u32, positive })
+    Some(Click {
+        x: (i % truth.width) as u32,
+        y: (i / truth.width) as u32,
+        positive,
+    })
 }
 
 /// What one sample did under the protocol.
@@ -106,13 +118,22 @@ pub struct SampleRun {
 impl SampleRun {
     /// Number of clicks to reach `target` IoU, `max_clicks` if never.
     pub fn noc(&self, target: f64, max_clicks: usize) -> usize {
-        self.ious.iter().position(|&v| v >= target).map_or(max_clicks, |i| (i + 1).min(max_clicks))
+        self.ious
+            .iter()
+            .position(|&v| v >= target)
+            .map_or(max_clicks, |i| (i + 1).min(max_clicks))
     }
 }
 
 /// Runs the protocol on one sample: `predict(clicks)` returns the object probability of every
 /// pixel for the clicks so far. Stops at `stop_iou` or `max_clicks`.
-pub fn run_sample<F>(name: &str, truth: &GroundTruth, max_clicks: usize, stop_iou: f64, mut predict: F) -> SampleRun
+pub fn run_sample<F>(
+    name: &str,
+    truth: &GroundTruth,
+    max_clicks: usize,
+    stop_iou: f64,
+    mut predict: F,
+) -> SampleRun
 where
     F: FnMut(&[Click]) -> Vec<f32>,
 {
@@ -123,7 +144,9 @@ where
     let mut click_seconds = Vec::new();
     let mut click_cpu_seconds = Vec::new();
     for _ in 0..max_clicks {
-        let Some(click) = next_click(&prediction, truth, &clicks) else { break };
+        let Some(click) = next_click(&prediction, truth, &clicks) else {
+            break;
+        };
         clicks.push(click);
         let start = std::time::Instant::now();
         let cpu_start = thread_cpu_seconds();
@@ -137,14 +160,25 @@ where
             break;
         }
     }
-    SampleRun { name: name.to_string(), ious, pixels: n, click_seconds, click_cpu_seconds, setup_seconds: 0.0, clicks }
+    SampleRun {
+        name: name.to_string(),
+        ious,
+        pixels: n,
+        click_seconds,
+        click_cpu_seconds,
+        setup_seconds: 0.0,
+        clicks,
+    }
 }
 
 /// CPU time consumed by the calling thread, in seconds (0 where the platform has no such clock).
 pub fn thread_cpu_seconds() -> f64 {
     #[cfg(unix)]
     {
-        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        let mut t = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
         // SAFETY: clock_gettime only writes the timespec we pass.
         let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
         if rc == 0 {
@@ -184,21 +218,48 @@ pub struct NocSummary {
 
 pub fn summarise(runs: &[SampleRun], max_clicks: usize) -> NocSummary {
     let k = runs.len().max(1) as f64;
-    let clicks: Vec<f64> = runs.iter().flat_map(|r| r.click_seconds.iter().copied()).collect();
-    let cpu: Vec<f64> = runs.iter().flat_map(|r| r.click_cpu_seconds.iter().copied()).collect();
-    let vga: Vec<f64> = runs.iter().filter(|r| r.pixels >= VGA_PIXELS).flat_map(|r| r.click_cpu_seconds.iter().copied()).collect();
+    let clicks: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| r.click_seconds.iter().copied())
+        .collect();
+    let cpu: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| r.click_cpu_seconds.iter().copied())
+        .collect();
+    let vga: Vec<f64> = runs
+        .iter()
+        .filter(|r| r.pixels >= VGA_PIXELS)
+        .flat_map(|r| r.click_cpu_seconds.iter().copied())
+        .collect();
     NocSummary {
         samples: runs.len(),
         max_clicks,
-        noc85: runs.iter().map(|r| r.noc(0.85, max_clicks) as f64).sum::<f64>() / k,
-        noc90: runs.iter().map(|r| r.noc(0.90, max_clicks) as f64).sum::<f64>() / k,
-        failures90: runs.iter().filter(|r| !r.ious.iter().any(|&v| v >= 0.90)).count(),
+        noc85: runs
+            .iter()
+            .map(|r| r.noc(0.85, max_clicks) as f64)
+            .sum::<f64>()
+            / k,
+        noc90: runs
+            .iter()
+            .map(|r| r.noc(0.90, max_clicks) as f64)
+            .sum::<f64>()
+            / k,
+        failures90: runs
+            .iter()
+            .filter(|r| !r.ious.iter().any(|&v| v >= 0.90))
+            .count(),
         seconds_per_click: clicks.iter().sum::<f64>() / clicks.len().max(1) as f64,
         cpu_seconds_per_click: cpu.iter().sum::<f64>() / cpu.len().max(1) as f64,
         max_cpu_seconds_per_click: cpu.iter().copied().fold(0.0, f64::max),
-        cpu_seconds_per_click_vga: (!vga.is_empty()).then(|| vga.iter().sum::<f64>() / vga.len() as f64),
-        max_cpu_seconds_per_click_vga: (!vga.is_empty()).then(|| vga.iter().copied().fold(0.0, f64::max)),
+        cpu_seconds_per_click_vga: (!vga.is_empty())
+            .then(|| vga.iter().sum::<f64>() / vga.len() as f64),
+        max_cpu_seconds_per_click_vga: (!vga.is_empty())
+            .then(|| vga.iter().copied().fold(0.0, f64::max)),
         setup_seconds: runs.iter().map(|r| r.setup_seconds).sum::<f64>() / k,
-        miou_at_5: runs.iter().map(|r| r.ious.get(4).or(r.ious.last()).copied().unwrap_or(0.0)).sum::<f64>() / k,
+        miou_at_5: runs
+            .iter()
+            .map(|r| r.ious.get(4).or(r.ious.last()).copied().unwrap_or(0.0))
+            .sum::<f64>()
+            / k,
     }
 }

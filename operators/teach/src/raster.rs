@@ -14,7 +14,11 @@ pub struct RgbImage {
 impl RgbImage {
     /// Checks that `data` holds exactly `width * height * 3` bytes and the image is not empty.
     pub fn new(width: u32, height: u32, data: Vec<u8>) -> Result<Self, TeachError> {
-        let image = Self { width, height, data };
+        let image = Self {
+            width,
+            height,
+            data,
+        };
         image.validate()?;
         Ok(image)
     }
@@ -24,11 +28,18 @@ impl RgbImage {
             return Err(TeachError::EmptyImage);
         }
         if self.width > MAX_SIDE || self.height > MAX_SIDE {
-            return Err(TeachError::ImageTooLarge { width: self.width, height: self.height, max: MAX_SIDE });
+            return Err(TeachError::ImageTooLarge {
+                width: self.width,
+                height: self.height,
+                max: MAX_SIDE,
+            });
         }
         let expected = self.pixel_count() * 3;
         if self.data.len() != expected {
-            return Err(TeachError::BadImageLength { expected, actual: self.data.len() });
+            return Err(TeachError::BadImageLength {
+                expected,
+                actual: self.data.len(),
+            });
         }
         Ok(())
     }
@@ -57,7 +68,11 @@ pub struct Mask {
 
 impl Mask {
     pub fn empty(width: u32, height: u32) -> Self {
-        Self { width, height, data: vec![0; width as usize * height as usize] }
+        Self {
+            width,
+            height,
+            data: vec![0; width as usize * height as usize],
+        }
     }
 
     pub fn get(&self, x: u32, y: u32) -> bool {
@@ -83,12 +98,22 @@ impl ProbabilityMap {
     pub fn new(width: u32, height: u32, data: Vec<f32>) -> Result<Self, TeachError> {
         let expected = width as usize * height as usize;
         if data.len() != expected {
-            return Err(TeachError::BadPriorLength { expected, actual: data.len() });
+            return Err(TeachError::BadPriorLength {
+                expected,
+                actual: data.len(),
+            });
         }
         if let Some(i) = data.iter().position(|v| !(0.0..=1.0).contains(v)) {
-            return Err(TeachError::BadPriorValue { index: i, value: data[i] });
+            return Err(TeachError::BadPriorValue {
+                index: i,
+                value: data[i],
+            });
         }
-        Ok(Self { width, height, data })
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     /// The binary mask `probability > threshold`.
@@ -96,7 +121,11 @@ impl ProbabilityMap {
         Mask {
             width: self.width,
             height: self.height,
-            data: self.data.iter().map(|&p| if p > threshold { 255 } else { 0 }).collect(),
+            data: self
+                .data
+                .iter()
+                .map(|&p| if p > threshold { 255 } else { 0 })
+                .collect(),
         }
     }
 }

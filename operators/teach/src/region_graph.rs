@@ -32,7 +32,12 @@ pub struct RegionGraph {
 }
 
 /// The 4 forward offsets of 8-connectivity and their lengths.
-pub const FORWARD: [(isize, isize, f32); 4] = [(1, 0, 1.0), (0, 1, 1.0), (1, 1, std::f32::consts::SQRT_2), (-1, 1, std::f32::consts::SQRT_2)];
+pub const FORWARD: [(isize, isize, f32); 4] = [
+    (1, 0, 1.0),
+    (0, 1, 1.0),
+    (1, 1, std::f32::consts::SQRT_2),
+    (-1, 1, std::f32::consts::SQRT_2),
+];
 
 /// GrabCut's beta for an RGB image.
 pub fn contrast_beta(rgb: &[u8], width: usize, height: usize) -> f32 {
@@ -45,13 +50,18 @@ pub fn contrast_beta(rgb: &[u8], width: usize, height: usize) -> f32 {
                 if nx < 0 || nx >= width as isize || ny >= height as isize {
                     continue;
                 }
-                sum += colour_distance2(rgb, y * width + x, ny as usize * width + nx as usize) as f64;
+                sum +=
+                    colour_distance2(rgb, y * width + x, ny as usize * width + nx as usize) as f64;
                 pairs += 1;
             }
         }
     }
     let mean = if pairs > 0 { sum / pairs as f64 } else { 0.0 };
-    if mean > 0.0 { (1.0 / (2.0 * mean)) as f32 } else { 0.0 }
+    if mean > 0.0 {
+        (1.0 / (2.0 * mean)) as f32
+    } else {
+        0.0
+    }
 }
 
 pub fn colour_distance2(rgb: &[u8], p: usize, q: usize) -> f32 {
@@ -95,7 +105,8 @@ impl RegionGraph {
             })
             .collect();
 
-        let mut pair_weight: std::collections::HashMap<(u32, u32), f32> = std::collections::HashMap::new();
+        let mut pair_weight: std::collections::HashMap<(u32, u32), f32> =
+            std::collections::HashMap::new();
         for y in 0..height {
             for x in 0..width {
                 let p = y * width + x;
@@ -120,11 +131,32 @@ impl RegionGraph {
         keys.sort_by_key(|&((a, b), _)| (a, b));
         for ((a, b), contrast) in keys {
             let (ma, mb) = (mean_lab[a as usize], mean_lab[b as usize]);
-            let lab_distance = ((ma[0] - mb[0]).powi(2) + (ma[1] - mb[1]).powi(2) + (ma[2] - mb[2]).powi(2)).sqrt();
-            neighbours[a as usize].push(Neighbour { region: b, contrast, lab_distance });
-            neighbours[b as usize].push(Neighbour { region: a, contrast, lab_distance });
+            let lab_distance =
+                ((ma[0] - mb[0]).powi(2) + (ma[1] - mb[1]).powi(2) + (ma[2] - mb[2]).powi(2))
+                    .sqrt();
+            neighbours[a as usize].push(Neighbour {
+                region: b,
+                contrast,
+                lab_distance,
+            });
+            neighbours[b as usize].push(Neighbour {
+                region: a,
+                contrast,
+                lab_distance,
+            });
         }
-        Self { width, height, count, labels: sp.labels.clone(), start, pixels, mean_lab, border_pixels, neighbours, beta }
+        Self {
+            width,
+            height,
+            count,
+            labels: sp.labels.clone(),
+            start,
+            pixels,
+            mean_lab,
+            border_pixels,
+            neighbours,
+            beta,
+        }
     }
 
     pub fn region_pixels(&self, r: usize) -> &[u32] {

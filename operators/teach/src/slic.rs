@@ -14,7 +14,14 @@ pub struct Superpixels {
 
 /// SLIC of a Lab image into about `target` regions; `compactness` weighs space against colour
 /// (10 is the paper's default for Lab in [0, 100]).
-pub fn slic(lab: &[[f32; 3]], width: usize, height: usize, target: usize, compactness: f32, iterations: usize) -> Superpixels {
+pub fn slic(
+    lab: &[[f32; 3]],
+    width: usize,
+    height: usize,
+    target: usize,
+    compactness: f32,
+    iterations: usize,
+) -> Superpixels {
     let n = width * height;
     assert_eq!(lab.len(), n);
     let target = target.clamp(1, n);
@@ -26,7 +33,9 @@ pub fn slic(lab: &[[f32; 3]], width: usize, height: usize, target: usize, compac
         let at = |x: usize, y: usize| lab[y * width + x];
         let (x0, x1) = (x.saturating_sub(1), (x + 1).min(width - 1));
         let (y0, y1) = (y.saturating_sub(1), (y + 1).min(height - 1));
-        let d = |a: [f32; 3], b: [f32; 3]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+        let d = |a: [f32; 3], b: [f32; 3]| {
+            (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+        };
         d(at(x1, y), at(x0, y)) + d(at(x, y1), at(x, y0))
     };
     let mut centres: Vec<[f32; 5]> = Vec::new();
@@ -72,7 +81,10 @@ pub fn slic(lab: &[[f32; 3]], width: usize, height: usize, target: usize, compac
                 for xx in x0..=x1 {
                     let p = lab[row + xx];
                     let dx = xx as f32 - c[3];
-                    let d = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2) + (dx * dx + dy * dy) * spatial;
+                    let d = (p[0] - c[0]).powi(2)
+                        + (p[1] - c[1]).powi(2)
+                        + (p[2] - c[2]).powi(2)
+                        + (dx * dx + dy * dy) * spatial;
                     if d < dist[row + xx] {
                         dist[row + xx] = d;
                         labels[row + xx] = k as u32;
@@ -113,7 +125,12 @@ pub fn slic(lab: &[[f32; 3]], width: usize, height: usize, target: usize, compac
 
 /// Relabels so every region is 4-connected; pieces under `min_size` pixels join the region
 /// met just before them in scan order.
-fn enforce_connectivity(labels: &[u32], width: usize, height: usize, min_size: usize) -> Superpixels {
+fn enforce_connectivity(
+    labels: &[u32],
+    width: usize,
+    height: usize,
+    min_size: usize,
+) -> Superpixels {
     let n = width * height;
     let mut out = vec![u32::MAX; n];
     let mut next = 0u32;
@@ -166,7 +183,12 @@ fn enforce_connectivity(labels: &[u32], width: usize, height: usize, min_size: u
             _ => next += 1,
         }
     }
-    Superpixels { width, height, labels: out, count: next as usize }
+    Superpixels {
+        width,
+        height,
+        labels: out,
+        count: next as usize,
+    }
 }
 
 #[cfg(test)]
@@ -176,7 +198,15 @@ mod tests {
     #[test]
     fn regions_are_connected_and_follow_a_colour_edge() {
         let (w, h) = (60, 40);
-        let lab: Vec<[f32; 3]> = (0..w * h).map(|i| if i % w < 30 { [20.0, 0.0, 0.0] } else { [80.0, 0.0, 0.0] }).collect();
+        let lab: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| {
+                if i % w < 30 {
+                    [20.0, 0.0, 0.0]
+                } else {
+                    [80.0, 0.0, 0.0]
+                }
+            })
+            .collect();
         let sp = slic(&lab, w, h, 24, 10.0, 10);
         assert!(sp.count >= 12 && sp.count <= 48, "{} regions", sp.count);
         // No region straddles the edge at x = 30.
@@ -197,7 +227,12 @@ mod tests {
             while let Some(p) = stack.pop() {
                 count += 1;
                 let (x, y) = (p % w, p / w);
-                for (nx, ny) in [(x.wrapping_sub(1), y), (x + 1, y), (x, y.wrapping_sub(1)), (x, y + 1)] {
+                for (nx, ny) in [
+                    (x.wrapping_sub(1), y),
+                    (x + 1, y),
+                    (x, y.wrapping_sub(1)),
+                    (x, y + 1),
+                ] {
                     if nx < w && ny < h && !seen[ny * w + nx] && sp.labels[ny * w + nx] == l {
                         seen[ny * w + nx] = true;
                         stack.push(ny * w + nx);

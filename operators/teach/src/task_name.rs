@@ -7,16 +7,24 @@
 pub struct TaskName(String);
 
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error("task name {0:?} is invalid: use 1 to 64 letters, digits, '_' or '-', starting with a letter or digit")]
+#[error(
+    "task name {0:?} is invalid: use 1 to 64 letters, digits, '_' or '-', starting with a letter or digit"
+)]
 pub struct BadTaskName(pub String);
 
 impl TaskName {
     pub fn parse(name: &str) -> Result<Self, BadTaskName> {
         let ok = !name.is_empty()
             && name.len() <= 64
-            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
             && name.as_bytes()[0].is_ascii_alphanumeric();
-        if ok { Ok(Self(name.to_string())) } else { Err(BadTaskName(name.chars().take(80).collect())) }
+        if ok {
+            Ok(Self(name.to_string()))
+        } else {
+            Err(BadTaskName(name.chars().take(80).collect()))
+        }
     }
 
     pub fn as_str(&self) -> &str {
@@ -36,7 +44,21 @@ mod tests {
 
     #[test]
     fn rejects_names_that_could_escape_the_store() {
-        for bad in ["", "..", ".", "../x", "a/b", "a\\b", "-x", "_x", " a", "a b", "a\0b", "ü", &"x".repeat(65)] {
+        for bad in [
+            "",
+            "..",
+            ".",
+            "../x",
+            "a/b",
+            "a\\b",
+            "-x",
+            "_x",
+            " a",
+            "a b",
+            "a\0b",
+            "ü",
+            &"x".repeat(65),
+        ] {
             assert!(TaskName::parse(bad).is_err(), "{bad:?} accepted");
         }
         for good in ["cup_handle", "drill-grip", "A1", &"x".repeat(64)] {

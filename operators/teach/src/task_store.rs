@@ -58,7 +58,10 @@ pub enum StoreError {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
-    move |source| StoreError::Io { path: path.to_path_buf(), source }
+    move |source| StoreError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// A task and how many demonstrations it holds.
@@ -90,7 +93,10 @@ impl TaskStore {
     pub fn open(root: impl Into<PathBuf>) -> Result<Self, StoreError> {
         let root = root.into();
         std::fs::create_dir_all(&root).map_err(io(&root))?;
-        let store = Self { root, lock: Mutex::new(()) };
+        let store = Self {
+            root,
+            lock: Mutex::new(()),
+        };
         for task in store.task_dirs()? {
             let dir = store.root.join(task.as_str());
             for entry in std::fs::read_dir(&dir).map_err(io(&dir))? {
@@ -137,7 +143,12 @@ impl TaskStore {
         let _g = self.guard();
         self.task_dirs()?
             .into_iter()
-            .map(|t| -> Result<TaskInfo, StoreError> { Ok(TaskInfo { demonstrations: self.ids_in(&t)?.len(), name: t.to_string() }) })
+            .map(|t| -> Result<TaskInfo, StoreError> {
+                Ok(TaskInfo {
+                    demonstrations: self.ids_in(&t)?.len(),
+                    name: t.to_string(),
+                })
+            })
             .collect()
     }
 
@@ -147,7 +158,9 @@ impl TaskStore {
         let dir = self.task_dir(task);
         match std::fs::create_dir(&dir) {
             Ok(()) => sync_dir(&self.root),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(StoreError::TaskExists(task.to_string())),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                Err(StoreError::TaskExists(task.to_string()))
+            }
             Err(e) => Err(io(&dir)(e)),
         }
     }
@@ -175,7 +188,9 @@ impl TaskStore {
         let dir = self.task_dir(task);
         let entries = match std::fs::read_dir(&dir) {
             Ok(e) => e,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(StoreError::NoSuchTask(task.to_string())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(StoreError::NoSuchTask(task.to_string()));
+            }
             Err(e) => return Err(io(&dir)(e)),
         };
         let mut ids = Vec::new();
@@ -221,10 +236,14 @@ impl TaskStore {
             return Err(StoreError::DemonstrationExists { path });
         }
         let temp = dir.join(format!("{TEMP_PREFIX}{id}.{EXTENSION}"));
-        let written = write_parquet(&temp, demonstration).and_then(|()| match std::fs::hard_link(&temp, &path) {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(StoreError::DemonstrationExists { path: path.clone() }),
-            Err(e) => Err(io(&path)(e)),
+        let written = write_parquet(&temp, demonstration).and_then(|()| {
+            match std::fs::hard_link(&temp, &path) {
+                Ok(()) => Ok(()),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    Err(StoreError::DemonstrationExists { path: path.clone() })
+                }
+                Err(e) => Err(io(&path)(e)),
+            }
         });
         let removed = std::fs::remove_file(&temp);
         written?;
@@ -241,7 +260,10 @@ impl TaskStore {
             return Err(StoreError::NoSuchTask(task.to_string()));
         }
         if !path.exists() {
-            return Err(StoreError::NoSuchDemonstration { task: task.to_string(), id: id.to_string() });
+            return Err(StoreError::NoSuchDemonstration {
+                task: task.to_string(),
+                id: id.to_string(),
+            });
         }
         let mut d = read_parquet(&path)?;
         d.task = task.to_string();
@@ -270,8 +292,13 @@ fn write_parquet(path: &Path, demonstration: &Demonstration) -> Result<(), Store
     let file = File::create(path).map_err(io(path))?;
     let batch = demonstration.to_batch();
     // The images dominate; zstd's default level keeps writes in the milliseconds.
-    let props = WriterProperties::builder().set_compression(Compression::ZSTD(ZstdLevel::default())).build();
-    let parquet = |e: parquet::errors::ParquetError| StoreError::Io { path: path.to_path_buf(), source: std::io::Error::other(e) };
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .build();
+    let parquet = |e: parquet::errors::ParquetError| StoreError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e),
+    };
     let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(parquet)?;
     writer.write(&batch).map_err(parquet)?;
     let file = writer.into_inner().map_err(parquet)?;
@@ -279,7 +306,10 @@ fn write_parquet(path: &Path, demonstration: &Demonstration) -> Result<(), Store
 }
 
 fn read_parquet(path: &Path) -> Result<Demonstration, StoreError> {
-    let corrupt = |reason: String| StoreError::Corrupt { path: path.to_path_buf(), reason };
+    let corrupt = |reason: String| StoreError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    };
     let file = File::open(path).map_err(io(path))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
         .and_then(|b| b.build())
@@ -289,7 +319,12 @@ fn read_parquet(path: &Path) -> Result<Demonstration, StoreError> {
         batches.push(batch.map_err(|e| corrupt(e.to_string()))?);
     }
     let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
-    let [batch] = batches.as_slice() else { return Err(corrupt(format!("holds {rows} rows in {} batches, one row expected", batches.len()))) };
+    let [batch] = batches.as_slice() else {
+        return Err(corrupt(format!(
+            "holds {rows} rows in {} batches, one row expected",
+            batches.len()
+        )));
+    };
     Demonstration::from_batch(batch).map_err(|e| corrupt(e.to_string()))
 }
 
@@ -307,9 +342,24 @@ mod tests {
             frame_index: 42,
             width,
             height,
-            rgb: (0..width * height * 3).map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed)).collect(),
-            mask: (0..width * height).map(|i| if (i + seed as u32) % 3 == 0 { 255 } else { 0 }).collect(),
-            clicks: vec![Click { x: 1, y: 2, positive: true }, Click { x: 6, y: 4, positive: false }],
+            rgb: (0..width * height * 3)
+                .map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed))
+                .collect(),
+            mask: (0..width * height)
+                .map(|i| if (i + seed as u32) % 3 == 0 { 255 } else { 0 })
+                .collect(),
+            clicks: vec![
+                Click {
+                    x: 1,
+                    y: 2,
+                    positive: true,
+                },
+                Click {
+                    x: 6,
+                    y: 4,
+                    positive: false,
+                },
+            ],
             accepted_ns: 1_765_532_229_123_456_789,
         }
     }
@@ -323,12 +373,23 @@ mod tests {
             let store = TaskStore::open(dir.path()).unwrap();
             store.write(&a).unwrap();
             store.write(&b).unwrap();
-            store.create_task(&TaskName::parse("drill_grip").unwrap()).unwrap();
+            store
+                .create_task(&TaskName::parse("drill_grip").unwrap())
+                .unwrap();
         }
         let store = TaskStore::open(dir.path()).unwrap();
         assert_eq!(
             store.tasks().unwrap(),
-            vec![TaskInfo { name: "cup_handle".into(), demonstrations: 2 }, TaskInfo { name: "drill_grip".into(), demonstrations: 0 }]
+            vec![
+                TaskInfo {
+                    name: "cup_handle".into(),
+                    demonstrations: 2
+                },
+                TaskInfo {
+                    name: "drill_grip".into(),
+                    demonstrations: 0
+                }
+            ]
         );
         let task = TaskName::parse("cup_handle").unwrap();
         let back = store.read_task(&task).unwrap();
@@ -336,7 +397,10 @@ mod tests {
         assert_eq!(back.demonstrations, vec![a.clone(), b]);
         assert_eq!(store.read(&task, "100-1").unwrap().rgb, a.rgb);
         // No temporary files are left behind.
-        let names: Vec<String> = std::fs::read_dir(dir.path().join("cup_handle")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        let names: Vec<String> = std::fs::read_dir(dir.path().join("cup_handle"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
         assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
     }
 
@@ -345,14 +409,34 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = TaskStore::open(dir.path().join("store")).unwrap();
         store.write(&demo("t", "1", 0)).unwrap();
-        assert!(matches!(store.write(&demo("t", "1", 1)), Err(StoreError::DemonstrationExists { .. })));
-        assert_eq!(store.read(&TaskName::parse("t").unwrap(), "1").unwrap(), demo("t", "1", 0));
+        assert!(matches!(
+            store.write(&demo("t", "1", 1)),
+            Err(StoreError::DemonstrationExists { .. })
+        ));
+        assert_eq!(
+            store.read(&TaskName::parse("t").unwrap(), "1").unwrap(),
+            demo("t", "1", 0)
+        );
         for bad in ["../x", "..", "a/b", ""] {
-            assert!(matches!(store.write(&demo(bad, "2", 0)), Err(StoreError::BadName(_))), "{bad:?}");
-            assert!(matches!(store.write(&demo("t", bad, 0)), Err(StoreError::BadName(_))), "{bad:?}");
+            assert!(
+                matches!(store.write(&demo(bad, "2", 0)), Err(StoreError::BadName(_))),
+                "{bad:?}"
+            );
+            assert!(
+                matches!(store.write(&demo("t", bad, 0)), Err(StoreError::BadName(_))),
+                "{bad:?}"
+            );
         }
-        assert!(store.read(&TaskName::parse("t").unwrap(), "../../x").is_err());
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "nothing written beside the store");
+        assert!(
+            store
+                .read(&TaskName::parse("t").unwrap(), "../../x")
+                .is_err()
+        );
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "nothing written beside the store"
+        );
     }
 
     #[test]
@@ -379,15 +463,33 @@ mod tests {
     fn rename_moves_demonstrations_and_refuses_clobbering() {
         let dir = tempfile::tempdir().unwrap();
         let store = TaskStore::open(dir.path()).unwrap();
-        let (a, b, c) = (TaskName::parse("a").unwrap(), TaskName::parse("b").unwrap(), TaskName::parse("c").unwrap());
+        let (a, b, c) = (
+            TaskName::parse("a").unwrap(),
+            TaskName::parse("b").unwrap(),
+            TaskName::parse("c").unwrap(),
+        );
         store.write(&demo("a", "1", 0)).unwrap();
         store.create_task(&b).unwrap();
-        assert!(matches!(store.create_task(&b), Err(StoreError::TaskExists(_))));
-        assert!(matches!(store.rename_task(&a, &b), Err(StoreError::TaskExists(_))));
-        assert!(matches!(store.rename_task(&c, &a), Err(StoreError::NoSuchTask(_))));
+        assert!(matches!(
+            store.create_task(&b),
+            Err(StoreError::TaskExists(_))
+        ));
+        assert!(matches!(
+            store.rename_task(&a, &b),
+            Err(StoreError::TaskExists(_))
+        ));
+        assert!(matches!(
+            store.rename_task(&c, &a),
+            Err(StoreError::NoSuchTask(_))
+        ));
         store.rename_task(&a, &c).unwrap();
         assert_eq!(store.read(&c, "1").unwrap().task, "c");
-        let names: Vec<_> = store.tasks().unwrap().into_iter().map(|t| (t.name, t.demonstrations)).collect();
+        let names: Vec<_> = store
+            .tasks()
+            .unwrap()
+            .into_iter()
+            .map(|t| (t.name, t.demonstrations))
+            .collect();
         assert_eq!(names, vec![("b".to_string(), 0), ("c".to_string(), 1)]);
     }
 
@@ -397,7 +499,13 @@ mod tests {
         std::fs::create_dir(dir.path().join("t")).unwrap();
         std::fs::write(dir.path().join("t").join(".tmp-9.parquet"), b"half").unwrap();
         let store = TaskStore::open(dir.path()).unwrap();
-        assert_eq!(store.tasks().unwrap(), vec![TaskInfo { name: "t".into(), demonstrations: 0 }]);
+        assert_eq!(
+            store.tasks().unwrap(),
+            vec![TaskInfo {
+                name: "t".into(),
+                demonstrations: 0
+            }]
+        );
         assert!(!dir.path().join("t").join(".tmp-9.parquet").exists());
     }
 }

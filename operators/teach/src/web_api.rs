@@ -84,8 +84,21 @@ impl Demonstration {
             width: self.frame.width,
             height: self.frame.height,
             rgb: self.frame.data.clone(),
-            mask: self.mask.data.iter().map(|&v| if v != 0 { 255 } else { 0 }).collect(),
-            clicks: self.clicks.iter().map(|c| gasflow_schemas::Click { x: c.x, y: c.y, positive: c.positive }).collect(),
+            mask: self
+                .mask
+                .data
+                .iter()
+                .map(|&v| if v != 0 { 255 } else { 0 })
+                .collect(),
+            clicks: self
+                .clicks
+                .iter()
+                .map(|c| gasflow_schemas::Click {
+                    x: c.x,
+                    y: c.y,
+                    positive: c.positive,
+                })
+                .collect(),
             accepted_ns: self.accepted_ns,
         }
     }
@@ -147,8 +160,12 @@ pub enum AdaptationStatus {
     NotAdapted,
     Adapting,
     /// Adapted to this many demonstrations.
-    Adapted { demonstrations: usize },
-    Failed { reason: String },
+    Adapted {
+        demonstrations: usize,
+    },
+    Failed {
+        reason: String,
+    },
 }
 
 /// A task as the picker shows it.
@@ -250,7 +267,10 @@ pub struct TeachServer {
 }
 
 fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 #[derive(Debug)]
@@ -269,7 +289,11 @@ impl From<JsonRejection> for ApiError {
 }
 
 impl TeachServer {
-    pub fn new(tokens: TokenSet, sink: Arc<dyn DemonstrationSink>, segmenter: SegmenterConfig) -> Self {
+    pub fn new(
+        tokens: TokenSet,
+        sink: Arc<dyn DemonstrationSink>,
+        segmenter: SegmenterConfig,
+    ) -> Self {
         Self::build(tokens, sink, None, segmenter)
     }
 
@@ -285,10 +309,31 @@ impl TeachServer {
         Self::build(tokens, sink, Some(publisher), segmenter)
     }
 
-    fn build(tokens: TokenSet, sink: Arc<dyn DemonstrationSink>, publisher: Option<tokio::sync::mpsc::Sender<PublishRequest>>, segmenter: SegmenterConfig) -> Self {
-        let inner = Inner { latest: None, recent: VecDeque::new(), review: None, next_id: 1, session: None, adaptation: HashMap::new() };
-        let shared = Shared { tokens, sink, publisher, segmenter, inner: Mutex::new(inner) };
-        Self { shared: Arc::new(shared), max_body_bytes: DEFAULT_MAX_BODY_BYTES }
+    fn build(
+        tokens: TokenSet,
+        sink: Arc<dyn DemonstrationSink>,
+        publisher: Option<tokio::sync::mpsc::Sender<PublishRequest>>,
+        segmenter: SegmenterConfig,
+    ) -> Self {
+        let inner = Inner {
+            latest: None,
+            recent: VecDeque::new(),
+            review: None,
+            next_id: 1,
+            session: None,
+            adaptation: HashMap::new(),
+        };
+        let shared = Shared {
+            tokens,
+            sink,
+            publisher,
+            segmenter,
+            inner: Mutex::new(inner),
+        };
+        Self {
+            shared: Arc::new(shared),
+            max_body_bytes: DEFAULT_MAX_BODY_BYTES,
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
@@ -314,7 +359,11 @@ impl TeachServer {
     /// Offers a new frame with the task model's predicted object probability on it (review
     /// mode): a session started on this frame begins with the prediction as its mask and as the
     /// segmenter's prior, so the teacher accepts it as is or fixes it with clicks.
-    pub fn set_frame_with_prediction(&self, frame: RgbImage, prediction: Option<ProbabilityMap>) -> Result<u64, crate::TeachError> {
+    pub fn set_frame_with_prediction(
+        &self,
+        frame: RgbImage,
+        prediction: Option<ProbabilityMap>,
+    ) -> Result<u64, crate::TeachError> {
         if let Some(p) = &prediction {
             check_prediction(&frame, p)?;
         }
@@ -323,16 +372,31 @@ impl TeachServer {
 
     /// Offers a camera frame of the dataflow, remembering where it came from (a prediction
     /// names its frame by origin, and a demonstration carries it).
-    pub fn set_frame_from(&self, frame: RgbImage, origin: FrameOrigin) -> Result<u64, crate::TeachError> {
+    pub fn set_frame_from(
+        &self,
+        frame: RgbImage,
+        origin: FrameOrigin,
+    ) -> Result<u64, crate::TeachError> {
         self.add_frame(frame, origin, None)
     }
 
-    fn add_frame(&self, frame: RgbImage, origin: FrameOrigin, prediction: Option<ProbabilityMap>) -> Result<u64, crate::TeachError> {
+    fn add_frame(
+        &self,
+        frame: RgbImage,
+        origin: FrameOrigin,
+        prediction: Option<ProbabilityMap>,
+    ) -> Result<u64, crate::TeachError> {
         frame.validate()?;
         let mut inner = self.lock();
         let id = inner.next_id;
         inner.next_id += 1;
-        let slot = Slot { id, origin, frame: Arc::new(frame), prediction, prediction_task: None };
+        let slot = Slot {
+            id,
+            origin,
+            frame: Arc::new(frame),
+            prediction,
+            prediction_task: None,
+        };
         if slot.prediction.is_some() {
             inner.review = Some(slot.clone());
         }
@@ -347,9 +411,16 @@ impl TeachServer {
     /// Attaches the task model's prediction to the newest recent frame with this origin, which
     /// becomes the frame of review mode (`POST /api/review`). Returns the frame's id, or None
     /// when no recent frame matches (the prediction came too late).
-    pub fn offer_prediction(&self, origin: &FrameOrigin, task: Option<String>, prediction: ProbabilityMap) -> Result<Option<u64>, crate::TeachError> {
+    pub fn offer_prediction(
+        &self,
+        origin: &FrameOrigin,
+        task: Option<String>,
+        prediction: ProbabilityMap,
+    ) -> Result<Option<u64>, crate::TeachError> {
         let mut inner = self.lock();
-        let Some(slot) = inner.recent.iter_mut().rev().find(|s| &s.origin == origin) else { return Ok(None) };
+        let Some(slot) = inner.recent.iter_mut().rev().find(|s| &s.origin == origin) else {
+            return Ok(None);
+        };
         check_prediction(&slot.frame, &prediction)?;
         slot.prediction = Some(prediction);
         slot.prediction_task = task;
@@ -374,42 +445,96 @@ impl TeachServer {
             .route("/accept", post(accept))
             .route("/tasks", get(list_tasks).post(create_task))
             .route("/tasks/rename", post(rename_task))
-            .route_layer(middleware::from_fn_with_state(self.shared.clone(), require_token));
+            .route_layer(middleware::from_fn_with_state(
+                self.shared.clone(),
+                require_token,
+            ));
         Router::new()
-            .route("/", get(|| async { ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML) }))
-            .route("/app.js", get(|| async { ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8")], APP_JS) }))
-            .route("/style.css", get(|| async { ([(header::CONTENT_TYPE, "text/css; charset=utf-8")], STYLE_CSS) }))
+            .route(
+                "/",
+                get(|| async {
+                    (
+                        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
+                        INDEX_HTML,
+                    )
+                }),
+            )
+            .route(
+                "/app.js",
+                get(|| async {
+                    (
+                        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+                        APP_JS,
+                    )
+                }),
+            )
+            .route(
+                "/style.css",
+                get(|| async {
+                    (
+                        [(header::CONTENT_TYPE, "text/css; charset=utf-8")],
+                        STYLE_CSS,
+                    )
+                }),
+            )
             .nest("/api", api)
             .layer(DefaultBodyLimit::max(self.max_body_bytes))
             .with_state(self.shared.clone())
     }
 
     /// Serves until the listener fails or `shutdown` completes.
-    pub async fn serve(self, listener: tokio::net::TcpListener, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
-        axum::serve(listener, self.router()).with_graceful_shutdown(shutdown).await
+    pub async fn serve(
+        self,
+        listener: tokio::net::TcpListener,
+        shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
+        axum::serve(listener, self.router())
+            .with_graceful_shutdown(shutdown)
+            .await
     }
 
     /// Binds `addr` (e.g. `127.0.0.1:8080`) and serves.
-    pub async fn bind_and_serve(self, addr: SocketAddr, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+    pub async fn bind_and_serve(
+        self,
+        addr: SocketAddr,
+        shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
         let listener = tokio::net::TcpListener::bind(addr).await?;
         self.serve(listener, shutdown).await
     }
 }
 
-async fn require_token(State(shared): State<Arc<Shared>>, request: Request, next: Next) -> Response {
-    let header = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+async fn require_token(
+    State(shared): State<Arc<Shared>>,
+    request: Request,
+    next: Next,
+) -> Response {
+    let header = request
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok());
     if shared.tokens.accepts_header(header) {
         next.run(request).await
     } else {
-        let mut r = ApiError(StatusCode::UNAUTHORIZED, "missing or wrong token: send Authorization: Bearer TOKEN".into()).into_response();
-        r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        let mut r = ApiError(
+            StatusCode::UNAUTHORIZED,
+            "missing or wrong token: send Authorization: Bearer TOKEN".into(),
+        )
+        .into_response();
+        r.headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         r
     }
 }
 
 fn check_prediction(frame: &RgbImage, p: &ProbabilityMap) -> Result<(), crate::TeachError> {
     if (p.width, p.height) != (frame.width, frame.height) {
-        return Err(crate::TeachError::SizeMismatch { width: frame.width, height: frame.height, mask_width: p.width, mask_height: p.height });
+        return Err(crate::TeachError::SizeMismatch {
+            width: frame.width,
+            height: frame.height,
+            mask_width: p.width,
+            mask_height: p.height,
+        });
     }
     ProbabilityMap::new(p.width, p.height, p.data.clone())?;
     Ok(())
@@ -433,7 +558,10 @@ fn run_length(mask: &Mask) -> Vec<u32> {
 }
 
 fn state_of(inner: &Inner) -> Result<SessionState, ApiError> {
-    let s = inner.session.as_ref().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?;
+    let s = inner
+        .session
+        .as_ref()
+        .ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?;
     let seg = s.clicks.segmentation();
     Ok(SessionState {
         frame_id: s.frame_id,
@@ -473,10 +601,18 @@ async fn with_session<T: Send + 'static>(
         let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
         if start != Start::Keep || inner.session.is_none() {
             let slot = match start {
-                Start::Review => inner.review.clone().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no prediction received yet: nothing to review".into()))?,
-                _ => inner.latest.clone().ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?,
+                Start::Review => inner.review.clone().ok_or_else(|| {
+                    ApiError(
+                        StatusCode::CONFLICT,
+                        "no prediction received yet: nothing to review".into(),
+                    )
+                })?,
+                _ => inner.latest.clone().ok_or_else(|| {
+                    ApiError(StatusCode::CONFLICT, "no frame received yet".into())
+                })?,
             };
-            let internal = |e: crate::TeachError| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
+            let internal =
+                |e: crate::TeachError| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
             let mut clicks = ClickSession::new(&slot.frame, &shared.segmenter).map_err(internal)?;
             let reviewing = slot.prediction.is_some();
             if reviewing {
@@ -494,31 +630,60 @@ async fn with_session<T: Send + 'static>(
         f(&mut inner)
     })
     .await
-    .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("segmentation task failed: {e}")))?
+    .map_err(|e| {
+        ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("segmentation task failed: {e}"),
+        )
+    })?
 }
 
 async fn state(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Keep, |inner| state_of(inner)).await.map(Json)
+    with_session(shared, Start::Keep, |inner| state_of(inner))
+        .await
+        .map(Json)
 }
 
 async fn new_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Latest, |inner| state_of(inner)).await.map(Json)
+    with_session(shared, Start::Latest, |inner| state_of(inner))
+        .await
+        .map(Json)
 }
 
 async fn review_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Review, |inner| state_of(inner)).await.map(Json)
+    with_session(shared, Start::Review, |inner| state_of(inner))
+        .await
+        .map(Json)
 }
 
 async fn frame_png(State(shared): State<Arc<Shared>>) -> Result<Response, ApiError> {
     let png = with_session(shared, Start::Keep, |inner| {
         let s = inner.session.as_ref().expect("session started");
         let mut out = Vec::new();
-        image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut out), &s.frame.data, s.frame.width, s.frame.height, image::ExtendedColorType::Rgb8)
-            .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("encoding the frame: {e}")))?;
+        image::ImageEncoder::write_image(
+            image::codecs::png::PngEncoder::new(&mut out),
+            &s.frame.data,
+            s.frame.width,
+            s.frame.height,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| {
+            ApiError(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("encoding the frame: {e}"),
+            )
+        })?;
         Ok(out)
     })
     .await?;
-    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-store")], png).into_response())
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        png,
+    )
+        .into_response())
 }
 
 #[derive(Deserialize)]
@@ -529,11 +694,20 @@ struct ClickBody {
     positive: bool,
 }
 
-async fn click(State(shared): State<Arc<Shared>>, body: Result<Json<ClickBody>, JsonRejection>) -> Result<Json<SessionState>, ApiError> {
+async fn click(
+    State(shared): State<Arc<Shared>>,
+    body: Result<Json<ClickBody>, JsonRejection>,
+) -> Result<Json<SessionState>, ApiError> {
     let Json(b) = body?;
     with_session(shared, Start::Keep, move |inner| {
         let s = inner.session.as_mut().expect("session started");
-        s.clicks.add_click(Click { x: b.x, y: b.y, positive: b.positive }).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
+        s.clicks
+            .add_click(Click {
+                x: b.x,
+                y: b.y,
+                positive: b.positive,
+            })
+            .map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
         state_of(inner)
     })
     .await
@@ -542,7 +716,12 @@ async fn click(State(shared): State<Arc<Shared>>, body: Result<Json<ClickBody>, 
 
 async fn undo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
     with_session(shared, Start::Keep, |inner| {
-        inner.session.as_mut().expect("session started").clicks.undo();
+        inner
+            .session
+            .as_mut()
+            .expect("session started")
+            .clicks
+            .undo();
         state_of(inner)
     })
     .await
@@ -551,7 +730,12 @@ async fn undo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, A
 
 async fn redo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
     with_session(shared, Start::Keep, |inner| {
-        inner.session.as_mut().expect("session started").clicks.redo();
+        inner
+            .session
+            .as_mut()
+            .expect("session started")
+            .clicks
+            .redo();
         state_of(inner)
     })
     .await
@@ -560,7 +744,12 @@ async fn redo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, A
 
 async fn reset(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
     with_session(shared, Start::Keep, |inner| {
-        inner.session.as_mut().expect("session started").clicks.reset();
+        inner
+            .session
+            .as_mut()
+            .expect("session started")
+            .clicks
+            .reset();
         state_of(inner)
     })
     .await
@@ -575,14 +764,21 @@ struct AcceptBody {
 
 /// Stores (durably, through the sink), then publishes, then acknowledges. The session lock is
 /// not held while storing or publishing, so frames keep arriving meanwhile.
-async fn accept(State(shared): State<Arc<Shared>>, body: Result<Json<AcceptBody>, JsonRejection>) -> Result<Json<Accepted>, ApiError> {
+async fn accept(
+    State(shared): State<Arc<Shared>>,
+    body: Result<Json<AcceptBody>, JsonRejection>,
+) -> Result<Json<Accepted>, ApiError> {
     let Json(b) = body?;
-    let task = TaskName::parse(&b.task).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
+    let task =
+        TaskName::parse(&b.task).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
     let demo = with_session(shared.clone(), Start::Keep, move |inner| {
         let s = inner.session.as_ref().expect("session started");
         let mask = s.clicks.segmentation().mask.clone();
         if mask.area() == 0 {
-            return Err(ApiError(StatusCode::BAD_REQUEST, "the mask is empty: click on the object first".into()));
+            return Err(ApiError(
+                StatusCode::BAD_REQUEST,
+                "the mask is empty: click on the object first".into(),
+            ));
         }
         let accepted_ns = now_ns();
         Ok(Demonstration {
@@ -600,22 +796,53 @@ async fn accept(State(shared): State<Arc<Shared>>, body: Result<Json<AcceptBody>
     let sink = shared.sink.clone();
     let demo = tokio::task::spawn_blocking(move || sink.store(&demo).map(|()| demo))
         .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("storing task failed: {e}")))?
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("storing the demonstration failed: {e:#}")))?;
+        .map_err(|e| {
+            ApiError(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("storing task failed: {e}"),
+            )
+        })?
+        .map_err(|e| {
+            ApiError(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("storing the demonstration failed: {e:#}"),
+            )
+        })?;
     let published = match &shared.publisher {
         None => false,
         Some(publisher) => {
-            let not_published = |why: String| ApiError(StatusCode::BAD_GATEWAY, format!("stored as {}/{} but not published: {why}", demo.task, demo.id));
+            let not_published = |why: String| {
+                ApiError(
+                    StatusCode::BAD_GATEWAY,
+                    format!(
+                        "stored as {}/{} but not published: {why}",
+                        demo.task, demo.id
+                    ),
+                )
+            };
             let (done, answer) = tokio::sync::oneshot::channel();
             publisher
-                .send(PublishRequest { demonstration: demo.to_message(), done })
+                .send(PublishRequest {
+                    demonstration: demo.to_message(),
+                    done,
+                })
                 .await
                 .map_err(|_| not_published("the dataflow output is closed".into()))?;
-            answer.await.map_err(|_| not_published("the dataflow output is closed".into()))?.map_err(not_published)?;
+            answer
+                .await
+                .map_err(|_| not_published("the dataflow output is closed".into()))?
+                .map_err(not_published)?;
             true
         }
     };
-    Ok(Json(Accepted { task: demo.task.to_string(), id: demo.id, frame_id: demo.frame_id, stored: true, published, area: demo.mask.area() }))
+    Ok(Json(Accepted {
+        task: demo.task.to_string(),
+        id: demo.id,
+        frame_id: demo.frame_id,
+        stored: true,
+        published,
+        area: demo.mask.area(),
+    }))
 }
 
 fn store_error(e: StoreError) -> ApiError {
@@ -630,16 +857,29 @@ fn store_error(e: StoreError) -> ApiError {
 }
 
 /// Runs a task-store operation off the async threads, then lists the tasks.
-async fn with_tasks(shared: Arc<Shared>, f: impl FnOnce(&dyn DemonstrationSink) -> Result<(), StoreError> + Send + 'static) -> Result<Json<TaskList>, ApiError> {
+async fn with_tasks(
+    shared: Arc<Shared>,
+    f: impl FnOnce(&dyn DemonstrationSink) -> Result<(), StoreError> + Send + 'static,
+) -> Result<Json<TaskList>, ApiError> {
     let s = shared.clone();
-    let tasks = tokio::task::spawn_blocking(move || f(s.sink.as_ref()).and_then(|()| s.sink.tasks()))
-        .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("task store failed: {e}")))?
-        .map_err(store_error)?;
+    let tasks =
+        tokio::task::spawn_blocking(move || f(s.sink.as_ref()).and_then(|()| s.sink.tasks()))
+            .await
+            .map_err(|e| {
+                ApiError(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    format!("task store failed: {e}"),
+                )
+            })?
+            .map_err(store_error)?;
     let inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
     let tasks = tasks
         .into_iter()
-        .map(|t| TaskSummary { adaptation: inner.adaptation.get(&t.name).cloned().unwrap_or_default(), name: t.name, demonstrations: t.demonstrations })
+        .map(|t| TaskSummary {
+            adaptation: inner.adaptation.get(&t.name).cloned().unwrap_or_default(),
+            name: t.name,
+            demonstrations: t.demonstrations,
+        })
         .collect();
     Ok(Json(TaskList { tasks }))
 }
@@ -658,10 +898,15 @@ struct CreateTaskBody {
     name: String,
 }
 
-async fn create_task(State(shared): State<Arc<Shared>>, body: Result<Json<CreateTaskBody>, JsonRejection>) -> Result<(StatusCode, Json<TaskList>), ApiError> {
+async fn create_task(
+    State(shared): State<Arc<Shared>>,
+    body: Result<Json<CreateTaskBody>, JsonRejection>,
+) -> Result<(StatusCode, Json<TaskList>), ApiError> {
     let Json(b) = body?;
     let task = task_name(&b.name)?;
-    with_tasks(shared, move |sink| sink.create_task(&task)).await.map(|list| (StatusCode::CREATED, list))
+    with_tasks(shared, move |sink| sink.create_task(&task))
+        .await
+        .map(|list| (StatusCode::CREATED, list))
 }
 
 #[derive(Deserialize)]
@@ -671,14 +916,22 @@ struct RenameTaskBody {
     to: String,
 }
 
-async fn rename_task(State(shared): State<Arc<Shared>>, body: Result<Json<RenameTaskBody>, JsonRejection>) -> Result<Json<TaskList>, ApiError> {
+async fn rename_task(
+    State(shared): State<Arc<Shared>>,
+    body: Result<Json<RenameTaskBody>, JsonRejection>,
+) -> Result<Json<TaskList>, ApiError> {
     let Json(b) = body?;
     let (from, to) = (task_name(&b.from)?, task_name(&b.to)?);
     let sink = shared.sink.clone();
     let (f, t) = (from.clone(), to.clone());
     tokio::task::spawn_blocking(move || sink.rename_task(&f, &t))
         .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("task store failed: {e}")))?
+        .map_err(|e| {
+            ApiError(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("task store failed: {e}"),
+            )
+        })?
         .map_err(store_error)?;
     {
         let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());

@@ -10,7 +10,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use gasflow_node::{Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params};
+use gasflow_node::{
+    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+};
 use gasflow_schemas::{Frame, Mask, MessageKind};
 use serde::Deserialize;
 use tokio::sync::{mpsc, oneshot};
@@ -26,7 +28,11 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     summary: "Serves the teaching page: clicks segment the grasp area on the newest frame; accepted masks are stored in the task store and published as demonstrations.",
     inputs: Ports::Fixed {
         ports: &[
-            PortSpec { name: "frame", kind: MessageKind::Frame, doc: "camera frames; the newest is offered to the teacher" },
+            PortSpec {
+                name: "frame",
+                kind: MessageKind::Frame,
+                doc: "camera frames; the newest is offered to the teacher",
+            },
             PortSpec {
                 name: "prediction",
                 kind: MessageKind::Mask,
@@ -98,13 +104,20 @@ fn default_max_body_bytes() -> usize {
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
     if p.tokens_file.is_none() && p.tokens.is_empty() {
-        return Err(ParamsError::at(params.span(), "params: give `tokens_file` or `tokens`: remote teachers need an access token"));
+        return Err(ParamsError::at(
+            params.span(),
+            "params: give `tokens_file` or `tokens`: remote teachers need an access token",
+        ));
     }
     if !p.tokens.is_empty() {
-        TokenSet::from_tokens(&p.tokens).map_err(|e| ParamsError::at(params.span(), format!("params.tokens: {e}")))?;
+        TokenSet::from_tokens(&p.tokens)
+            .map_err(|e| ParamsError::at(params.span(), format!("params.tokens: {e}")))?;
     }
     if p.max_body_bytes < 1024 {
-        return Err(ParamsError::at(params.span(), "params.max_body_bytes: at least 1024 bytes are needed for the API's bodies"));
+        return Err(ParamsError::at(
+            params.span(),
+            "params.max_body_bytes: at least 1024 bytes are needed for the API's bodies",
+        ));
     }
     Ok(Box::new(TeachWeb { params: p }))
 }
@@ -121,18 +134,33 @@ impl Operator for TeachWeb {
 
 /// Reads a tokens file: one token per line; blank lines and lines starting with `#` are skipped.
 pub fn read_tokens_file(path: &Path) -> anyhow::Result<Vec<String>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("teach/web: cannot read tokens_file {}", path.display()))?;
-    Ok(text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(str::to_string).collect())
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("teach/web: cannot read tokens_file {}", path.display()))?;
+    Ok(text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(str::to_string)
+        .collect())
 }
 
 fn token_set(p: &Params) -> anyhow::Result<TokenSet> {
     let mut tokens = p.tokens.clone();
     if let Some(file) = &p.tokens_file {
         let from_file = read_tokens_file(file)?;
-        anyhow::ensure!(!from_file.is_empty(), "teach/web: tokens_file {} holds no token", file.display());
+        anyhow::ensure!(
+            !from_file.is_empty(),
+            "teach/web: tokens_file {} holds no token",
+            file.display()
+        );
         tokens.extend(from_file);
     }
-    let what = p.tokens_file.as_ref().map_or("params.tokens".to_string(), |f| format!("the tokens ({})", f.display()));
+    let what = p
+        .tokens_file
+        .as_ref()
+        .map_or("params.tokens".to_string(), |f| {
+            format!("the tokens ({})", f.display())
+        });
     TokenSet::from_tokens(&tokens).with_context(|| format!("teach/web: {what}"))
 }
 
@@ -145,16 +173,36 @@ pub async fn run(params: Params, node: Node) -> anyhow::Result<()> {
 }
 
 /// As [`run`], on a listener the caller bound (tests bind port 0).
-pub async fn run_on(mut params: Params, mut node: Node, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
+pub async fn run_on(
+    mut params: Params,
+    mut node: Node,
+    listener: tokio::net::TcpListener,
+) -> anyhow::Result<()> {
     let tokens = token_set(&params)?;
     params.tokens = Vec::new(); // from here on only the hashes are kept
     let store = params.store.clone();
-    let store = tokio::task::spawn_blocking(move || TaskStore::open(&store)).await?.with_context(|| format!("teach/web: cannot open the task store {}", params.store.display()))?;
+    let store = tokio::task::spawn_blocking(move || TaskStore::open(&store))
+        .await?
+        .with_context(|| {
+            format!(
+                "teach/web: cannot open the task store {}",
+                params.store.display()
+            )
+        })?;
     let (publish_tx, mut publish_rx) = mpsc::channel::<PublishRequest>(4);
-    let server = TeachServer::with_publisher(tokens, Arc::new(store), publish_tx, params.segmenter.clone())
-        .with_max_body_bytes(params.max_body_bytes);
+    let server = TeachServer::with_publisher(
+        tokens,
+        Arc::new(store),
+        publish_tx,
+        params.segmenter.clone(),
+    )
+    .with_max_body_bytes(params.max_body_bytes);
     let address = listener.local_addr().ok();
-    tracing::info!(node = node.id(), "teach/web: serving the teaching page on http://{}", address.map_or("?".into(), |a| a.to_string()));
+    tracing::info!(
+        node = node.id(),
+        "teach/web: serving the teaching page on http://{}",
+        address.map_or("?".into(), |a| a.to_string())
+    );
 
     let (stop, stopped) = oneshot::channel::<()>();
     let mut http = tokio::spawn(server.clone().serve(listener, async move {
@@ -231,14 +279,22 @@ fn handle_input(server: &TeachServer, input: &Input) {
 
 /// The frame's RGB8 pixels as the segmenter's image.
 pub fn frame_image(frame: &Frame) -> anyhow::Result<RgbImage> {
-    Ok(RgbImage::new(frame.width, frame.height, frame.rgb.as_slice().to_vec())?)
+    Ok(RgbImage::new(
+        frame.width,
+        frame.height,
+        frame.rgb.as_slice().to_vec(),
+    )?)
 }
 
 /// A predicted mask as a probability map: its `probability` column (value / 255) when present,
 /// else the 0 / 255 mask itself.
 pub fn prediction_map(mask: &Mask) -> anyhow::Result<ProbabilityMap> {
     let values = mask.probability.as_deref().unwrap_or(mask.mask.as_slice());
-    Ok(ProbabilityMap::new(mask.width, mask.height, values.iter().map(|&v| f32::from(v) / 255.0).collect())?)
+    Ok(ProbabilityMap::new(
+        mask.width,
+        mask.height,
+        values.iter().map(|&v| f32::from(v) / 255.0).collect(),
+    )?)
 }
 
 #[cfg(test)]
@@ -257,11 +313,27 @@ mod tests {
         assert_eq!(p.listen, "127.0.0.1:8080".parse().unwrap());
         assert_eq!(p.max_body_bytes, 16 * 1024);
         assert_eq!(p.store, PathBuf::from("data/tasks"));
-        let p = build_from("store: s\nlisten: \"0.0.0.0:9000\"\ntokens: [abcdefghijklmnop]\n").unwrap();
+        let p =
+            build_from("store: s\nlisten: \"0.0.0.0:9000\"\ntokens: [abcdefghijklmnop]\n").unwrap();
         assert_eq!(p.listen.port(), 9000);
-        assert!(build_from("store: s\ntokens: [short]\n").unwrap_err().message.contains("tokens"));
-        assert!(build_from("store: s\n").unwrap_err().message.contains("tokens_file"));
-        assert!(build_from("tokens: [abcdefghijklmnop]\n").unwrap_err().message.contains("store"));
+        assert!(
+            build_from("store: s\ntokens: [short]\n")
+                .unwrap_err()
+                .message
+                .contains("tokens")
+        );
+        assert!(
+            build_from("store: s\n")
+                .unwrap_err()
+                .message
+                .contains("tokens_file")
+        );
+        assert!(
+            build_from("tokens: [abcdefghijklmnop]\n")
+                .unwrap_err()
+                .message
+                .contains("store")
+        );
         assert!(build_from("store: s\ntokens: [abcdefghijklmnop]\nport: 1\n").is_err());
         assert!(build_from("store: s\ntokens: [abcdefghijklmnop]\nlisten: nowhere\n").is_err());
     }
@@ -270,8 +342,15 @@ mod tests {
     fn tokens_file_skips_blanks_and_comments() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("tokens");
-        std::fs::write(&path, "# teachers\n\n  first-token-0123456789  \nsecond-token-0123456789\n").unwrap();
-        assert_eq!(read_tokens_file(&path).unwrap(), vec!["first-token-0123456789", "second-token-0123456789"]);
+        std::fs::write(
+            &path,
+            "# teachers\n\n  first-token-0123456789  \nsecond-token-0123456789\n",
+        )
+        .unwrap();
+        assert_eq!(
+            read_tokens_file(&path).unwrap(),
+            vec!["first-token-0123456789", "second-token-0123456789"]
+        );
         let p = Params {
             listen: default_listen(),
             store: dir.path().join("store"),
@@ -281,15 +360,32 @@ mod tests {
             segmenter: SegmenterConfig::default(),
         };
         let set = token_set(&p).unwrap();
-        let shown = format!("{:?}", Params { tokens: vec!["inline-secret-0123456789".into()], ..p.clone() });
-        assert!(!shown.contains("inline-secret") && shown.contains("1 hidden"), "{shown}");
+        let shown = format!(
+            "{:?}",
+            Params {
+                tokens: vec!["inline-secret-0123456789".into()],
+                ..p.clone()
+            }
+        );
+        assert!(
+            !shown.contains("inline-secret") && shown.contains("1 hidden"),
+            "{shown}"
+        );
         assert!(set.accepts("second-token-0123456789"));
         assert!(!set.accepts("third-token-0123456789"));
     }
 
     #[test]
     fn predictions_use_the_probability_column_when_present() {
-        let mut m = Mask { scene: "s".into(), frame_index: 1, task: None, width: 2, height: 1, mask: vec![0, 255], probability: None };
+        let mut m = Mask {
+            scene: "s".into(),
+            frame_index: 1,
+            task: None,
+            width: 2,
+            height: 1,
+            mask: vec![0, 255],
+            probability: None,
+        };
         assert_eq!(prediction_map(&m).unwrap().data, vec![0.0, 1.0]);
         m.probability = Some(vec![51, 204]);
         assert_eq!(prediction_map(&m).unwrap().data, vec![0.2, 0.8]);

@@ -18,12 +18,32 @@ fn write_sample(dir: &std::path::Path, name: &str, cx: f32, cy: f32, r: f32) {
         for x in 0..w {
             let d = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
             let n = ((x * 7 + y * 13) % 17) as u8;
-            img.put_pixel(x, y, if d <= r { image::Rgb([30 + n, 60, 200]) } else { image::Rgb([220, 140 + n, 40]) });
-            mask.put_pixel(x, y, image::Luma([if (d - r).abs() < 1.0 { 128 } else if d < r { 255 } else { 0 }]));
+            img.put_pixel(
+                x,
+                y,
+                if d <= r {
+                    image::Rgb([30 + n, 60, 200])
+                } else {
+                    image::Rgb([220, 140 + n, 40])
+                },
+            );
+            mask.put_pixel(
+                x,
+                y,
+                image::Luma([if (d - r).abs() < 1.0 {
+                    128
+                } else if d < r {
+                    255
+                } else {
+                    0
+                }]),
+            );
         }
     }
-    img.save(dir.join("images").join(format!("{name}.png"))).unwrap();
-    mask.save(dir.join("masks").join(format!("{name}.png"))).unwrap();
+    img.save(dir.join("images").join(format!("{name}.png")))
+        .unwrap();
+    mask.save(dir.join("masks").join(format!("{name}.png")))
+        .unwrap();
 }
 
 #[test]
@@ -34,13 +54,26 @@ fn bench_clicks_writes_a_json_report() {
     write_sample(dir.path(), "a", 40.0, 30.0, 18.0);
     write_sample(dir.path(), "b", 60.0, 40.0, 22.0);
     let out = dir.path().join("report.json");
-    let cli = Cli::try_parse_from(["bench", "--images", dir.path().to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet", "--baseline"]).unwrap();
+    let cli = Cli::try_parse_from([
+        "bench",
+        "--images",
+        dir.path().to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--baseline",
+    ])
+    .unwrap();
     assert_eq!(cli.args.max_clicks, 20);
     run_bench_clicks(cli.args).unwrap();
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(report["summary"]["samples"], 2);
     let noc90 = report["summary"]["noc90"].as_f64().unwrap();
-    assert!((1.0..=3.0).contains(&noc90), "NoC@90 {noc90} on two plain discs");
+    assert!(
+        (1.0..=3.0).contains(&noc90),
+        "NoC@90 {noc90} on two plain discs"
+    );
     assert_eq!(report["runs"].as_array().unwrap().len(), 2);
     assert_eq!(report["baseline"]["summary"]["samples"], 2);
 }

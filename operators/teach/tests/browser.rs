@@ -31,7 +31,11 @@ fn frame() -> RgbImage {
     for y in 0..h {
         for x in 0..w {
             let inside = (50..110).contains(&x) && (30..90).contains(&y);
-            data.extend_from_slice(if inside { &[210, 30, 30] } else { &[120, 120, 120] });
+            data.extend_from_slice(if inside {
+                &[210, 30, 30]
+            } else {
+                &[120, 120, 120]
+            });
         }
     }
     RgbImage::new(w, h, data).unwrap()
@@ -51,15 +55,27 @@ fn webdriver(addr: SocketAddr, method: &str, path: &str, body: Option<Value>) ->
     let mut raw = Vec::new();
     let mut buf = [0u8; 64 * 1024];
     let (head, mut payload) = loop {
-        let n = s.read(&mut buf).unwrap_or_else(|e| panic!("{method} {path}: reading the answer: {e}"));
-        assert!(n > 0, "{method} {path}: chromedriver closed the connection before answering");
+        let n = s
+            .read(&mut buf)
+            .unwrap_or_else(|e| panic!("{method} {path}: reading the answer: {e}"));
+        assert!(
+            n > 0,
+            "{method} {path}: chromedriver closed the connection before answering"
+        );
         raw.extend_from_slice(&buf[..n]);
         if let Some(split) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
-            break (String::from_utf8_lossy(&raw[..split]).into_owned(), raw[split + 4..].to_vec());
+            break (
+                String::from_utf8_lossy(&raw[..split]).into_owned(),
+                raw[split + 4..].to_vec(),
+            );
         }
     };
     let header = |name: &str| {
-        head.lines().find_map(|l| l.split_once(':').filter(|(k, _)| k.trim().eq_ignore_ascii_case(name)).map(|(_, v)| v.trim().to_string()))
+        head.lines().find_map(|l| {
+            l.split_once(':')
+                .filter(|(k, _)| k.trim().eq_ignore_ascii_case(name))
+                .map(|(_, v)| v.trim().to_string())
+        })
     };
     let chunked = header("transfer-encoding").is_some_and(|v| v.eq_ignore_ascii_case("chunked"));
     let length = header("content-length").and_then(|v| v.parse::<usize>().ok());
@@ -72,7 +88,9 @@ fn webdriver(addr: SocketAddr, method: &str, path: &str, body: Option<Value>) ->
         if complete {
             break;
         }
-        let n = s.read(&mut buf).unwrap_or_else(|e| panic!("{method} {path}: reading the answer: {e}"));
+        let n = s
+            .read(&mut buf)
+            .unwrap_or_else(|e| panic!("{method} {path}: reading the answer: {e}"));
         if n == 0 {
             break;
         }
@@ -81,8 +99,17 @@ fn webdriver(addr: SocketAddr, method: &str, path: &str, body: Option<Value>) ->
     if chunked {
         payload = dechunk(&payload);
     }
-    let v: Value = serde_json::from_slice(&payload).unwrap_or_else(|e| panic!("{method} {path}: {e}: {}", String::from_utf8_lossy(&payload)));
-    let status: u16 = head.split_whitespace().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let v: Value = serde_json::from_slice(&payload).unwrap_or_else(|e| {
+        panic!(
+            "{method} {path}: {e}: {}",
+            String::from_utf8_lossy(&payload)
+        )
+    });
+    let status: u16 = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
     assert!(status == 200, "{method} {path} answered {status}: {v}");
     v["value"].clone()
 }
@@ -90,8 +117,13 @@ fn webdriver(addr: SocketAddr, method: &str, path: &str, body: Option<Value>) ->
 fn dechunk(mut data: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
     loop {
-        let line_end = data.windows(2).position(|w| w == b"\r\n").expect("a chunk size line");
-        let size = usize::from_str_radix(std::str::from_utf8(&data[..line_end]).unwrap().trim(), 16).unwrap();
+        let line_end = data
+            .windows(2)
+            .position(|w| w == b"\r\n")
+            .expect("a chunk size line");
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&data[..line_end]).unwrap().trim(), 16)
+                .unwrap();
         if size == 0 {
             return out;
         }
@@ -113,7 +145,11 @@ impl Browser {
             Path::new(CHROMEDRIVER).exists() && Path::new(CHROMIUM).exists(),
             "{CHROMEDRIVER} or {CHROMIUM} is missing: run `operators/teach/scripts/install-browser.sh` (as root) to install Debian's chromium and chromium-driver"
         );
-        let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let port = TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
         let driver = Command::new(CHROMEDRIVER)
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
@@ -121,10 +157,17 @@ impl Browser {
             .spawn()
             .unwrap_or_else(|e| panic!("starting {CHROMEDRIVER}: {e}"));
         let addr = SocketAddr::from(([127, 0, 0, 1], port));
-        let mut browser = Browser { driver, addr, session: None };
+        let mut browser = Browser {
+            driver,
+            addr,
+            session: None,
+        };
         let start = Instant::now();
         while TcpStream::connect(addr).is_err() {
-            assert!(start.elapsed() < WAIT, "chromedriver did not listen on {addr} within {WAIT:?}");
+            assert!(
+                start.elapsed() < WAIT,
+                "chromedriver did not listen on {addr} within {WAIT:?}"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
         let args = [
@@ -148,21 +191,42 @@ impl Browser {
             "goog:chromeOptions": { "binary": CHROMIUM, "args": args },
         }}});
         let session = webdriver(addr, "POST", "/session", Some(caps));
-        browser.session = Some(session["sessionId"].as_str().expect("a session id").to_string());
+        browser.session = Some(
+            session["sessionId"]
+                .as_str()
+                .expect("a session id")
+                .to_string(),
+        );
         browser
     }
 
     fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
-        webdriver(self.addr, method, &format!("/session/{}{path}", self.session.as_ref().unwrap()), body)
+        webdriver(
+            self.addr,
+            method,
+            &format!("/session/{}{path}", self.session.as_ref().unwrap()),
+            body,
+        )
     }
 
     fn script(&self, script: &str, args: Value) -> Value {
-        self.call("POST", "/execute/sync", Some(json!({ "script": script, "args": args })))
+        self.call(
+            "POST",
+            "/execute/sync",
+            Some(json!({ "script": script, "args": args })),
+        )
     }
 
     fn element(&self, css: &str) -> String {
-        let e = self.call("POST", "/element", Some(json!({ "using": "css selector", "value": css })));
-        e[ELEMENT].as_str().expect("an element reference").to_string()
+        let e = self.call(
+            "POST",
+            "/element",
+            Some(json!({ "using": "css selector", "value": css })),
+        );
+        e[ELEMENT]
+            .as_str()
+            .expect("an element reference")
+            .to_string()
     }
 
     /// Polls `script` until it returns something other than null / false.
@@ -174,7 +238,10 @@ impl Browser {
                 return v;
             }
             if start.elapsed() > WAIT {
-                let status = self.script("return document.getElementById('status').textContent", json!([]));
+                let status = self.script(
+                    "return document.getElementById('status').textContent",
+                    json!([]),
+                );
                 panic!("timed out waiting for {what}; the page's status line says {status}");
             }
             std::thread::sleep(Duration::from_millis(50));
@@ -192,16 +259,25 @@ impl Drop for Browser {
         if let Some(id) = self.session.take() {
             let addr = self.addr;
             // Closing the session ends Chromium; never let a failure here hide the test's own.
-            let _ = std::panic::catch_unwind(move || webdriver(addr, "DELETE", &format!("/session/{id}"), None));
+            let _ = std::panic::catch_unwind(move || {
+                webdriver(addr, "DELETE", &format!("/session/{id}"), None)
+            });
         }
         // chromedriver's shutdown endpoint also ends a browser whose session never started.
         if let Ok(mut s) = TcpStream::connect(self.addr) {
             let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
-            let _ = s.write_all(format!("GET /shutdown HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", self.addr).as_bytes());
+            let _ = s.write_all(
+                format!(
+                    "GET /shutdown HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
+                    self.addr
+                )
+                .as_bytes(),
+            );
             let _ = s.read(&mut [0u8; 1024]);
         }
         let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(5) && matches!(self.driver.try_wait(), Ok(None)) {
+        while start.elapsed() < Duration::from_secs(5) && matches!(self.driver.try_wait(), Ok(None))
+        {
             std::thread::sleep(Duration::from_millis(50));
         }
         let _ = self.driver.kill();
@@ -218,12 +294,30 @@ const PIXEL_AT: &str = "const v = document.getElementById('view'); const p = ima
 fn click_accept_and_find_the_demonstration_in_the_store() {
     let dir = tempfile::tempdir().unwrap();
     let store_dir = dir.path().join("tasks");
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     let store = Arc::new(TaskStore::open(&store_dir).unwrap());
-    let server = TeachServer::new(TokenSet::from_tokens(&[TOKEN]).unwrap(), store.clone(), SegmenterConfig::default());
+    let server = TeachServer::new(
+        TokenSet::from_tokens(&[TOKEN]).unwrap(),
+        store.clone(),
+        SegmenterConfig::default(),
+    );
     let image = frame();
-    server.set_frame_from(image.clone(), FrameOrigin { scene: "scene_0007".into(), frame_index: 3 }).unwrap();
-    let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    server
+        .set_frame_from(
+            image.clone(),
+            FrameOrigin {
+                scene: "scene_0007".into(),
+                frame_index: 3,
+            },
+        )
+        .unwrap();
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+        .unwrap();
     let site = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let serving = runtime.spawn(server.clone().serve(listener, async move {
@@ -232,8 +326,15 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
 
     let profile = tempfile::tempdir().unwrap();
     let browser = Browser::start(profile.path());
-    browser.call("POST", "/url", Some(json!({ "url": format!("http://{site}/#token={TOKEN}") })));
-    browser.wait_for("the frame", "return document.getElementById('view').dataset.frameId || null");
+    browser.call(
+        "POST",
+        "/url",
+        Some(json!({ "url": format!("http://{site}/#token={TOKEN}") })),
+    );
+    browser.wait_for(
+        "the frame",
+        "return document.getElementById('view').dataset.frameId || null",
+    );
     // The token went from the fragment to sessionStorage and out of the address bar.
     assert_eq!(browser.script("return location.hash", json!([])), json!(""));
     let empty = browser.wait_for("the empty task picker", "const t = document.getElementById('taskinfo').textContent; return t.includes('create one') ? t : null");
@@ -241,7 +342,11 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
 
     // Create a task in the picker.
     let name = browser.element("#taskname");
-    browser.call("POST", &format!("/element/{name}/value"), Some(json!({ "text": "cup_handle" })));
+    browser.call(
+        "POST",
+        &format!("/element/{name}/value"),
+        Some(json!({ "text": "cup_handle" })),
+    );
     let create = browser.element("#createtask");
     browser.call("POST", &format!("/element/{create}/click"), Some(json!({})));
     let info = browser.wait_for(
@@ -264,20 +369,39 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
     ]}]));
     let area = browser.wait_for("the mask", "const v = document.getElementById('view'); return v.dataset.clicks === '1' ? Number(v.dataset.area) : null");
     let area = area.as_u64().unwrap();
-    assert!((3000..4200).contains(&area), "the square is 60 x 60 = 3600 pixels; the mask has {area}");
+    assert!(
+        (3000..4200).contains(&area),
+        "the square is 60 x 60 = 3600 pixels; the mask has {area}"
+    );
     let after = browser.script(PIXEL_AT, probe);
-    assert_ne!(before, after, "the overlay did not change the canvas at the click");
-    assert!(after[1].as_u64().unwrap() > before[1].as_u64().unwrap(), "the overlay is green: {before} -> {after}");
+    assert_ne!(
+        before, after,
+        "the overlay did not change the canvas at the click"
+    );
+    assert!(
+        after[1].as_u64().unwrap() > before[1].as_u64().unwrap(),
+        "the overlay is green: {before} -> {after}"
+    );
     let outside = browser.script(PIXEL_AT, json!([10, 10]));
-    assert_eq!(outside, json!([120, 120, 120, 255]), "the background stays unmasked");
+    assert_eq!(
+        outside,
+        json!([120, 120, 120, 255]),
+        "the background stays unmasked"
+    );
 
     // Enter accepts; the demonstration is in the store when the page says so.
     browser.actions(json!([{ "type": "key", "id": "keyboard", "actions": [
         { "type": "keyDown", "value": "\u{E007}" },
         { "type": "keyUp", "value": "\u{E007}" },
     ]}]));
-    let stored = browser.wait_for("the acknowledgement", "return document.body.dataset.lastStored || null");
-    browser.wait_for("the updated count", "return document.getElementById('taskinfo').dataset.demonstrations === '1'");
+    let stored = browser.wait_for(
+        "the acknowledgement",
+        "return document.body.dataset.lastStored || null",
+    );
+    browser.wait_for(
+        "the updated count",
+        "return document.getElementById('taskinfo').dataset.demonstrations === '1'",
+    );
     let task = TaskName::parse("cup_handle").unwrap();
     let ids = store.demonstration_ids(&task).unwrap();
     assert_eq!(ids.len(), 1);
@@ -289,11 +413,17 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
     runtime.block_on(serving).unwrap().unwrap();
     let reopened = TaskStore::open(&store_dir).unwrap();
     let d = reopened.read(&task, &ids[0]).unwrap();
-    assert_eq!((d.scene.as_str(), d.frame_index, d.width, d.height), ("scene_0007", 3, 160, 120));
+    assert_eq!(
+        (d.scene.as_str(), d.frame_index, d.width, d.height),
+        ("scene_0007", 3, 160, 120)
+    );
     assert_eq!(d.rgb, image.data);
     assert_eq!(d.mask.iter().filter(|&&v| v == 255).count() as u64, area);
     assert!(d.mask.iter().all(|&v| v == 0 || v == 255));
     assert_eq!(d.mask[(60 * 160 + 80) as usize], 255);
     assert_eq!(d.clicks.len(), 1);
-    assert_eq!((d.clicks[0].x, d.clicks[0].y, d.clicks[0].positive), (x, y, true));
+    assert_eq!(
+        (d.clicks[0].x, d.clicks[0].y, d.clicks[0].positive),
+        (x, y, true)
+    );
 }

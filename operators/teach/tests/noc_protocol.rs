@@ -5,8 +5,14 @@ use gasflow_teach::noc::{GroundTruth, iou, next_click, run_sample, summarise};
 
 /// Ground truth of `w x h` with the pixels of `object` set to 255.
 fn truth(w: usize, h: usize, object: impl Fn(usize, usize) -> bool) -> GroundTruth {
-    let data = (0..w * h).map(|i| if object(i % w, i / w) { 255 } else { 0 }).collect();
-    GroundTruth { width: w, height: h, data }
+    let data = (0..w * h)
+        .map(|i| if object(i % w, i / w) { 255 } else { 0 })
+        .collect();
+    GroundTruth {
+        width: w,
+        height: h,
+        data,
+    }
 }
 
 #[test]
@@ -14,7 +20,14 @@ fn first_click_is_the_deepest_object_point() {
     // A 7x7 square at x 2..=8, y 3..=9: only its centre (5, 6) is 4 pixels from the outside.
     let t = truth(15, 12, |x, y| (2..=8).contains(&x) && (3..=9).contains(&y));
     let c = next_click(&[false; 15 * 12], &t, &[]).unwrap();
-    assert_eq!(c, Click { x: 5, y: 6, positive: true });
+    assert_eq!(
+        c,
+        Click {
+            x: 5,
+            y: 6,
+            positive: true
+        }
+    );
 }
 
 #[test]
@@ -23,7 +36,14 @@ fn the_image_border_counts_as_boundary() {
     // border; x = 2..=6 tie and the first in row-major order wins.
     let t = truth(9, 5, |_, _| true);
     let c = next_click(&[false; 45], &t, &[]).unwrap();
-    assert_eq!(c, Click { x: 2, y: 2, positive: true });
+    assert_eq!(
+        c,
+        Click {
+            x: 2,
+            y: 2,
+            positive: true
+        }
+    );
 }
 
 #[test]
@@ -39,7 +59,14 @@ fn a_larger_false_positive_gives_a_negative_click_in_its_middle() {
         })
         .collect();
     let c = next_click(&pred, &t, &[]).unwrap();
-    assert_eq!(c, Click { x: 14, y: 6, positive: false });
+    assert_eq!(
+        c,
+        Click {
+            x: 14,
+            y: 6,
+            positive: false
+        }
+    );
 }
 
 #[test]
@@ -57,16 +84,34 @@ fn ignored_pixels_count_neither_in_iou_nor_for_clicks() {
 #[test]
 fn noc_counts_clicks_until_the_target_and_caps_at_max() {
     let t = truth(12, 12, |x, y| (2..10).contains(&x) && (2..10).contains(&y));
-    let perfect: Vec<f32> = t.data.iter().map(|&v| if v == 255 { 1.0 } else { 0.0 }).collect();
+    let perfect: Vec<f32> = t
+        .data
+        .iter()
+        .map(|&v| if v == 255 { 1.0 } else { 0.0 })
+        .collect();
     // A predictor that answers a perfect mask from the third click on: NoC = 3 at any target.
-    let run = run_sample("third", &t, 20, 0.9, |clicks: &[Click]| if clicks.len() >= 3 { perfect.clone() } else { vec![0.0; 144] });
+    let run = run_sample("third", &t, 20, 0.9, |clicks: &[Click]| {
+        if clicks.len() >= 3 {
+            perfect.clone()
+        } else {
+            vec![0.0; 144]
+        }
+    });
     assert_eq!(run.ious.len(), 3);
     assert_eq!(run.noc(0.9, 20), 3);
     assert_eq!(run.noc(0.85, 20), 3);
     // Clicks 2 and 3 are placed on pixels not clicked before.
     assert_ne!(run.clicks[0], run.clicks[1]);
     // A predictor that half-covers the object (IoU 0.5): never reaches 85 %, counts as max.
-    let half: Vec<f32> = (0..144).map(|i| if t.data[i] == 255 && (i % 12) < 6 { 1.0 } else { 0.0 }).collect();
+    let half: Vec<f32> = (0..144)
+        .map(|i| {
+            if t.data[i] == 255 && (i % 12) < 6 {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let never = run_sample("never", &t, 5, 0.9, |_| half.clone());
     assert_eq!(never.ious.len(), 5);
     assert_eq!(never.noc(0.85, 5), 5);

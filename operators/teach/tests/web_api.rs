@@ -26,7 +26,11 @@ fn frame() -> RgbImage {
     for y in 0..h {
         for x in 0..w {
             let inside = (30..66).contains(&x) && (16..48).contains(&y);
-            data.extend_from_slice(if inside { &[210, 30, 30] } else { &[120, 120, 120] });
+            data.extend_from_slice(if inside {
+                &[210, 30, 30]
+            } else {
+                &[120, 120, 120]
+            });
         }
     }
     RgbImage::new(w, h, data).unwrap()
@@ -39,7 +43,13 @@ struct Reply {
 }
 
 /// One HTTP/1.1 request with `Connection: close`.
-async fn request(addr: std::net::SocketAddr, method: &str, path: &str, token: Option<&str>, body: Option<&str>) -> Reply {
+async fn request(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: Option<&str>,
+) -> Reply {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
     let mut req = format!("{method} {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n");
     if let Some(t) = token {
@@ -53,20 +63,42 @@ async fn request(addr: std::net::SocketAddr, method: &str, path: &str, token: Op
     s.write_all(req.as_bytes()).await.unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).await.unwrap();
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("a header block");
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("a header block");
     let headers = String::from_utf8_lossy(&raw[..split]).into_owned();
     let status = headers.split_whitespace().nth(1).unwrap().parse().unwrap();
-    Reply { status, headers, body: raw[split + 4..].to_vec() }
+    Reply {
+        status,
+        headers,
+        body: raw[split + 4..].to_vec(),
+    }
 }
 
-async fn start() -> (std::net::SocketAddr, TeachServer, Arc<MemorySink>, tokio::sync::oneshot::Sender<()>) {
+async fn start() -> (
+    std::net::SocketAddr,
+    TeachServer,
+    Arc<MemorySink>,
+    tokio::sync::oneshot::Sender<()>,
+) {
     let sink = Arc::new(MemorySink::default());
-    let server = TeachServer::new(TokenSet::from_tokens(&[TOKEN]).unwrap(), sink.clone(), SegmenterConfig::default());
+    let server = TeachServer::new(
+        TokenSet::from_tokens(&[TOKEN]).unwrap(),
+        sink.clone(),
+        SegmenterConfig::default(),
+    );
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let s = server.clone();
-    tokio::spawn(async move { s.serve(listener, async move { let _ = stopped.await; }).await.unwrap() });
+    tokio::spawn(async move {
+        s.serve(listener, async move {
+            let _ = stopped.await;
+        })
+        .await
+        .unwrap()
+    });
     (addr, server, sink, stop)
 }
 
@@ -79,7 +111,12 @@ fn state(r: &Reply) -> SessionState {
 async fn clicks_undo_and_accept_over_http() {
     let (addr, server, sink, stop) = start().await;
     // Before any frame: a clear conflict, not a hang or a panic.
-    assert_eq!(request(addr, "GET", "/api/state", Some(TOKEN), None).await.status, 409);
+    assert_eq!(
+        request(addr, "GET", "/api/state", Some(TOKEN), None)
+            .await
+            .status,
+        409
+    );
     server.set_frame(frame()).unwrap();
 
     let page = request(addr, "GET", "/", None, None).await;
@@ -90,13 +127,34 @@ async fn clicks_undo_and_accept_over_http() {
     assert_eq!(png.status, 200);
     assert!(png.body.starts_with(b"\x89PNG"));
 
-    let s = state(&request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":48,"y":32,"positive":true}"#)).await);
+    let s = state(
+        &request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":48,"y":32,"positive":true}"#),
+        )
+        .await,
+    );
     assert_eq!((s.width, s.height, s.clicks.len()), (96, 64, 1));
     // The square is 36 x 32 = 1152 pixels.
     assert!((1000..1300).contains(&s.area), "area {}", s.area);
-    assert_eq!(s.mask_rle.iter().map(|&r| r as usize).sum::<usize>(), 96 * 64);
+    assert_eq!(
+        s.mask_rle.iter().map(|&r| r as usize).sum::<usize>(),
+        96 * 64
+    );
 
-    let s2 = state(&request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":5,"y":5,"positive":false}"#)).await);
+    let s2 = state(
+        &request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":5,"y":5,"positive":false}"#),
+        )
+        .await,
+    );
     assert_eq!(s2.clicks.len(), 2);
     let back = state(&request(addr, "POST", "/api/undo", Some(TOKEN), None).await);
     assert_eq!(back.mask_rle, s.mask_rle);
@@ -104,7 +162,14 @@ async fn clicks_undo_and_accept_over_http() {
     let again = state(&request(addr, "POST", "/api/redo", Some(TOKEN), None).await);
     assert_eq!(again.clicks.len(), 2);
 
-    let ok = request(addr, "POST", "/api/accept", Some(TOKEN), Some(r#"{"task":"cup_handle"}"#)).await;
+    let ok = request(
+        addr,
+        "POST",
+        "/api/accept",
+        Some(TOKEN),
+        Some(r#"{"task":"cup_handle"}"#),
+    )
+    .await;
     assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
     {
         let stored = sink.0.lock().unwrap();
@@ -124,24 +189,119 @@ async fn refuses_missing_tokens_and_bad_input() {
     server.set_frame(frame()).unwrap();
     let none = request(addr, "GET", "/api/state", None, None).await;
     assert_eq!(none.status, 401);
-    assert!(none.headers.to_ascii_lowercase().contains("www-authenticate: bearer"));
-    assert_eq!(request(addr, "GET", "/api/state", Some("wrong-token-0123456789"), None).await.status, 401);
-    assert_eq!(request(addr, "POST", "/api/click", Some("x"), Some(r#"{"x":1,"y":1,"positive":true}"#)).await.status, 401);
+    assert!(
+        none.headers
+            .to_ascii_lowercase()
+            .contains("www-authenticate: bearer")
+    );
+    assert_eq!(
+        request(
+            addr,
+            "GET",
+            "/api/state",
+            Some("wrong-token-0123456789"),
+            None
+        )
+        .await
+        .status,
+        401
+    );
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/click",
+            Some("x"),
+            Some(r#"{"x":1,"y":1,"positive":true}"#)
+        )
+        .await
+        .status,
+        401
+    );
 
     // Outside the frame, malformed, unknown fields, too large.
-    assert_eq!(request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":96,"y":0,"positive":true}"#)).await.status, 400);
-    assert!(request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":-1,"y":0,"positive":true}"#)).await.status >= 400);
-    assert!(request(addr, "POST", "/api/click", Some(TOKEN), Some("not json")).await.status >= 400);
-    assert!(request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":1,"y":1,"positive":true,"z":1}"#)).await.status >= 400);
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":96,"y":0,"positive":true}"#)
+        )
+        .await
+        .status,
+        400
+    );
+    assert!(
+        request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":-1,"y":0,"positive":true}"#)
+        )
+        .await
+        .status
+            >= 400
+    );
+    assert!(
+        request(addr, "POST", "/api/click", Some(TOKEN), Some("not json"))
+            .await
+            .status
+            >= 400
+    );
+    assert!(
+        request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":1,"y":1,"positive":true,"z":1}"#)
+        )
+        .await
+        .status
+            >= 400
+    );
     let huge = format!(r#"{{"task":"{}"}}"#, "a".repeat(64 * 1024));
-    assert_eq!(request(addr, "POST", "/api/accept", Some(TOKEN), Some(&huge)).await.status, 413);
+    assert_eq!(
+        request(addr, "POST", "/api/accept", Some(TOKEN), Some(&huge))
+            .await
+            .status,
+        413
+    );
 
     // Accepting an empty mask or a name that escapes the store is refused.
-    assert_eq!(request(addr, "POST", "/api/accept", Some(TOKEN), Some(r#"{"task":"cup"}"#)).await.status, 400);
-    state(&request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":48,"y":32,"positive":true}"#)).await);
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/accept",
+            Some(TOKEN),
+            Some(r#"{"task":"cup"}"#)
+        )
+        .await
+        .status,
+        400
+    );
+    state(
+        &request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":48,"y":32,"positive":true}"#),
+        )
+        .await,
+    );
     for bad in ["../etc", "a/b", "..", ""] {
         let body = serde_json::json!({ "task": bad }).to_string();
-        assert_eq!(request(addr, "POST", "/api/accept", Some(TOKEN), Some(&body)).await.status, 400, "{bad:?}");
+        assert_eq!(
+            request(addr, "POST", "/api/accept", Some(TOKEN), Some(&body))
+                .await
+                .status,
+            400,
+            "{bad:?}"
+        );
     }
     assert!(sink.0.lock().unwrap().is_empty());
     let _ = stop.send(());
@@ -150,17 +310,44 @@ async fn refuses_missing_tokens_and_bad_input() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn review_mode_starts_from_the_prediction() {
     let (addr, server, sink, stop) = start().await;
-    let prediction: Vec<f32> = (0..96 * 64).map(|i| if (30..66).contains(&(i % 96)) && (16..48).contains(&(i / 96)) { 0.8 } else { 0.1 }).collect();
-    server.set_frame_with_prediction(frame(), Some(ProbabilityMap::new(96, 64, prediction).unwrap())).unwrap();
+    let prediction: Vec<f32> = (0..96 * 64)
+        .map(|i| {
+            if (30..66).contains(&(i % 96)) && (16..48).contains(&(i / 96)) {
+                0.8
+            } else {
+                0.1
+            }
+        })
+        .collect();
+    server
+        .set_frame_with_prediction(
+            frame(),
+            Some(ProbabilityMap::new(96, 64, prediction).unwrap()),
+        )
+        .unwrap();
     let s = state(&request(addr, "GET", "/api/state", Some(TOKEN), None).await);
     assert!(s.reviewing);
     assert!(s.clicks.is_empty());
     assert!((1000..1300).contains(&s.area), "area {}", s.area);
-    let ok = request(addr, "POST", "/api/accept", Some(TOKEN), Some(r#"{"task":"review"}"#)).await;
+    let ok = request(
+        addr,
+        "POST",
+        "/api/accept",
+        Some(TOKEN),
+        Some(r#"{"task":"review"}"#),
+    )
+    .await;
     assert_eq!(ok.status, 200);
     assert_eq!(sink.0.lock().unwrap()[0].clicks.len(), 0);
     // A prediction of the wrong size is refused.
-    assert!(server.set_frame_with_prediction(frame(), Some(ProbabilityMap::new(2, 2, vec![0.0; 4]).unwrap())).is_err());
+    assert!(
+        server
+            .set_frame_with_prediction(
+                frame(),
+                Some(ProbabilityMap::new(2, 2, vec![0.0; 4]).unwrap())
+            )
+            .is_err()
+    );
     let _ = stop.send(());
 }
 
@@ -172,49 +359,183 @@ async fn task_picker_over_http_with_the_task_store() {
 
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(TaskStore::open(dir.path()).unwrap());
-    let server = TeachServer::new(TokenSet::from_tokens(&[TOKEN]).unwrap(), store.clone(), SegmenterConfig::default());
+    let server = TeachServer::new(
+        TokenSet::from_tokens(&[TOKEN]).unwrap(),
+        store.clone(),
+        SegmenterConfig::default(),
+    );
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let s = server.clone();
-    tokio::spawn(async move { s.serve(listener, async move { let _ = stopped.await; }).await.unwrap() });
+    tokio::spawn(async move {
+        s.serve(listener, async move {
+            let _ = stopped.await;
+        })
+        .await
+        .unwrap()
+    });
     let list = |r: Reply| -> TaskList {
-        assert!(r.status == 200 || r.status == 201, "{} {}", r.status, String::from_utf8_lossy(&r.body));
+        assert!(
+            r.status == 200 || r.status == 201,
+            "{} {}",
+            r.status,
+            String::from_utf8_lossy(&r.body)
+        );
         serde_json::from_slice(&r.body).unwrap()
     };
 
-    assert_eq!(request(addr, "GET", "/api/tasks", None, None).await.status, 401);
-    assert!(list(request(addr, "GET", "/api/tasks", Some(TOKEN), None).await).tasks.is_empty());
-    let created = request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"cup"}"#)).await;
+    assert_eq!(
+        request(addr, "GET", "/api/tasks", None, None).await.status,
+        401
+    );
+    assert!(
+        list(request(addr, "GET", "/api/tasks", Some(TOKEN), None).await)
+            .tasks
+            .is_empty()
+    );
+    let created = request(
+        addr,
+        "POST",
+        "/api/tasks",
+        Some(TOKEN),
+        Some(r#"{"name":"cup"}"#),
+    )
+    .await;
     assert_eq!(created.status, 201);
     let l = list(created);
-    assert_eq!((l.tasks[0].name.as_str(), l.tasks[0].demonstrations), ("cup", 0));
+    assert_eq!(
+        (l.tasks[0].name.as_str(), l.tasks[0].demonstrations),
+        ("cup", 0)
+    );
     assert_eq!(l.tasks[0].adaptation, AdaptationStatus::NotAdapted);
-    assert_eq!(request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"cup"}"#)).await.status, 409);
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/tasks",
+            Some(TOKEN),
+            Some(r#"{"name":"cup"}"#)
+        )
+        .await
+        .status,
+        409
+    );
     for bad in ["../x", "..", "a/b", ""] {
         let body = serde_json::json!({ "name": bad }).to_string();
-        assert_eq!(request(addr, "POST", "/api/tasks", Some(TOKEN), Some(&body)).await.status, 400, "{bad:?}");
+        assert_eq!(
+            request(addr, "POST", "/api/tasks", Some(TOKEN), Some(&body))
+                .await
+                .status,
+            400,
+            "{bad:?}"
+        );
         let body = serde_json::json!({ "from": "cup", "to": bad }).to_string();
-        assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(&body)).await.status, 400, "{bad:?}");
+        assert_eq!(
+            request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(&body))
+                .await
+                .status,
+            400,
+            "{bad:?}"
+        );
     }
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
 
     // Accept into it, then rename: the count follows, the adaptation status too.
-    server.set_frame_from(frame(), FrameOrigin { scene: "s".into(), frame_index: 9 }).unwrap();
-    state(&request(addr, "POST", "/api/click", Some(TOKEN), Some(r#"{"x":48,"y":32,"positive":true}"#)).await);
-    let ok = request(addr, "POST", "/api/accept", Some(TOKEN), Some(r#"{"task":"cup"}"#)).await;
+    server
+        .set_frame_from(
+            frame(),
+            FrameOrigin {
+                scene: "s".into(),
+                frame_index: 9,
+            },
+        )
+        .unwrap();
+    state(
+        &request(
+            addr,
+            "POST",
+            "/api/click",
+            Some(TOKEN),
+            Some(r#"{"x":48,"y":32,"positive":true}"#),
+        )
+        .await,
+    );
+    let ok = request(
+        addr,
+        "POST",
+        "/api/accept",
+        Some(TOKEN),
+        Some(r#"{"task":"cup"}"#),
+    )
+    .await;
     assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
     let accepted: serde_json::Value = serde_json::from_slice(&ok.body).unwrap();
     assert_eq!(accepted["published"], false);
-    server.set_adaptation(&TaskName::parse("cup").unwrap(), AdaptationStatus::Adapted { demonstrations: 1 });
-    let renamed = list(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"cup","to":"cup_handle"}"#)).await);
+    server.set_adaptation(
+        &TaskName::parse("cup").unwrap(),
+        AdaptationStatus::Adapted { demonstrations: 1 },
+    );
+    let renamed = list(
+        request(
+            addr,
+            "POST",
+            "/api/tasks/rename",
+            Some(TOKEN),
+            Some(r#"{"from":"cup","to":"cup_handle"}"#),
+        )
+        .await,
+    );
     assert_eq!(renamed.tasks.len(), 1);
-    assert_eq!((renamed.tasks[0].name.as_str(), renamed.tasks[0].demonstrations), ("cup_handle", 1));
-    assert_eq!(renamed.tasks[0].adaptation, AdaptationStatus::Adapted { demonstrations: 1 });
-    assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"cup","to":"x"}"#)).await.status, 404);
-    request(addr, "POST", "/api/tasks", Some(TOKEN), Some(r#"{"name":"fork"}"#)).await;
-    assert_eq!(request(addr, "POST", "/api/tasks/rename", Some(TOKEN), Some(r#"{"from":"fork","to":"cup_handle"}"#)).await.status, 409);
-    let d = store.read(&TaskName::parse("cup_handle").unwrap(), accepted["id"].as_str().unwrap()).unwrap();
+    assert_eq!(
+        (
+            renamed.tasks[0].name.as_str(),
+            renamed.tasks[0].demonstrations
+        ),
+        ("cup_handle", 1)
+    );
+    assert_eq!(
+        renamed.tasks[0].adaptation,
+        AdaptationStatus::Adapted { demonstrations: 1 }
+    );
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/tasks/rename",
+            Some(TOKEN),
+            Some(r#"{"from":"cup","to":"x"}"#)
+        )
+        .await
+        .status,
+        404
+    );
+    request(
+        addr,
+        "POST",
+        "/api/tasks",
+        Some(TOKEN),
+        Some(r#"{"name":"fork"}"#),
+    )
+    .await;
+    assert_eq!(
+        request(
+            addr,
+            "POST",
+            "/api/tasks/rename",
+            Some(TOKEN),
+            Some(r#"{"from":"fork","to":"cup_handle"}"#)
+        )
+        .await
+        .status,
+        409
+    );
+    let d = store
+        .read(
+            &TaskName::parse("cup_handle").unwrap(),
+            accepted["id"].as_str().unwrap(),
+        )
+        .unwrap();
     assert_eq!((d.scene.as_str(), d.frame_index), ("s", 9));
     assert_eq!(d.rgb, frame().data);
     let _ = stop.send(());
@@ -225,18 +546,56 @@ async fn predictions_find_their_frame_for_review() {
     use gasflow_teach::web_api::FrameOrigin;
 
     let (addr, server, _sink, stop) = start().await;
-    let origin = |i| FrameOrigin { scene: "s".into(), frame_index: i };
-    let square: Vec<f32> = (0..96 * 64).map(|i| if (30..66).contains(&(i % 96)) && (16..48).contains(&(i / 96)) { 0.9 } else { 0.05 }).collect();
+    let origin = |i| FrameOrigin {
+        scene: "s".into(),
+        frame_index: i,
+    };
+    let square: Vec<f32> = (0..96 * 64)
+        .map(|i| {
+            if (30..66).contains(&(i % 96)) && (16..48).contains(&(i / 96)) {
+                0.9
+            } else {
+                0.05
+            }
+        })
+        .collect();
     let prediction = ProbabilityMap::new(96, 64, square).unwrap();
-    assert!(server.offer_prediction(&origin(1), None, prediction.clone()).unwrap().is_none(), "no frame yet");
-    assert_eq!(request(addr, "POST", "/api/review", Some(TOKEN), None).await.status, 409);
+    assert!(
+        server
+            .offer_prediction(&origin(1), None, prediction.clone())
+            .unwrap()
+            .is_none(),
+        "no frame yet"
+    );
+    assert_eq!(
+        request(addr, "POST", "/api/review", Some(TOKEN), None)
+            .await
+            .status,
+        409
+    );
     let first = server.set_frame_from(frame(), origin(1)).unwrap();
     let newest = server.set_frame_from(frame(), origin(2)).unwrap();
     // The prediction arrives after a newer frame: it still finds its own.
-    assert_eq!(server.offer_prediction(&origin(1), Some("cup".into()), prediction.clone()).unwrap(), Some(first));
-    assert!(server.offer_prediction(&origin(1), None, ProbabilityMap::new(2, 2, vec![0.5; 4]).unwrap()).is_err());
+    assert_eq!(
+        server
+            .offer_prediction(&origin(1), Some("cup".into()), prediction.clone())
+            .unwrap(),
+        Some(first)
+    );
+    assert!(
+        server
+            .offer_prediction(
+                &origin(1),
+                None,
+                ProbabilityMap::new(2, 2, vec![0.5; 4]).unwrap()
+            )
+            .is_err()
+    );
     let plain = state(&request(addr, "POST", "/api/session", Some(TOKEN), None).await);
-    assert_eq!((plain.frame_id, plain.reviewing, plain.review_frame_id), (newest, false, Some(first)));
+    assert_eq!(
+        (plain.frame_id, plain.reviewing, plain.review_frame_id),
+        (newest, false, Some(first))
+    );
     let review = state(&request(addr, "POST", "/api/review", Some(TOKEN), None).await);
     assert_eq!((review.frame_id, review.reviewing), (first, true));
     assert_eq!(review.prediction_task.as_deref(), Some("cup"));

@@ -26,7 +26,11 @@ fn frame(index: u32) -> Frame {
     let mut rgb: Vec<u8> = Vec::new();
     for y in 0..h {
         for x in 0..w {
-            rgb.extend_from_slice(if inside(x, y) { &[210, 30, 30] } else { &[120, 120, 120] });
+            rgb.extend_from_slice(if inside(x, y) {
+                &[210, 30, 30]
+            } else {
+                &[120, 120, 120]
+            });
         }
     }
     Frame {
@@ -48,7 +52,12 @@ struct Reply {
     body: Vec<u8>,
 }
 
-async fn request(addr: std::net::SocketAddr, method: &str, path: &str, body: Option<&str>) -> std::io::Result<Reply> {
+async fn request(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<&str>,
+) -> std::io::Result<Reply> {
     let mut s = tokio::net::TcpStream::connect(addr).await?;
     let body = body.unwrap_or("");
     let req = format!(
@@ -58,9 +67,20 @@ async fn request(addr: std::net::SocketAddr, method: &str, path: &str, body: Opt
     s.write_all(req.as_bytes()).await?;
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).await?;
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("a header block");
-    let status = String::from_utf8_lossy(&raw[..split]).split_whitespace().nth(1).unwrap().parse().unwrap();
-    Ok(Reply { status, body: raw[split + 4..].to_vec() })
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("a header block");
+    let status = String::from_utf8_lossy(&raw[..split])
+        .split_whitespace()
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    Ok(Reply {
+        status,
+        body: raw[split + 4..].to_vec(),
+    })
 }
 
 /// Retries `path` until it answers 200 (the inputs travel through Zenoh first).
@@ -71,7 +91,12 @@ async fn until_ok(addr: std::net::SocketAddr, method: &str, path: &str) -> Sessi
         if r.status == 200 {
             return serde_json::from_slice(&r.body).unwrap();
         }
-        assert!(start.elapsed() < Duration::from_secs(20), "{path}: {} {}", r.status, String::from_utf8_lossy(&r.body));
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "{path}: {} {}",
+            r.status,
+            String::from_utf8_lossy(&r.body)
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -84,15 +109,33 @@ fn wiring(id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind
 async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
 
-    let (camera, _t1) = declare_node(&session, &wiring("camera", &[], &[("frame", MessageKind::Frame)])).await.unwrap();
-    let (segment, _t2) = declare_node(&session, &wiring("segment", &[], &[("mask", MessageKind::Mask)])).await.unwrap();
+    let (camera, _t1) = declare_node(
+        &session,
+        &wiring("camera", &[], &[("frame", MessageKind::Frame)]),
+    )
+    .await
+    .unwrap();
+    let (segment, _t2) = declare_node(
+        &session,
+        &wiring("segment", &[], &[("mask", MessageKind::Mask)]),
+    )
+    .await
+    .unwrap();
     let teach_wiring = wiring(
         "teach",
-        &[("frame", "camera", "frame"), ("prediction", "segment", "mask")],
+        &[
+            ("frame", "camera", "frame"),
+            ("prediction", "segment", "mask"),
+        ],
         &[("demonstration", MessageKind::Demonstration)],
     );
     let (teach, _t3) = declare_node(&session, &teach_wiring).await.unwrap();
-    let (mut sink, _t4) = declare_node(&session, &wiring("sink", &[("demonstration", "teach", "demonstration")], &[])).await.unwrap();
+    let (mut sink, _t4) = declare_node(
+        &session,
+        &wiring("sink", &[("demonstration", "teach", "demonstration")], &[]),
+    )
+    .await
+    .unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let store_dir = dir.path().join("tasks");
@@ -111,14 +154,19 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     camera.send("frame", &frame(5), now_ns()).await.unwrap();
     until_ok(addr, "GET", "/api/state").await;
     // The model's prediction on that frame: the square, as a probability.
-    let probability: Vec<u8> = (0..96 * 64).map(|i| if inside(i % 96, i / 96) { 220 } else { 20 }).collect();
+    let probability: Vec<u8> = (0..96 * 64)
+        .map(|i| if inside(i % 96, i / 96) { 220 } else { 20 })
+        .collect();
     let prediction = Mask {
         scene: "scene_0003".into(),
         frame_index: 5,
         task: Some("cup_handle".into()),
         width: 96,
         height: 64,
-        mask: probability.iter().map(|&p| if p > 127 { 255 } else { 0 }).collect(),
+        mask: probability
+            .iter()
+            .map(|&p| if p > 127 { 255 } else { 0 })
+            .collect(),
         probability: Some(probability),
     };
     segment.send("mask", &prediction, now_ns()).await.unwrap();
@@ -128,20 +176,49 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     assert!((1000..1300).contains(&review.area), "area {}", review.area);
 
     // A fix with a click, then accept: stored, then published, then acknowledged.
-    let r = request(addr, "POST", "/api/click", Some(r#"{"x":5,"y":5,"positive":false}"#)).await.unwrap();
+    let r = request(
+        addr,
+        "POST",
+        "/api/click",
+        Some(r#"{"x":5,"y":5,"positive":false}"#),
+    )
+    .await
+    .unwrap();
     assert_eq!(r.status, 200);
-    let r = request(addr, "POST", "/api/accept", Some(r#"{"task":"cup_handle"}"#)).await.unwrap();
+    let r = request(
+        addr,
+        "POST",
+        "/api/accept",
+        Some(r#"{"task":"cup_handle"}"#),
+    )
+    .await
+    .unwrap();
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     let accepted: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
-    assert_eq!((accepted["stored"].as_bool(), accepted["published"].as_bool()), (Some(true), Some(true)));
+    assert_eq!(
+        (
+            accepted["stored"].as_bool(),
+            accepted["published"].as_bool()
+        ),
+        (Some(true), Some(true))
+    );
     let id = accepted["id"].as_str().unwrap().to_string();
 
     let store = TaskStore::open(&store_dir).unwrap();
-    let stored = store.read(&TaskName::parse("cup_handle").unwrap(), &id).unwrap();
-    let input = tokio::time::timeout(Duration::from_secs(10), sink.recv()).await.expect("a demonstration").unwrap().unwrap();
+    let stored = store
+        .read(&TaskName::parse("cup_handle").unwrap(), &id)
+        .unwrap();
+    let input = tokio::time::timeout(Duration::from_secs(10), sink.recv())
+        .await
+        .expect("a demonstration")
+        .unwrap()
+        .unwrap();
     let published: Demonstration = input.decode().unwrap();
     assert_eq!(published, stored);
-    assert_eq!((published.scene.as_str(), published.frame_index), ("scene_0003", 5));
+    assert_eq!(
+        (published.scene.as_str(), published.frame_index),
+        ("scene_0003", 5)
+    );
     assert_eq!(published.rgb, frame(5).rgb.as_slice());
     assert_eq!(published.clicks.len(), 1);
 
@@ -153,8 +230,15 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     // End of both input streams: the operator stops its server and returns.
     camera.outputs_handle().close_all().await.unwrap();
     segment.outputs_handle().close_all().await.unwrap();
-    tokio::time::timeout(Duration::from_secs(15), operator).await.expect("the operator returned").unwrap().unwrap();
-    assert!(request(addr, "GET", "/api/state", None).await.is_err(), "the HTTP server is down");
+    tokio::time::timeout(Duration::from_secs(15), operator)
+        .await
+        .expect("the operator returned")
+        .unwrap()
+        .unwrap();
+    assert!(
+        request(addr, "GET", "/api/state", None).await.is_err(),
+        "the HTTP server is down"
+    );
     drop(sink);
     session.close().await.unwrap();
 }

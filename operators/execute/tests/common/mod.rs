@@ -15,8 +15,12 @@ use gasflow_schemas::GraspSet;
 /// The robot base sits 0.5 m behind the table centre (along the table's -x), on its top:
 /// base_from_table is a translation by (0.5, 0, 0), so the table's objects lie inside the
 /// default workspace box.
-pub const BASE_FROM_TABLE: Pose4 =
-    [[1.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+pub const BASE_FROM_TABLE: Pose4 = [
+    [1.0, 0.0, 0.0, 0.5],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
 
 pub struct TinyScene {
     pub _dir: tempfile::TempDir,
@@ -46,8 +50,14 @@ pub fn generate_tiny_scene() -> TinyScene {
         ..SynthConfig::default()
     };
     generate(&cfg, dir.path(), false).unwrap();
-    let scene = GraspNetRoot::new(dir.path()).open_scene(0, "kinect").unwrap();
-    TinyScene { scene_dir: dir.path().join("scenes").join("scene_0000"), _dir: dir, scene }
+    let scene = GraspNetRoot::new(dir.path())
+        .open_scene(0, "kinect")
+        .unwrap();
+    TinyScene {
+        scene_dir: dir.path().join("scenes").join("scene_0000"),
+        _dir: dir,
+        scene,
+    }
 }
 
 fn mul(a: &Pose4, b: &Pose4) -> Pose4 {
@@ -62,10 +72,15 @@ pub fn plan_frame(t: &TinyScene, frame: u32, top_k: usize) -> GraspSet {
     let labels = s.read_label(frame).unwrap();
     let parts = read_label_png(&parts_path(&s.camera.dir, frame)).unwrap();
     // Drill = model 0 (label 1); grip = part 0 (part label 1).
-    let mask: Vec<u8> =
-        labels.data.iter().zip(&parts.data).map(|(&l, &p)| if l == 1 && p == 1 { 255 } else { 0 }).collect();
+    let mask: Vec<u8> = labels
+        .data
+        .iter()
+        .zip(&parts.data)
+        .map(|(&l, &p)| if l == 1 && p == 1 { 255 } else { 0 })
+        .collect();
     let k = s.camera.intrinsics;
-    let intrinsics = Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]);
+    let intrinsics =
+        Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]);
     let cam = s.camera.pose(frame).unwrap();
     let table_from_camera: Pose4 = std::array::from_fn(|r| std::array::from_fn(|c| cam[r * 4 + c]));
     let cfg = PlannerConfig {
@@ -81,13 +96,24 @@ pub fn plan_frame(t: &TinyScene, frame: u32, top_k: usize) -> GraspSet {
         tcp_in_base: Vec::new(),
         reason: None,
     };
-    let d = DepthImage { width: depth.width, height: depth.height, data: depth.data };
-    let m = Mask { width: labels.width, height: labels.height, data: mask };
+    let d = DepthImage {
+        width: depth.width,
+        height: depth.height,
+        data: depth.data,
+    };
+    let m = Mask {
+        width: labels.width,
+        height: labels.height,
+        data: mask,
+    };
     match plan_grasps(&d, &m, &intrinsics, &cfg) {
         Ok(set) => {
             out.grasps = set.graspnet_arrays();
-            out.tcp_in_base =
-                set.grasps.iter().map(|g| std::array::from_fn(|i| g.panda_base.tcp[i / 4][i % 4])).collect();
+            out.tcp_in_base = set
+                .grasps
+                .iter()
+                .map(|g| std::array::from_fn(|i| g.panda_base.tcp[i / 4][i % 4]))
+                .collect();
         }
         Err(e) => out.reason = Some(e.to_string()),
     }
