@@ -47,6 +47,11 @@ pub fn zenoh_config(dataflow: &Dataflow, machine: Option<&str>) -> anyhow::Resul
             .cloned()
             .collect::<Vec<_>>()
             .join(", ");
+        let declared = if declared.is_empty() {
+            "none".to_string()
+        } else {
+            declared
+        };
         format!(
             "dataflow `{}` declares no machine `{name}` (machines: {declared})",
             dataflow.name
@@ -76,24 +81,9 @@ pub async fn run(dataflow: &Dataflow, options: &RunOptions) -> anyhow::Result<En
         .iter()
         .filter(|n| options.machine.is_none() || n.machine == options.machine)
         .collect();
+    // Also checks that the machine is declared.
+    let config = zenoh_config(dataflow, options.machine.as_deref())?;
     if let Some(m) = &options.machine {
-        if !dataflow.machines.contains_key(m) {
-            let declared = dataflow
-                .machines
-                .keys()
-                .cloned()
-                .collect::<Vec<_>>()
-                .join(", ");
-            bail!(
-                "dataflow `{}` declares no machine `{m}` (machines: {})",
-                dataflow.name,
-                if declared.is_empty() {
-                    "none".into()
-                } else {
-                    declared
-                }
-            );
-        }
         if local.is_empty() {
             bail!(
                 "no node of dataflow `{}` is placed on machine `{m}`",
@@ -101,7 +91,6 @@ pub async fn run(dataflow: &Dataflow, options: &RunOptions) -> anyhow::Result<En
             );
         }
     }
-    let config = zenoh_config(dataflow, options.machine.as_deref())?;
     let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;

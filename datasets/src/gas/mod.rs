@@ -187,19 +187,7 @@ pub fn frame_masks_with(
     let ann_path = scene.annotation_path(frame);
     let mut grasps = Vec::new();
     for a in scene.read_annotations(frame)? {
-        let i = scene
-            .object_ids
-            .iter()
-            .position(|&o| o == a.obj_id)
-            .ok_or_else(|| {
-                DatasetError::invalid(
-                    &ann_path,
-                    format!(
-                        "object {} is not in object_id_list.txt ({:?})",
-                        a.obj_id, scene.object_ids
-                    ),
-                )
-            })?;
+        let i = scene.object_index(a.obj_id, &ann_path)?;
         let pose = a.pose();
         grasps.extend(
             model_grasps

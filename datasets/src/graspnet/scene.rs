@@ -285,6 +285,23 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The line of `object_id_list.txt` that holds `obj_id`, an error naming `source` (the
+    /// file that mentioned the object) when it is not listed.
+    pub fn object_index(&self, obj_id: u32, source: &Path) -> Result<usize, DatasetError> {
+        self.object_ids
+            .iter()
+            .position(|&o| o == obj_id)
+            .ok_or_else(|| {
+                DatasetError::invalid(
+                    source,
+                    format!(
+                        "object {obj_id} is not in object_id_list.txt ({:?})",
+                        self.object_ids
+                    ),
+                )
+            })
+    }
+
     pub fn label_path(&self, frame: u32) -> PathBuf {
         self.camera
             .dir
@@ -324,19 +341,7 @@ impl Scene {
         let coll = self.root.collision_label_path(self.scene);
         let coll = coll.is_file().then_some(coll);
         for a in &anns {
-            let index = self
-                .object_ids
-                .iter()
-                .position(|&o| o == a.obj_id)
-                .ok_or_else(|| {
-                    DatasetError::invalid(
-                        &ann_path,
-                        format!(
-                            "object {} is not in object_id_list.txt ({:?})",
-                            a.obj_id, self.object_ids
-                        ),
-                    )
-                })?;
+            let index = self.object_index(a.obj_id, &ann_path)?;
             decode_object_grasps(
                 &self.root.grasp_label_path(a.obj_id),
                 coll.as_deref().map(|p| (p, index)),

@@ -111,6 +111,23 @@ pub struct PartMesh {
     pub triangle_parts: Vec<u8>,
 }
 
+/// The 12 outward-facing triangles of a box whose corner `k` has x, y, z at the low (bit 0, 1, 2
+/// of `k` clear) or high side.
+pub(crate) const BOX_TRIANGLES: [[u32; 3]; 12] = [
+    [0, 2, 1],
+    [1, 2, 3],
+    [4, 5, 6],
+    [5, 7, 6],
+    [0, 1, 4],
+    [1, 5, 4],
+    [2, 6, 3],
+    [3, 6, 7],
+    [0, 4, 2],
+    [2, 4, 6],
+    [1, 3, 5],
+    [3, 7, 5],
+];
+
 /// The part-label side file, `models/NNN/parts.json`.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -274,21 +291,7 @@ impl Primitive {
                         if k & 4 == 0 { -hz } else { hz },
                     ));
                 }
-                // Each face split into a grid so that ray hits and samples are well spread.
-                t = vec![
-                    [0, 2, 1],
-                    [1, 2, 3],
-                    [4, 5, 6],
-                    [5, 7, 6],
-                    [0, 1, 4],
-                    [1, 5, 4],
-                    [2, 6, 3],
-                    [3, 6, 7],
-                    [0, 4, 2],
-                    [2, 4, 6],
-                    [1, 3, 5],
-                    [3, 7, 5],
-                ];
+                t = BOX_TRIANGLES.to_vec();
             }
             Primitive::Torus { a, b, r, a0, a1 } => {
                 let full = (a1 - a0 - TAU).abs() < 1e-4;

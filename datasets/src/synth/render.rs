@@ -80,20 +80,7 @@ impl RenderScene {
                     if k & 4 == 0 { lo.z } else { hi.z },
                 ));
             }
-            for t in [
-                [0, 2, 1],
-                [1, 2, 3],
-                [4, 5, 6],
-                [5, 7, 6],
-                [0, 1, 4],
-                [1, 5, 4],
-                [2, 6, 3],
-                [3, 6, 7],
-                [0, 4, 2],
-                [2, 4, 6],
-                [1, 3, 5],
-                [3, 7, 5],
-            ] {
+            for t in super::objects::BOX_TRIANGLES {
                 tris.push([t[0] + base, t[1] + base, t[2] + base]);
                 owners.push(owner);
                 parts.push(0);

@@ -2,6 +2,7 @@
 //! GraspNet-1Billion layout, once (then the dataflow ends) or in a loop, at a fixed rate.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -100,6 +101,8 @@ async fn replay(p: Params, node: Node) -> anyhow::Result<()> {
     let scene = tokio::task::spawn_blocking(move || SceneCamera::open(&scene_dir, camera))
         .await?
         .with_context(|| format!("camera/graspnet `{}`: cannot open the scene", node.id()))?;
+    // Shared with the blocking tasks that read each frame.
+    let scene = Arc::new(scene);
     let frames = match &p.frames {
         Some(list) => {
             if let Some(missing) = list.iter().find(|f| !scene.frames.contains(f)) {
@@ -125,7 +128,7 @@ async fn replay(p: Params, node: Node) -> anyhow::Result<()> {
     });
     loop {
         for &index in &frames {
-            let (s, name) = (scene.clone(), scene_name.clone());
+            let (s, name) = (Arc::clone(&scene), scene_name.clone());
             let frame = tokio::task::spawn_blocking(move || load_frame(&s, &name, index)).await??;
             if let Some(t) = ticker.as_mut() {
                 t.tick().await;

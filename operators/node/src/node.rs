@@ -214,11 +214,6 @@ impl Node {
         &self.dataflow
     }
 
-    /// The names of the wired input ports.
-    pub fn input_ports(&self) -> impl Iterator<Item = &str> {
-        self.ports.keys().map(String::as_str)
-    }
-
     /// The outputs, for the runtime to close after the operator returns.
     pub fn outputs_handle(&self) -> Arc<Outputs> {
         self.outputs.clone()

@@ -11,7 +11,7 @@ use anyhow::Context;
 use gasflow_node::{
     Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, Ports, now_ns, parse_params,
 };
-use gasflow_schemas::{Frame, Mask, MessageKind, decode_batch, kind_of};
+use gasflow_schemas::{Frame, Mask, Message, MessageKind, decode_batch, kind_of};
 use serde::Deserialize;
 
 pub const SPEC: OperatorSpec = OperatorSpec {
@@ -93,16 +93,19 @@ fn write_message(dir: &Path, input: &Input, images: bool) -> anyhow::Result<serd
     std::fs::write(&arrow_path, input.payload.as_slice())
         .with_context(|| format!("cannot write {}", arrow_path.display()))?;
     let mut files = vec![rel(dir, &arrow_path)];
-    let kind = decode_batch(input.payload.clone()).and_then(|b| kind_of(&b));
+    // Decoded once: the kind from the schema, then the message from the same batch.
+    let batch = decode_batch(input.payload.clone());
+    let kind = match &batch {
+        Ok(b) => kind_of(b).map_err(|e| e.to_string()),
+        Err(e) => Err(e.to_string()),
+    };
     let mut problem = None;
-    if images {
+    if let (true, Ok(batch)) = (images, &batch) {
         let rendered = match kind {
-            Ok(MessageKind::Frame) => input
-                .decode::<Frame>()
+            Ok(MessageKind::Frame) => Frame::from_batch(batch)
                 .map_err(anyhow::Error::from)
                 .and_then(|f| write_frame(&port_dir, &stem, &f)),
-            Ok(MessageKind::Mask) => input
-                .decode::<Mask>()
+            Ok(MessageKind::Mask) => Mask::from_batch(batch)
                 .map_err(anyhow::Error::from)
                 .and_then(|m| write_mask(&port_dir, &stem, &m)),
             _ => Ok(Vec::new()),
@@ -121,7 +124,7 @@ fn write_message(dir: &Path, input: &Input, images: bool) -> anyhow::Result<serd
         "received_ns": now_ns(),
         "bytes": input.payload.len(),
         "files": files,
-        "problem": problem.or_else(|| kind.err().map(|e| e.to_string())),
+        "problem": problem.or(kind.err()),
     }))
 }
 
