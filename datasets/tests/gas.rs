@@ -4,7 +4,9 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use gasflow_datasets::gas::shards::{for_each_task, read_manifest, sha256_file, shard_counts};
+use gasflow_datasets::gas::shards::{
+    for_each_task, read_manifest, read_task, sha256_file, shard_counts, task_index,
+};
 use gasflow_datasets::gas::{GasConfig, SplitRule, assign_splits, build, spread};
 use gasflow_datasets::graspnet::{GraspNetRoot, read_rgb_png};
 use gasflow_datasets::synth::objects::ObjectKind;
@@ -207,6 +209,18 @@ fn gas_from_generated_scenes() {
             Ok(())
         })
         .unwrap();
+        // The index (names only) points at the same tasks, one row group each.
+        let index = task_index(&path).unwrap();
+        assert_eq!(index.len() as u64, e.tasks);
+        for entry in &index {
+            let task = read_task(&path, entry.group).unwrap();
+            assert_eq!(
+                (&task.task_id, &task.split, task.images.len()),
+                (&entry.task_id, &entry.split, entry.images)
+            );
+        }
+        let err = read_task(&path, index.len()).unwrap_err().to_string();
+        assert!(err.contains("no row group"), "{err}");
     }
     assert_eq!(got, expected);
     assert_eq!(rows, manifest.shards.iter().map(|s| s.rows).sum::<u64>());

@@ -257,28 +257,119 @@ pub fn for_each_task(
 ) -> Result<(), DatasetError> {
     let groups = open_shard(path)?.metadata().num_row_groups();
     for g in 0..groups {
+        visit(read_task(path, g)?)?;
+    }
+    Ok(())
+}
+
+/// Reads one task: row group `group` of the shard (images and masks included).
+pub fn read_task(path: &Path, group: usize) -> Result<Task, DatasetError> {
+    let builder = open_shard(path)?;
+    let groups = builder.metadata().num_row_groups();
+    if group >= groups {
+        return Err(DatasetError::invalid(
+            path,
+            format!("has {groups} row groups (tasks), no row group {group}"),
+        ));
+    }
+    let reader = builder
+        .with_row_groups(vec![group])
+        .with_batch_size(1 << 16)
+        .build()
+        .map_err(|e| DatasetError::invalid(path, format!("row group {group}: {e}")))?;
+    let mut task: Option<Task> = None;
+    for batch in reader {
+        let batch = batch.map_err(|e| {
+            DatasetError::invalid(path, format!("row group {group} is corrupt: {e}"))
+        })?;
+        for im in batch_tasks(&batch, path)? {
+            match task.as_mut() {
+                Some(t) if t.task_id == im.task_id => t.images.extend(im.images),
+                Some(t) => {
+                    return Err(DatasetError::invalid(
+                        path,
+                        format!(
+                            "row group {group} mixes tasks `{}` and `{}` (one task per row group)",
+                            t.task_id, im.task_id
+                        ),
+                    ));
+                }
+                None => task = Some(im),
+            }
+        }
+    }
+    task.ok_or_else(|| DatasetError::invalid(path, format!("row group {group} is empty")))
+}
+
+/// One task's place in a shard, read without its images (see [`task_index`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TaskEntry {
+    pub path: PathBuf,
+    /// The row group holding the task.
+    pub group: usize,
+    pub task_id: String,
+    pub split: String,
+    pub task_name: String,
+    /// Images in the task.
+    pub images: usize,
+}
+
+/// The tasks of a shard, reading only the `task_id`, `split` and `task_name` columns, so a
+/// training run can keep an index and read each task ([`read_task`]) when it is drawn.
+pub fn task_index(path: &Path) -> Result<Vec<TaskEntry>, DatasetError> {
+    let builder = open_shard(path)?;
+    let groups = builder.metadata().num_row_groups();
+    let wanted = ["task_id", "split", "task_name"];
+    let projection = parquet::arrow::ProjectionMask::columns(builder.parquet_schema(), wanted);
+    let mut out = Vec::with_capacity(groups);
+    for group in 0..groups {
         let reader = open_shard(path)?
-            .with_row_groups(vec![g])
+            .with_projection(projection.clone())
+            .with_row_groups(vec![group])
             .with_batch_size(1 << 16)
             .build()
-            .map_err(|e| DatasetError::invalid(path, format!("row group {g}: {e}")))?;
-        let mut task: Option<Task> = None;
+            .map_err(|e| DatasetError::invalid(path, format!("row group {group}: {e}")))?;
+        let mut entry: Option<TaskEntry> = None;
         for batch in reader {
-            let batch = batch.map_err(|e| {
-                DatasetError::invalid(path, format!("row group {g} is corrupt: {e}"))
+            let b = batch.map_err(|e| {
+                DatasetError::invalid(path, format!("row group {group} is corrupt: {e}"))
             })?;
-            for im in batch_tasks(&batch, path)? {
-                match task.as_mut() {
-                    Some(t) => t.images.extend(im.images),
-                    None => task = Some(im),
+            let task_id = col::<StringArray>(&b, "task_id", path)?;
+            let split = col::<StringArray>(&b, "split", path)?;
+            let task_name = col::<StringArray>(&b, "task_name", path)?;
+            for r in 0..b.num_rows() {
+                match entry.as_mut() {
+                    Some(e) if e.task_id == task_id.value(r) => e.images += 1,
+                    Some(e) => {
+                        return Err(DatasetError::invalid(
+                            path,
+                            format!(
+                                "row group {group} mixes tasks `{}` and `{}` (one task per row group)",
+                                e.task_id,
+                                task_id.value(r)
+                            ),
+                        ));
+                    }
+                    None => {
+                        entry = Some(TaskEntry {
+                            path: path.to_path_buf(),
+                            group,
+                            task_id: task_id.value(r).to_string(),
+                            split: split.value(r).to_string(),
+                            task_name: task_name.value(r).to_string(),
+                            images: 1,
+                        })
+                    }
                 }
             }
         }
-        if let Some(t) = task {
-            visit(t)?;
-        }
+        out.push(
+            entry.ok_or_else(|| {
+                DatasetError::invalid(path, format!("row group {group} is empty"))
+            })?,
+        );
     }
-    Ok(())
+    Ok(out)
 }
 
 fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, DatasetError> {

@@ -1,4 +1,5 @@
-//! Where a training step's time goes (forward, backward, Adam), base 16, 128 px, batch 5.
+//! Where a training step's time goes (forward, backward, Adam), batch 5.
+//! `cargo run -p gasflow-fewshot --example profile_step [BASE [SIZE [DEPTH]]]` (16, 128, 4).
 
 use std::time::Instant;
 
@@ -13,14 +14,22 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(16);
-    let model = UNetConfig::new().with_base_width(base).init(&device);
+    let arg = |i: usize, default: usize| {
+        std::env::args()
+            .nth(i)
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(default)
+    };
+    let (size, depth) = (arg(2, 128), arg(3, 4));
+    let config = UNetConfig::new().with_base_width(base).with_depth(depth);
+    let model = config.init(&device);
     let x = Tensor::<4>::random(
-        [5, 3, 128, 128],
+        [5, 3, size, size],
         burn::tensor::Distribution::Default,
         &device,
     );
     let y = Tensor::<4>::random(
-        [5, 1, 128, 128],
+        [5, 1, size, size],
         burn::tensor::Distribution::Default,
         &device,
     )
@@ -53,7 +62,7 @@ fn main() {
         );
     }
     let inner = Device::flex();
-    let model_i = UNetConfig::new().with_base_width(base).init(&inner);
+    let model_i = config.init(&inner);
     let xi = x.clone().without_autodiff();
     let t = Instant::now();
     let _ = model_i.forward(xi).into_data();

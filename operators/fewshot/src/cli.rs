@@ -17,7 +17,7 @@ use crate::checkpoint;
 use crate::error::FewshotError;
 use crate::overlay::overlay;
 use crate::reptile::{MetaLearner, TaskSource, TrainConfig};
-use crate::task::Task;
+use crate::task::{Split, Task};
 
 /// `gasflow train --shards DIR --out RUN [--config FILE] [--resume]`.
 #[derive(clap::Args, Debug, Clone)]
@@ -35,14 +35,19 @@ pub struct TrainArgs {
     /// Continue the run in `--out` from its checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Stop (with a checkpoint) at this iteration instead of the config's last; `--resume`
+    /// continues from there. Ctrl-C also stops after the current iteration, with a checkpoint.
+    #[arg(long, value_name = "ITERATION")]
+    pub until: Option<u64>,
 }
 
-/// `gasflow eval --run RUN --shards DIR --shots 1,5,8,10 [--outlier-elim]`.
+/// `gasflow eval --run RUN [--run RUN2 ..] --shards DIR --shots 1,5,10 [--outlier-elim]`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Run directory (or checkpoint file) of a meta-training run.
-    #[arg(long)]
-    pub run: PathBuf,
+    /// Run directory (or checkpoint file) of a meta-training run; repeat to compare runs (the
+    /// loss / augmentation ablation of the paper's Table 1 is one run per variant).
+    #[arg(long, required = true)]
+    pub run: Vec<PathBuf>,
     /// Shard directory of the evaluation tasks.
     #[arg(long)]
     pub shards: PathBuf,
@@ -58,36 +63,85 @@ pub struct EvalArgs {
     /// Adaptation steps (default: the run's `inner_steps_test`, paper: 60).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Support = images 0..N, query = the rest, for every task. Default: the custom set's
+    /// tasks use 0-9 / 10-11, GAS tasks the paper's 0,2,4,6,8 / 1,3,5,7 (so at most 5 shots;
+    /// the paper's GAS 8-shot figure is `--support-first 8`).
+    #[arg(long, value_name = "N")]
+    pub support_first: Option<usize>,
+    /// Also write the first run's predictions at the largest shot count as PNG masks, with an
+    /// `index.jsonl` that `gasflow bench grasp --masks DIR` reads.
+    #[arg(long, value_name = "DIR")]
+    pub masks_out: Option<PathBuf>,
+    /// Write the tables of every run as one JSON file (each run also gets
+    /// `RUN/eval-<split>.json`).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
-/// Tasks of a shard directory, kept as PNG bytes and decoded on demand.
+/// The tasks of a shard directory: an index (file, row group, names) read without images;
+/// each task is read from its row group and decoded when it is drawn, so memory does not grow
+/// with the dataset.
 pub struct ShardTasks {
     name: String,
-    tasks: Vec<shards::Task>,
+    entries: Vec<shards::TaskEntry>,
+    split_override: Option<usize>,
 }
 
 impl ShardTasks {
-    /// Read every task of `split` (all splits when `None`) from the shards in `dir`.
+    /// Index every task of `split` (all splits when `None`) in the shards of `dir`.
     pub fn open(dir: &Path, split: Option<&str>) -> anyhow::Result<Self> {
         let manifest: Manifest = shards::read_manifest(dir)?;
-        let mut tasks = Vec::new();
+        let mut entries = Vec::new();
         for entry in &manifest.shards {
             if split.is_some_and(|s| s != entry.split) {
                 continue;
             }
-            shards::for_each_task(&dir.join(&entry.name), |task| {
+            let path = dir.join(&entry.name);
+            for task in shards::task_index(&path)? {
                 if split.is_none_or(|s| s == task.split) {
-                    tasks.push(task);
+                    entries.push(task);
                 }
-                Ok(())
-            })?;
+            }
         }
         let name = format!("{} ({})", dir.display(), split.unwrap_or("all splits"));
-        Ok(Self { name, tasks })
+        Ok(Self {
+            name,
+            entries,
+            split_override: None,
+        })
+    }
+
+    /// The index entry of task `index` (its shard, row group, id, split and task name).
+    pub fn entry(&self, index: usize) -> &shards::TaskEntry {
+        &self.entries[index]
+    }
+
+    /// Read task `index` with its metadata (scene, frame, object per image).
+    pub fn read(&self, index: usize) -> Result<shards::Task, FewshotError> {
+        let e = &self.entries[index];
+        shards::read_task(&e.path, e.group)
+            .map_err(|err| FewshotError::InvalidConfig(format!("task `{}`: {err}", e.task_id)))
+    }
+
+    /// The support / query split of a shard task: the custom set's 10 + 2, the paper's split
+    /// for GAS tasks, or `support_first` when set.
+    fn split_of(&self, task: &shards::Task) -> Split {
+        match self.split_override {
+            Some(n) => Split::First(n),
+            None if task.split == CUSTOM_SPLIT => Split::First(CUSTOM_SUPPORT),
+            None => Split::Paper,
+        }
     }
 }
 
-fn decode(task: &shards::Task) -> Result<Task, FewshotError> {
+/// The custom set's split name and support size (images 0-9 support, 10-11 query).
+const CUSTOM_SPLIT: &str = "custom";
+const CUSTOM_SUPPORT: usize = 10;
+
+fn decode(task: &shards::Task, split: Split) -> Result<Task, FewshotError> {
     let bad =
         |what: String| FewshotError::InvalidConfig(format!("task `{}`: {what}", task.task_id));
     let mut images = Vec::with_capacity(task.images.len());
@@ -106,6 +160,7 @@ fn decode(task: &shards::Task) -> Result<Task, FewshotError> {
         name: task.task_id.clone(),
         images,
         masks,
+        split,
     })
 }
 
@@ -114,11 +169,61 @@ impl TaskSource for ShardTasks {
         self.name.clone()
     }
     fn len(&self) -> usize {
-        self.tasks.len()
+        self.entries.len()
     }
     fn task(&self, index: usize) -> Result<Task, FewshotError> {
-        decode(&self.tasks[index])
+        let task = self.read(index)?;
+        decode(&task, self.split_of(&task))
     }
+}
+
+/// Drops log lines past `iteration` (a run killed after its last checkpoint logged
+/// iterations that a resume repeats), so the log matches the checkpoint.
+fn truncate_log(path: &Path, iteration: u64) -> anyhow::Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|line| {
+            serde_json::from_str::<serde_json::Value>(line)
+                .ok()
+                .and_then(|v| v["iteration"].as_u64())
+                .is_some_and(|i| i <= iteration)
+        })
+        .collect();
+    if kept.len() != text.lines().count() {
+        let mut out = kept.join("\n");
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        std::fs::write(path, out).with_context(|| format!("rewriting {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Set once Ctrl-C is pressed (a signal thread with its own small runtime: training is
+/// synchronous). The first Ctrl-C asks for a clean stop; the default handler is gone after it.
+fn interrupt_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let set = flag.clone();
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        else {
+            return;
+        };
+        if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+            eprintln!("\nCtrl-C: stopping after this iteration (press again to abort)");
+            set.store(true, std::sync::atomic::Ordering::Relaxed);
+            // A second Ctrl-C aborts at once.
+            if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+                std::process::exit(130);
+            }
+        }
+    });
+    flag
 }
 
 #[derive(Serialize)]
@@ -169,12 +274,15 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     let val = ShardTasks::open(&args.shards, Some("val"))?;
     let r = learner.config.reptile.clone();
     let total = r.iterations;
+    let stop_at = args.until.unwrap_or(total).min(total);
     let bar = ProgressBar::new(total).with_position(learner.iteration);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} it  {per_sec}  eta {eta}  {msg}")
             .expect("template"),
     );
     let log_path = args.out.join("train-log.jsonl");
+    truncate_log(&log_path, learner.iteration)?;
+    let interrupted = interrupt_flag();
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -182,7 +290,14 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening {}", log_path.display()))?;
     let started = Instant::now();
     let mut last_val = None;
-    while learner.iteration < total {
+    while learner.iteration < stop_at {
+        if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
+            bar.println(format!(
+                "interrupted: checkpoint at iteration {}; continue with --resume",
+                learner.iteration
+            ));
+            break;
+        }
         let stats = learner.meta_iteration(&train)?;
         let done = learner.iteration;
         let mut val_miou = None;
@@ -233,104 +348,308 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[derive(Serialize)]
-struct EvalReport {
-    run: String,
-    shards: String,
-    adaptation: AdaptConfig,
-    /// shots -> (mean mIoU, mean mIoU with outlier elimination)
-    summary: Vec<(usize, f64, f64)>,
-    tasks: Vec<TaskScore>,
+/// One shot count's mean over the tasks.
+#[derive(Serialize, Clone, Copy)]
+struct ShotRow {
+    shots: usize,
+    miou: f64,
+    miou_outlier_elim: f64,
 }
 
-/// Adapt on k support images per task, score the query images; print tables, write JSON.
+/// One run's evaluation (`RUN/eval-<split>.json`).
+#[derive(Serialize)]
+struct RunEval {
+    run: String,
+    iteration: u64,
+    loss: String,
+    augmentation: bool,
+    shards: String,
+    adaptation: AdaptConfig,
+    summary: Vec<ShotRow>,
+    tasks: Vec<ScoredTask>,
+}
+
+#[derive(Serialize)]
+struct ScoredTask {
+    /// The shard's task name (`cup_handle`, `grasp_area`, ..).
+    task_name: String,
+    #[serde(flatten)]
+    score: TaskScore,
+}
+
+/// The paper's custom-set figures (10-shot, with outlier elimination; REFERENCE §1).
+const PAPER_CUSTOM_PER_TASK: [(&str, f64); 5] = [
+    ("cup_handle", 0.820),
+    ("drill_grip", 0.838),
+    ("fork_grip", 0.844),
+    ("screwdriver_grip", 0.884),
+    ("tennis_racket_grip", 0.644),
+];
+const PAPER_CUSTOM_SHOTS: [(usize, f64); 3] = [(1, 0.230), (5, 0.698), (10, 0.806)];
+
+/// Adapt on k support images per task, score the query images; print the paper's three
+/// tables (runs, tasks, shots) and write JSON, overlays and optionally the predicted masks.
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     let device = Device::flex();
-    let loaded = checkpoint::load(&args.run, &device)?;
-    let tasks = ShardTasks::open(&args.shards, args.split.as_deref())?;
+    let mut tasks = ShardTasks::open(&args.shards, args.split.as_deref())?;
+    tasks.split_override = args.support_first;
     if tasks.is_empty() {
         bail!("{}: no tasks", tasks.name());
     }
-    let mut config = AdaptConfig::test_of(&loaded.config.reptile);
-    if let Some(steps) = args.steps {
-        config.steps = steps;
+    if args.shots.is_empty() || args.shots.contains(&0) {
+        bail!("--shots: give one or more counts of at least 1 (e.g. 1,5,10)");
     }
-    let dir = if args.run.is_dir() {
-        args.run.clone()
-    } else {
-        args.run.parent().map(Path::to_path_buf).unwrap_or_default()
-    };
     let split = args.split.as_deref().unwrap_or("all");
-    let overlays = dir.join(format!("eval-{split}-overlays"));
-    std::fs::create_dir_all(&overlays)
-        .with_context(|| format!("creating {}", overlays.display()))?;
-    let mut all = Vec::new();
-    let mut summary = Vec::new();
-    for &shots in &args.shots {
-        let mut scores = Vec::new();
-        for i in 0..tasks.len() {
-            let task = tasks.task(i)?;
-            let (score, predictions) = evaluate_task_predictions(
-                &loaded.model,
-                &loaded.adam,
-                &task,
-                shots,
-                &config,
-                &device,
-            )?;
-            for (q, (&qi, p)) in task.query_indices().iter().zip(&predictions).enumerate() {
-                let picture = overlay(&task.images[qi], &p.mask, Some(&task.masks[qi]));
-                let name = format!(
-                    "{}-{shots}shot-q{q}.png",
-                    task.name.replace(['/', '\\'], "_")
-                );
-                picture
-                    .save(overlays.join(&name))
-                    .with_context(|| format!("writing {name}"))?;
-            }
-            scores.push(score);
-        }
-        summary.push((shots, mean_miou(&scores, false), mean_miou(&scores, true)));
-        all.extend(scores);
-    }
-    let which = if args.outlier_elim {
-        "mIoU (outlier elim.)"
+    let max_shots = *args.shots.iter().max().expect("not empty");
+    let bar = if args.quiet {
+        ProgressBar::hidden()
     } else {
-        "mIoU"
+        ProgressBar::new((args.run.len() * args.shots.len() * tasks.len()) as u64)
     };
-    println!("{:>6}  {:>22}", "shots", which);
-    for (shots, plain, elim) in &summary {
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} adaptations  eta {eta}  {msg}")
+            .expect("template"),
+    );
+    let mut masks_index = Vec::new();
+    if let Some(dir) = &args.masks_out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut runs = Vec::new();
+    for (r, run) in args.run.iter().enumerate() {
+        let loaded =
+            checkpoint::load(run, &device).with_context(|| format!("--run {}", run.display()))?;
+        let mut config = AdaptConfig::test_of(&loaded.config.reptile);
+        if let Some(steps) = args.steps {
+            config.steps = steps;
+        }
+        let dir = if run.is_dir() {
+            run.clone()
+        } else {
+            run.parent().map(Path::to_path_buf).unwrap_or_default()
+        };
+        let overlays = dir.join(format!("eval-{split}-overlays"));
+        std::fs::create_dir_all(&overlays)
+            .with_context(|| format!("creating {}", overlays.display()))?;
+        let mut scored = Vec::new();
+        let mut summary = Vec::new();
+        for &shots in &args.shots {
+            let mut scores = Vec::new();
+            for i in 0..tasks.len() {
+                bar.set_message(format!(
+                    "{} {shots}-shot {}",
+                    dir.display(),
+                    tasks.entry(i).task_id
+                ));
+                let meta = tasks.read(i)?;
+                let task = decode(&meta, tasks.split_of(&meta))?;
+                let (score, predictions) = evaluate_task_predictions(
+                    &loaded.model,
+                    &loaded.adam,
+                    &task,
+                    shots,
+                    &config,
+                    &device,
+                )?;
+                for (q, (&qi, p)) in task.query_indices().iter().zip(&predictions).enumerate() {
+                    let picture = overlay(&task.images[qi], &p.mask, Some(&task.masks[qi]));
+                    let stem = format!("{}-{shots}shot-q{q}", task.name.replace(['/', '\\'], "_"));
+                    let name = format!("{stem}.png");
+                    picture
+                        .save(overlays.join(&name))
+                        .with_context(|| format!("writing {name}"))?;
+                    if let (Some(out), 0, true) = (&args.masks_out, r, shots == max_shots) {
+                        let image = &meta.images[qi];
+                        let file = format!("{stem}-mask.png");
+                        p.mask
+                            .save(out.join(&file))
+                            .with_context(|| format!("writing {}", out.join(&file).display()))?;
+                        masks_index.push(serde_json::json!({
+                            "scene": image.scene,
+                            "frame": image.frame,
+                            "object": image.object,
+                            "part": part_of_task(&meta.task_name),
+                            "mask": file,
+                            "task": meta.task_id,
+                            "iou": score.ious[q],
+                        }));
+                    }
+                }
+                scores.push(ScoredTask {
+                    task_name: meta.task_name.clone(),
+                    score,
+                });
+                bar.inc(1);
+            }
+            let plain: Vec<TaskScore> = scores.iter().map(|s| s.score.clone()).collect();
+            summary.push(ShotRow {
+                shots,
+                miou: mean_miou(&plain, false),
+                miou_outlier_elim: mean_miou(&plain, true),
+            });
+            scored.extend(scores);
+        }
+        let eval = RunEval {
+            run: run.display().to_string(),
+            iteration: loaded.iteration,
+            loss: format!("{:?}", loaded.config.reptile.loss),
+            augmentation: loaded.config.reptile.augment.enabled,
+            shards: args.shards.display().to_string(),
+            adaptation: config,
+            summary,
+            tasks: scored,
+        };
+        let out = dir.join(format!("eval-{split}.json"));
+        std::fs::write(&out, serde_json::to_string_pretty(&eval)? + "\n")
+            .with_context(|| format!("writing {}", out.display()))?;
+        bar.println(format!(
+            "wrote {} and overlays in {}",
+            out.display(),
+            overlays.display()
+        ));
+        runs.push(eval);
+    }
+    bar.finish_and_clear();
+    if let Some(dir) = &args.masks_out {
+        let lines: Vec<String> = masks_index.iter().map(|v| v.to_string()).collect();
+        let index = dir.join("index.jsonl");
+        std::fs::write(&index, lines.join("\n") + "\n")
+            .with_context(|| format!("writing {}", index.display()))?;
         println!(
-            "{shots:>6}  {:>22.3}",
-            if args.outlier_elim { *elim } else { *plain }
+            "wrote {} predicted masks and {}",
+            lines.len(),
+            index.display()
         );
     }
-    println!(
-        "\n{:<32} {:>6} {:>8} {:>12}",
-        "task", "shots", "mIoU", "+ elim."
-    );
-    for s in &all {
-        println!(
-            "{:<32} {:>6} {:>8.3} {:>12.3}",
-            s.task, s.shots, s.miou, s.miou_outlier_elim
-        );
+    let custom = tasks.entries.iter().all(|e| e.split == CUSTOM_SPLIT);
+    print!("{}", tables(&runs, max_shots, args.outlier_elim, custom));
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&runs)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
     }
-    let report = EvalReport {
-        run: args.run.display().to_string(),
-        shards: args.shards.display().to_string(),
-        adaptation: config,
-        summary,
-        tasks: all,
-    };
-    let out = dir.join(format!("eval-{split}.json"));
-    std::fs::write(&out, serde_json::to_string_pretty(&report)? + "\n")
-        .with_context(|| format!("writing {}", out.display()))?;
-    println!(
-        "\nwrote {} and overlays in {}",
-        out.display(),
-        overlays.display()
-    );
     Ok(())
+}
+
+/// The part a task's grasp area is on (`cup_handle` -> `handle`), for `gasflow bench grasp`;
+/// `None` (the whole object) for GAS tasks.
+fn part_of_task(task_name: &str) -> Option<&'static str> {
+    gasflow_datasets::custom::TASKS
+        .iter()
+        .find(|(name, _)| *name == task_name)
+        .and_then(|(_, kind)| {
+            let part = kind.grasp_part()?;
+            kind.parts().get(part as usize).copied()
+        })
+}
+
+/// The paper's three tables: Table 1 (one row per run: loss, augmentation), Table 2 (per
+/// task name), Table 3 (per shot count); the paper's custom-set figures beside ours.
+fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> String {
+    use std::fmt::Write;
+    let pick = |plain: f64, with: f64| if elim { with } else { plain };
+    let label = if elim { "mIoU +elim" } else { "mIoU" };
+    let short = |run: &RunEval| {
+        Path::new(&run.run)
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_else(|| run.run.clone())
+    };
+    let mut t = String::new();
+    let _ = writeln!(t, "\nTable 1: runs ({max_shots} shots)");
+    let _ = writeln!(
+        t,
+        "{:<28} {:>9} {:>8} {:>5} {:>8} {:>11}",
+        "run", "iteration", "loss", "aug", "mIoU", "mIoU +elim"
+    );
+    for run in runs {
+        let row = run.summary.iter().find(|r| r.shots == max_shots);
+        let (m, e) = row.map_or((f64::NAN, f64::NAN), |r| (r.miou, r.miou_outlier_elim));
+        let _ = writeln!(
+            t,
+            "{:<28} {:>9} {:>8} {:>5} {m:>8.3} {e:>11.3}",
+            short(run),
+            run.iteration,
+            run.loss,
+            if run.augmentation { "yes" } else { "no" },
+        );
+    }
+    let mut names: Vec<&str> = Vec::new();
+    for s in runs.iter().flat_map(|r| &r.tasks) {
+        if !names.contains(&s.task_name.as_str()) {
+            names.push(&s.task_name);
+        }
+    }
+    let header = |t: &mut String, first: &str| {
+        let _ = write!(t, "{first:<20}");
+        for run in runs {
+            let _ = write!(t, " {:>20}", short(run));
+        }
+        if custom {
+            let _ = write!(t, " {:>8}", "paper");
+        }
+        let _ = writeln!(t);
+    };
+    let _ = writeln!(t, "\nTable 2: per task ({max_shots} shots, {label})");
+    header(&mut t, "task");
+    for name in &names {
+        let _ = write!(t, "{name:<20}");
+        for run in runs {
+            let of: Vec<&ScoredTask> = run
+                .tasks
+                .iter()
+                .filter(|s| s.task_name == *name && s.score.shots == max_shots)
+                .collect();
+            let v = of
+                .iter()
+                .map(|s| pick(s.score.miou, s.score.miou_outlier_elim))
+                .sum::<f64>()
+                / of.len().max(1) as f64;
+            let _ = write!(t, " {v:>20.3}");
+        }
+        if custom {
+            match PAPER_CUSTOM_PER_TASK.iter().find(|(n, _)| n == name) {
+                Some((_, p)) => {
+                    let _ = write!(t, " {p:>8.3}");
+                }
+                None => {
+                    let _ = write!(t, " {:>8}", "-");
+                }
+            }
+        }
+        let _ = writeln!(t);
+    }
+    let _ = writeln!(t, "\nTable 3: shots ({label})");
+    header(&mut t, "shots");
+    let mut shots: Vec<usize> = runs
+        .iter()
+        .flat_map(|r| r.summary.iter().map(|s| s.shots))
+        .collect();
+    shots.sort_unstable();
+    shots.dedup();
+    for k in shots {
+        let _ = write!(t, "{k:<20}");
+        for run in runs {
+            match run.summary.iter().find(|s| s.shots == k) {
+                Some(s) => {
+                    let _ = write!(t, " {:>20.3}", pick(s.miou, s.miou_outlier_elim));
+                }
+                None => {
+                    let _ = write!(t, " {:>20}", "-");
+                }
+            }
+        }
+        if custom {
+            match PAPER_CUSTOM_SHOTS.iter().find(|(n, _)| *n == k) {
+                Some((_, p)) => {
+                    let _ = write!(t, " {p:>8.3}");
+                }
+                None => {
+                    let _ = write!(t, " {:>8}", "-");
+                }
+            }
+        }
+        let _ = writeln!(t);
+    }
+    t
 }
 
 /// Print seconds per training step, meta-iteration and adaptation (base 16, 128 px, batch 5).

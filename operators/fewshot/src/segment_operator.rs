@@ -7,7 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, Request,
+    parse_params,
 };
 use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
 use image::{GrayImage, RgbImage};
@@ -105,6 +106,68 @@ struct Meta {
     device: Device,
 }
 
+/// An adaptation running on a blocking thread; the meta-model comes back with its result.
+struct Adapting {
+    task: String,
+    shots: usize,
+    started: std::time::Instant,
+    handle: tokio::task::JoinHandle<(Meta, Result<AdaptedModel, crate::FewshotError>)>,
+}
+
+/// The operator's state between inputs: demonstrations per task, adapted models, the
+/// adaptation in flight, and the newest frame waiting for its task's first model.
+struct State {
+    params: Params,
+    /// `None` while an adaptation holds it.
+    meta: Option<Meta>,
+    demos: HashMap<String, Vec<(RgbImage, GrayImage)>>,
+    adapted: HashMap<String, AdaptedModel>,
+    active: Option<String>,
+    adapting: Option<Adapting>,
+    /// Tasks that got demonstrations during the running adaptation (newest last).
+    stale: Vec<String>,
+    /// The newest frame that arrived while the active task had no model yet.
+    waiting: Option<(Frame, u64)>,
+}
+
+impl State {
+    /// Starts adapting `task` on its newest demonstrations, unless an adaptation is running
+    /// (then the task is adapted again as soon as that one ends).
+    fn adapt_soon(&mut self, task: String) {
+        if self.adapting.is_some() {
+            self.stale.retain(|t| *t != task);
+            self.stale.push(task);
+            return;
+        }
+        let Some(list) = self.demos.get(&task) else {
+            return;
+        };
+        let (images, masks): (Vec<RgbImage>, Vec<GrayImage>) = list.iter().cloned().unzip();
+        let m = self
+            .meta
+            .take()
+            .expect("no adaptation runs, so the meta-model is here");
+        let shots = images.len();
+        let handle = tokio::task::spawn_blocking(move || {
+            let r = adapt(
+                &m.model,
+                m.adam.clone(),
+                &images,
+                &masks,
+                &m.config,
+                &m.device,
+            );
+            (m, r)
+        });
+        self.adapting = Some(Adapting {
+            task,
+            shots,
+            started: std::time::Instant::now(),
+            handle,
+        });
+    }
+}
+
 async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
     let path = checkpoint_path(&p.checkpoint);
     let (params, load_path) = (p.clone(), path.clone());
@@ -128,88 +191,211 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
             path.display()
         )
     })?;
-    // Models move into the blocking tasks that use them and come back with the result.
-    let mut meta = Some(meta);
-    let mut demos: HashMap<String, Vec<(RgbImage, GrayImage)>> = HashMap::new();
-    let mut adapted: HashMap<String, AdaptedModel> = HashMap::new();
-    let mut active = p.task.clone();
-    while let Some(input) = node.recv().await? {
-        if input.port == "demonstration" {
-            let d: Demonstration = input.decode()?;
-            if p.task.as_ref().is_some_and(|t| *t != d.task) {
-                continue;
+    let mut state = State {
+        active: p.task.clone(),
+        params: p,
+        meta: Some(meta),
+        demos: HashMap::new(),
+        adapted: HashMap::new(),
+        adapting: None,
+        stale: Vec::new(),
+        waiting: None,
+    };
+    let rpc = node.declare_rpc("predict").await?;
+    let mut inputs_open = true;
+    while inputs_open || state.adapting.is_some() {
+        tokio::select! {
+            done = async { (&mut state.adapting.as_mut().expect("guarded").handle).await },
+                if state.adapting.is_some() => {
+                let job = state.adapting.take().expect("guarded");
+                let (m, result) = done?;
+                state.meta = Some(m);
+                finish_adaptation(&mut state, &node, job, result).await?;
+                if let Some(next) = state.stale.pop() {
+                    state.stale.clear();
+                    state.adapt_soon(next);
+                }
             }
-            let (Some(rgb), Some(mask)) = (
-                RgbImage::from_raw(d.width, d.height, d.rgb.clone()),
-                GrayImage::from_raw(d.width, d.height, d.mask.clone()),
-            ) else {
-                continue; // sizes are checked when decoding; unreachable in practice
-            };
-            let list = demos.entry(d.task.clone()).or_default();
-            list.push((rgb, mask));
-            if list.len() > p.shots {
-                list.remove(0);
+            request = rpc.recv() => {
+                if let Some(request) = request {
+                    answer(&mut state, request).await;
+                }
             }
-            let (images, masks): (Vec<RgbImage>, Vec<GrayImage>) = list.iter().cloned().unzip();
-            let m = meta.take().expect("the meta-model is back after every use");
-            let (m, model) = tokio::task::spawn_blocking(move || {
-                let r = adapt(
-                    &m.model,
-                    m.adam.clone(),
-                    &images,
-                    &masks,
-                    &m.config,
-                    &m.device,
-                );
-                (m, r)
-            })
-            .await?;
-            meta = Some(m);
-            let model =
-                model.with_context(|| format!("fewshot/segment: adapting to task `{}`", d.task))?;
-            tracing::info!(node = %node.id(), task = %d.task, shots = list.len(), "adapted");
-            adapted.insert(d.task.clone(), model);
-            active = Some(d.task);
-            continue;
+            input = node.recv(), if inputs_open => {
+                let Some(input) = input? else {
+                    inputs_open = false;
+                    continue;
+                };
+                if input.port == "demonstration" {
+                    let d: Demonstration = input.decode()?;
+                    if state.params.task.as_ref().is_some_and(|t| *t != d.task) {
+                        continue;
+                    }
+                    let (Some(rgb), Some(mask)) = (
+                        RgbImage::from_raw(d.width, d.height, d.rgb),
+                        GrayImage::from_raw(d.width, d.height, d.mask),
+                    ) else {
+                        continue; // sizes are checked when decoding
+                    };
+                    let list = state.demos.entry(d.task.clone()).or_default();
+                    list.push((rgb, mask));
+                    if list.len() > state.params.shots {
+                        list.remove(0);
+                    }
+                    state.active = Some(d.task.clone());
+                    state.adapt_soon(d.task);
+                    continue;
+                }
+                let frame: Frame = input.decode()?;
+                let capture = input.header.capture_time_ns;
+                match state.active.as_ref() {
+                    Some(task) if state.adapted.contains_key(task) => {
+                        predict_and_send(&mut state, &node, frame, capture).await?;
+                    }
+                    Some(_) => state.waiting = Some((frame, capture)),
+                    None => {}
+                }
+            }
         }
-        let Some(task) = active.clone() else { continue };
-        let Some(model) = adapted.remove(&task) else {
-            continue;
-        };
-        let frame: Frame = input.decode()?;
-        let Some(rgb) = RgbImage::from_raw(frame.width, frame.height, frame.rgb.to_vec()) else {
-            continue;
-        };
-        let elim = p.outlier_elimination;
-        let (model, prediction) = tokio::task::spawn_blocking(move || {
-            let r = model.predict(&[rgb]);
-            (model, r)
-        })
-        .await?;
-        adapted.insert(task.clone(), model);
-        let prediction = prediction?.remove(0);
-        let mask = if elim {
-            eliminate_outliers(&prediction.mask, 0.5)
-        } else {
-            prediction.mask
-        };
-        let message = Mask {
-            scene: frame.scene.clone(),
-            frame_index: frame.index,
-            task: Some(task),
-            width: frame.width,
-            height: frame.height,
-            mask: mask.into_raw(),
-            probability: Some(
-                prediction
-                    .probability
-                    .iter()
-                    .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                    .collect(),
-            ),
-        };
-        node.send("mask", &message, input.header.capture_time_ns)
-            .await?;
+    }
+    if let Some((frame, capture)) = state.waiting.take() {
+        predict_and_send(&mut state, &node, frame, capture).await?;
     }
     Ok(())
+}
+
+/// Keeps a finished adaptation's model (or logs why it failed, keeping the previous one), and
+/// predicts the frame that was waiting for it.
+async fn finish_adaptation(
+    state: &mut State,
+    node: &Node,
+    job: Adapting,
+    result: Result<AdaptedModel, crate::FewshotError>,
+) -> anyhow::Result<()> {
+    let seconds = job.started.elapsed().as_secs_f32();
+    match result {
+        Ok(model) => {
+            tracing::info!(node = %node.id(), task = %job.task, shots = job.shots, seconds, "adapted");
+            state.adapted.insert(job.task.clone(), model);
+        }
+        Err(e) => {
+            tracing::error!(node = %node.id(), task = %job.task, shots = job.shots,
+                "adaptation failed, keeping the previous model: {e}");
+        }
+    }
+    let ready = state
+        .active
+        .as_ref()
+        .is_some_and(|t| state.adapted.contains_key(t));
+    if ready && let Some((frame, capture)) = state.waiting.take() {
+        predict_and_send(state, node, frame, capture).await?;
+    }
+    Ok(())
+}
+
+/// Predicts the active task's grasp area on `frame` and publishes it on `mask`.
+async fn predict_and_send(
+    state: &mut State,
+    node: &Node,
+    frame: Frame,
+    capture_time_ns: u64,
+) -> anyhow::Result<()> {
+    let Some(task) = state.active.clone() else {
+        return Ok(());
+    };
+    match predict_frame(state, &task, frame).await {
+        Some(Ok(message)) => {
+            node.send("mask", &message, capture_time_ns).await?;
+        }
+        Some(Err(e)) => tracing::warn!(node = %node.id(), task = %task, "frame skipped: {e:#}"),
+        None => {}
+    }
+    Ok(())
+}
+
+/// The mask message for `frame` from `task`'s adapted model; `None` when it has none.
+async fn predict_frame(
+    state: &mut State,
+    task: &str,
+    frame: Frame,
+) -> Option<anyhow::Result<Mask>> {
+    let model = state.adapted.remove(task)?;
+    let Some(rgb) = RgbImage::from_raw(frame.width, frame.height, frame.rgb.to_vec()) else {
+        state.adapted.insert(task.to_string(), model);
+        return Some(Err(anyhow::anyhow!(
+            "frame {}: RGB does not fill {}x{}",
+            frame.index,
+            frame.width,
+            frame.height
+        )));
+    };
+    let elim = state.params.outlier_elimination;
+    let joined = tokio::task::spawn_blocking(move || {
+        let r = model.predict(&[rgb]);
+        (model, r)
+    })
+    .await;
+    let (model, prediction) = match joined {
+        Ok(v) => v,
+        Err(e) => return Some(Err(anyhow::anyhow!("prediction thread failed: {e}"))),
+    };
+    state.adapted.insert(task.to_string(), model);
+    let mut prediction = match prediction {
+        Ok(p) => p,
+        Err(e) => return Some(Err(e.into())),
+    };
+    let prediction = prediction.remove(0);
+    let mask = if elim {
+        eliminate_outliers(&prediction.mask, 0.5)
+    } else {
+        prediction.mask
+    };
+    Some(Ok(Mask {
+        scene: frame.scene.clone(),
+        frame_index: frame.index,
+        task: Some(task.to_string()),
+        width: frame.width,
+        height: frame.height,
+        mask: mask.into_raw(),
+        probability: Some(
+            prediction
+                .probability
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect(),
+        ),
+    }))
+}
+
+/// Answers `rpc/predict`: the payload is a frame message; the selector's `task` parameter
+/// picks the task (default the active one). The reply is a mask message, or an error text.
+async fn answer(state: &mut State, request: Request) {
+    let result: anyhow::Result<Mask> = async {
+        let frame: Frame = request
+            .decode()
+            .context("send a frame message as the query's payload")?;
+        let task = request.param("task").or_else(|| state.active.clone());
+        let task = task.ok_or_else(|| {
+            anyhow::anyhow!("no task: pass `?task=NAME` or send a demonstration first")
+        })?;
+        match predict_frame(state, &task, frame).await {
+            Some(r) => r,
+            None => {
+                let mut known: Vec<&String> = state.adapted.keys().collect();
+                known.sort();
+                Err(anyhow::anyhow!(
+                    "task `{task}` is not adapted yet (adapted: {known:?}; adapting now: {:?})",
+                    state.adapting.as_ref().map(|a| &a.task)
+                ))
+            }
+        }
+    }
+    .await;
+    let sent = match result {
+        Ok(mask) => request.reply(&mask).await,
+        Err(e) => request.reply_err(format!("{e:#}")).await,
+    };
+    if let Err(e) = sent {
+        tracing::warn!("fewshot/segment: cannot answer a prediction query: {e}");
+    }
 }

@@ -119,6 +119,7 @@ fn generate_task(spec: &SyntheticTasks, rng: &mut impl Rng, name: String) -> Tas
         name,
         images,
         masks,
+        split: crate::task::Split::Paper,
     }
 }
 

@@ -12,6 +12,17 @@ use crate::error::FewshotError;
 /// Indices of the paper's support images (the even ones of the first ten).
 pub const SUPPORT_INDICES: [usize; 5] = [0, 2, 4, 6, 8];
 
+/// Which images of a task are support (adapted on) and which are query (predicted, scored).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Split {
+    /// The paper's: support 0, 2, 4, 6, 8; query the others (GAS tasks of 9 images: 1, 3, 5, 7).
+    #[default]
+    Paper,
+    /// Support images 0..n, query the rest: the custom set (10 + 2), or GAS tasks at 8 shots
+    /// (8 + 1), as the paper's tables count shots beyond five.
+    First(usize),
+}
+
 /// One task: images and their masks, index by index.
 #[derive(Debug, Clone)]
 pub struct Task {
@@ -21,6 +32,8 @@ pub struct Task {
     pub images: Vec<RgbImage>,
     /// Grasp-area masks, same size as the image of the same index; > 0 is foreground.
     pub masks: Vec<GrayImage>,
+    /// Support / query split.
+    pub split: Split,
 }
 
 impl Task {
@@ -44,20 +57,22 @@ impl Task {
         Ok(())
     }
 
-    /// Support indices present in this task (0, 2, 4, 6, 8 as far as it has images).
+    /// Support indices present in this task (by its [`Split`]).
     pub fn support_indices(&self) -> Vec<usize> {
-        SUPPORT_INDICES
-            .iter()
-            .copied()
-            .filter(|&i| i < self.images.len())
-            .collect()
+        let n = self.images.len();
+        match self.split {
+            Split::Paper => SUPPORT_INDICES.iter().copied().filter(|&i| i < n).collect(),
+            Split::First(k) => (0..k.min(n)).collect(),
+        }
     }
 
     /// Query indices: every image that is not a support image.
     pub fn query_indices(&self) -> Vec<usize> {
-        (0..self.images.len())
-            .filter(|i| !SUPPORT_INDICES.contains(i))
-            .collect()
+        let n = self.images.len();
+        match self.split {
+            Split::Paper => (0..n).filter(|i| !SUPPORT_INDICES.contains(i)).collect(),
+            Split::First(k) => (k.min(n)..n).collect(),
+        }
     }
 }
 
@@ -212,6 +227,7 @@ mod tests {
             name: "t".into(),
             images: vec![RgbImage::from_pixel(4, 4, Rgb([10, 20, 30])); n],
             masks: vec![mask; n],
+            split: Split::Paper,
         }
     }
 
@@ -221,6 +237,27 @@ mod tests {
         assert_eq!(task(9).query_indices(), vec![1, 3, 5, 7]);
         assert_eq!(task(10).query_indices(), vec![1, 3, 5, 7, 9]);
         assert_eq!(task(3).support_indices(), vec![0, 2]);
+    }
+
+    #[test]
+    fn first_n_split_of_the_custom_set_and_gas_at_eight_shots() {
+        let custom = Task {
+            split: Split::First(10),
+            ..task(12)
+        };
+        assert_eq!(custom.support_indices(), (0..10).collect::<Vec<_>>());
+        assert_eq!(custom.query_indices(), vec![10, 11]);
+        let gas = Task {
+            split: Split::First(8),
+            ..task(9)
+        };
+        assert_eq!(gas.query_indices(), vec![8]);
+        let short = Task {
+            split: Split::First(10),
+            ..task(4)
+        };
+        assert_eq!(short.support_indices(), vec![0, 1, 2, 3]);
+        assert!(short.query_indices().is_empty());
     }
 
     #[test]

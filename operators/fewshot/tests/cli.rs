@@ -103,9 +103,21 @@ fn train_resume_and_eval_on_shards() {
         out: run.clone(),
         config: Some(config.clone()),
         resume: false,
+        until: Some(1),
     };
+    // Stop at iteration 1 (checkpointed), as if killed after logging a later iteration ...
     run_train(&args).unwrap();
     assert!(run.join("checkpoint.safetensors").exists() && run.join("config.json").exists());
+    let log_path = run.join("train-log.jsonl");
+    let mut log = std::fs::read_to_string(&log_path).unwrap();
+    assert_eq!(log.lines().count(), 1);
+    log.push_str("{\"iteration\":2,\"meta_lr\":1.0,\"loss\":9.0,\"seconds\":1.0}\n");
+    std::fs::write(&log_path, log).unwrap();
+    // ... then resume to the end: the stray line is replaced by the real iteration 2.
+    args.resume = true;
+    args.until = None;
+    run_train(&args).unwrap();
+    args.resume = false;
     // A second fresh start into the same run is refused; a resume with another config too.
     assert!(
         run_train(&args)
@@ -125,15 +137,22 @@ fn train_resume_and_eval_on_shards() {
     args.config = None;
     let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
     assert_eq!(log.lines().count(), 2);
-    assert!(log.contains("val_miou"));
+    assert!(
+        log.contains("val_miou") && !log.contains("\"loss\":9.0"),
+        "{log}"
+    );
 
     let eval = EvalArgs {
-        run: run.clone(),
+        run: vec![run.clone()],
         shards: data,
         shots: vec![1, 5],
         outlier_elim: true,
         split: Some("test".into()),
         steps: Some(2),
+        support_first: None,
+        masks_out: None,
+        json: None,
+        quiet: true,
     };
     run_eval(&eval).unwrap();
     let report: serde_json::Value =
@@ -147,11 +166,37 @@ fn train_resume_and_eval_on_shards() {
     assert_eq!(overlays, 2 * 2 * 4, "tasks x shots x query images");
     let too_many = EvalArgs {
         shots: vec![6],
-        ..eval
+        ..eval.clone()
     };
     let err = run_eval(&too_many).unwrap_err();
     assert!(
         format!("{err:#}").contains("6 shots requested but only 5"),
         "{err:#}"
     );
+    // The paper's GAS 8-shot figure: support 0-7, query 8; predicted masks for the grasp bench.
+    let masks = root.path().join("masks");
+    let tables = root.path().join("tables.json");
+    let eight = EvalArgs {
+        shots: vec![8],
+        support_first: Some(8),
+        masks_out: Some(masks.clone()),
+        json: Some(tables.clone()),
+        ..eval
+    };
+    run_eval(&eight).unwrap();
+    let index = std::fs::read_to_string(masks.join("index.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = index
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "2 test tasks x 1 query image");
+    for line in &lines {
+        let mask = image::open(masks.join(line["mask"].as_str().unwrap())).unwrap();
+        assert_eq!((mask.width(), mask.height()), (32, 32));
+        assert!(line["part"].is_null(), "GAS tasks are whole objects");
+        assert!(line["scene"].is_u64() && line["frame"].is_u64() && line["object"].is_u64());
+    }
+    let runs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&tables).unwrap()).unwrap();
+    assert_eq!(runs[0]["summary"][0]["shots"], 8);
 }

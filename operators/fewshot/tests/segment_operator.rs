@@ -99,8 +99,8 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
         };
         feeder.send("demo", &demo, now_ns()).await.unwrap();
     }
+    // Arrives while the first adaptation runs: it waits for the model, then is predicted.
     feeder.send("frame", &frame(2), now_ns()).await.unwrap();
-    feeder.outputs_handle().close_all().await.unwrap();
 
     let mask: Mask = sink
         .recv()
@@ -120,6 +120,33 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     );
     assert_eq!(mask.probability.as_ref().map(Vec::len), Some(32 * 32));
     assert!(mask.mask.iter().all(|&v| v == 0 || v == 255));
+
+    // On demand, over `rpc/predict`: a frame in, a mask out; an unknown task is an error.
+    let key = gasflow_schemas::keys::rpc("fewshot-test", "segment", "predict");
+    let ask = |selector: String| {
+        let session = session.clone();
+        let payload = gasflow_schemas::encode(&frame(1));
+        async move {
+            let replies = session.get(selector).payload(payload).await.unwrap();
+            let reply = replies.recv_async().await.expect("one reply");
+            reply
+                .into_result()
+                .map(|s| s.payload().to_bytes().into_owned())
+        }
+    };
+    let answered: Mask =
+        gasflow_schemas::decode(Buffer::from_vec(ask(key.clone()).await.expect("a mask"))).unwrap();
+    assert_eq!(
+        (answered.frame_index, answered.task.as_deref()),
+        (1, Some("grip"))
+    );
+    let refused = ask(format!("{key}?task=racket"))
+        .await
+        .expect_err("not adapted");
+    let text = String::from_utf8(refused.payload().to_bytes().into_owned()).unwrap();
+    assert!(text.contains("task `racket` is not adapted"), "{text}");
+
+    feeder.outputs_handle().close_all().await.unwrap();
     assert!(
         sink.recv().await.unwrap().is_none(),
         "one mask: the first frame came before any demonstration"

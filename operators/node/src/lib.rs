@@ -5,11 +5,13 @@
 
 pub mod node;
 pub mod params;
+pub mod rpc;
 pub mod spec;
 pub mod transport;
 
 pub use node::{Input, Node, NodeError, Output};
 pub use params::{ParamsError, parse_params};
+pub use rpc::{Request, Rpc};
 pub use spec::{Operator, OperatorFuture, OperatorSpec, PortSpec, Ports};
 pub use transport::{NodeWiring, WiredInput, declare_node, loopback_config, zenoh_config};
 

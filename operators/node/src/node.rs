@@ -256,6 +256,23 @@ impl Node {
             })
     }
 
+    /// Declares the request / response endpoint `gasflow/<dataflow>/<node>/rpc/<name>`.
+    pub async fn declare_rpc(&self, name: &str) -> Result<crate::Rpc, NodeError> {
+        let key = gasflow_schemas::keys::rpc(&self.dataflow, &self.id, name);
+        let session = self.session.as_ref().ok_or_else(|| NodeError::Publish {
+            key: key.clone(),
+            reason: "the node has no session".into(),
+        })?;
+        let queryable = session
+            .declare_queryable(&key)
+            .await
+            .map_err(|e| NodeError::Publish {
+                key: key.clone(),
+                reason: format!("cannot declare the endpoint: {e}"),
+            })?;
+        Ok(crate::Rpc::new(key, queryable))
+    }
+
     /// The next input. `Ok(None)` once every input port is closed by its producer (at once
     /// for a node without inputs); an error when a producer vanished without closing.
     pub async fn recv(&mut self) -> Result<Option<Input>, NodeError> {
