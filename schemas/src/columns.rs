@@ -51,6 +51,10 @@ pub fn f32(value: f32) -> ArrayRef {
     Arc::new(Float32Array::from(vec![value]))
 }
 
+pub fn opt_f32(value: Option<f32>) -> ArrayRef {
+    Arc::new(Float32Array::from(vec![value]))
+}
+
 pub fn boolean(value: bool) -> ArrayRef {
     Arc::new(BooleanArray::from(vec![value]))
 }
@@ -162,6 +166,11 @@ impl<'a> Row<'a> {
 
     pub fn f32(&self, name: &str) -> Result<f32, DecodeError> {
         Ok(self.non_null::<Float32Array>(name)?.value(0))
+    }
+
+    pub fn opt_f32(&self, name: &str) -> Result<Option<f32>, DecodeError> {
+        let c = self.column::<Float32Array>(name)?;
+        Ok((!c.is_null(0)).then(|| c.value(0)))
     }
 
     pub fn boolean(&self, name: &str) -> Result<bool, DecodeError> {

@@ -14,6 +14,6 @@ pub mod messages;
 pub use header::{Header, HeaderError};
 pub use ipc::{DecodeError, decode, decode_batch, encode, encode_batch, encode_segments, kind_of};
 pub use messages::{
-    Click, Clicks, Demonstration, ExecutionResult, Frame, GRASP_ARRAY_LEN, GraspSet, Mask, Message,
-    MessageKind,
+    AdaptationState, AdaptationStatus, Click, Clicks, Demonstration, ExecutionResult, Frame,
+    GRASP_ARRAY_LEN, GraspSet, Mask, Message, MessageKind,
 };

@@ -20,16 +20,19 @@ pub enum MessageKind {
     Demonstration,
     GraspSet,
     ExecutionResult,
+    AdaptationStatus,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 6] = [
+    /// In header-code order: a new kind goes at the end, so older codes keep their meaning.
+    pub const ALL: [MessageKind; 7] = [
         Self::Frame,
         Self::Mask,
         Self::Clicks,
         Self::Demonstration,
         Self::GraspSet,
         Self::ExecutionResult,
+        Self::AdaptationStatus,
     ];
 
     /// The name used in schemas, docs and error messages.
@@ -41,6 +44,7 @@ impl MessageKind {
             Self::Demonstration => "demonstration",
             Self::GraspSet => "grasp_set",
             Self::ExecutionResult => "execution_result",
+            Self::AdaptationStatus => "adaptation_status",
         }
     }
 
@@ -65,6 +69,7 @@ impl MessageKind {
             Self::Demonstration => Demonstration::schema(),
             Self::GraspSet => GraspSet::schema(),
             Self::ExecutionResult => ExecutionResult::schema(),
+            Self::AdaptationStatus => AdaptationStatus::schema(),
         }
     }
 }
@@ -589,6 +594,164 @@ impl Message for ExecutionResult {
             success: row.boolean("success")?,
             outcome: row.utf8("outcome")?,
             detail: row.utf8("detail")?,
+        })
+    }
+}
+
+/// Where the few-shot model stands on one task's demonstrations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum AdaptationState {
+    /// Adaptation started (on `demonstrations` demonstrations) and has not finished.
+    Adapting,
+    /// Adapted: predictions for the task now come from the adapted model.
+    Adapted,
+    /// Adaptation failed; `message` says why.
+    Failed,
+}
+
+impl AdaptationState {
+    pub const ALL: [AdaptationState; 3] = [Self::Adapting, Self::Adapted, Self::Failed];
+
+    /// The value of the `state` column.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Adapting => "adapting",
+            Self::Adapted => "adapted",
+            Self::Failed => "failed",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
+impl std::fmt::Display for AdaptationState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The few-shot model's adaptation to a task, as the teaching page shows it in its task picker.
+/// Published by the adapting operator when adaptation starts, ends or fails.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdaptationStatus {
+    pub task: String,
+    pub state: AdaptationState,
+    /// Demonstrations the adaptation uses.
+    pub demonstrations: u32,
+    /// Optimisation steps done (so far, while adapting).
+    pub steps: u32,
+    /// The last training loss, when known.
+    pub loss: Option<f32>,
+    /// Seconds the adaptation took (so far, while adapting), when known.
+    pub seconds: Option<f32>,
+    /// The error, for a person to read, when `state` is `failed`.
+    pub message: Option<String>,
+    /// When this status was determined, ns since the Unix epoch.
+    pub updated_ns: u64,
+}
+
+impl AdaptationStatus {
+    /// Adaptation on `demonstrations` demonstrations has started.
+    pub fn adapting(task: impl Into<String>, demonstrations: u32, updated_ns: u64) -> Self {
+        Self {
+            task: task.into(),
+            state: AdaptationState::Adapting,
+            demonstrations,
+            steps: 0,
+            loss: None,
+            seconds: None,
+            message: None,
+            updated_ns,
+        }
+    }
+
+    /// Adaptation finished after `steps` steps with final `loss`, in `seconds`.
+    pub fn adapted(
+        task: impl Into<String>,
+        demonstrations: u32,
+        steps: u32,
+        loss: Option<f32>,
+        seconds: Option<f32>,
+        updated_ns: u64,
+    ) -> Self {
+        Self {
+            task: task.into(),
+            state: AdaptationState::Adapted,
+            demonstrations,
+            steps,
+            loss,
+            seconds,
+            message: None,
+            updated_ns,
+        }
+    }
+
+    /// Adaptation failed with `message` (e.g. the error's `{:#}`).
+    pub fn failed(
+        task: impl Into<String>,
+        demonstrations: u32,
+        message: impl Into<String>,
+        updated_ns: u64,
+    ) -> Self {
+        Self {
+            task: task.into(),
+            state: AdaptationState::Failed,
+            demonstrations,
+            steps: 0,
+            loss: None,
+            seconds: None,
+            message: Some(message.into()),
+            updated_ns,
+        }
+    }
+}
+
+impl Message for AdaptationStatus {
+    const KIND: MessageKind = MessageKind::AdaptationStatus;
+
+    fn fields() -> Vec<Field> {
+        vec![
+            field("task", DataType::Utf8),
+            field("state", DataType::Utf8),
+            field("demonstrations", DataType::UInt32),
+            field("steps", DataType::UInt32),
+            nullable("loss", DataType::Float32),
+            nullable("seconds", DataType::Float32),
+            nullable("message", DataType::Utf8),
+            field("updated_ns", DataType::UInt64),
+        ]
+    }
+
+    fn to_columns(&self) -> Vec<ArrayRef> {
+        vec![
+            col::utf8(&self.task),
+            col::utf8(self.state.name()),
+            col::u32(self.demonstrations),
+            col::u32(self.steps),
+            col::opt_f32(self.loss),
+            col::opt_f32(self.seconds),
+            col::opt_utf8(self.message.as_deref()),
+            col::u64(self.updated_ns),
+        ]
+    }
+
+    fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
+        let state = row.utf8("state")?;
+        let state = AdaptationState::from_name(&state).ok_or_else(|| DecodeError::Field {
+            field: "state".into(),
+            what: format!("`{state}` is not one of adapting, adapted, failed"),
+        })?;
+        Ok(Self {
+            task: row.utf8("task")?,
+            state,
+            demonstrations: row.u32("demonstrations")?,
+            steps: row.u32("steps")?,
+            loss: row.opt_f32("loss")?,
+            seconds: row.opt_f32("seconds")?,
+            message: row.opt_utf8("message")?,
+            updated_ns: row.u64("updated_ns")?,
         })
     }
 }

@@ -92,6 +92,26 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
         (MessageKind::Demonstration, encode(&demo)),
         (MessageKind::GraspSet, encode(&grasps)),
         (MessageKind::ExecutionResult, encode(&result)),
+        (
+            MessageKind::AdaptationStatus,
+            encode(&AdaptationStatus::adapted(
+                "cup_handle",
+                5,
+                100,
+                Some(0.125),
+                Some(3.5),
+                456,
+            )),
+        ),
+        (
+            MessageKind::AdaptationStatus,
+            encode(&AdaptationStatus::failed(
+                "drill_grip",
+                0,
+                "no demonstrations",
+                789,
+            )),
+        ),
     ]
 }
 
@@ -132,6 +152,32 @@ fn every_kind_round_trips_and_declares_its_kind() {
 }
 
 #[test]
+fn adaptation_status_round_trips_and_checks_its_state() {
+    for status in [
+        AdaptationStatus::adapting("cup_handle", 3, 1),
+        AdaptationStatus::adapted("cup_handle", 3, 50, Some(0.2), None, 2),
+        AdaptationStatus::failed("cup_handle", 3, "out of memory", 3),
+    ] {
+        let back: AdaptationStatus = decode(Buffer::from_vec(encode(&status))).unwrap();
+        assert_eq!(back, status);
+    }
+    assert_eq!(
+        MessageKind::from_name("adaptation_status"),
+        Some(MessageKind::AdaptationStatus)
+    );
+    // A state outside the three is refused, naming the field.
+    let schema = AdaptationStatus::schema();
+    let mut columns = AdaptationStatus::adapting("t", 1, 1)
+        .to_batch()
+        .columns()
+        .to_vec();
+    columns[1] = std::sync::Arc::new(arrow_array::StringArray::from(vec!["done"]));
+    let batch = arrow_array::RecordBatch::try_new(schema, columns).unwrap();
+    let err = decode::<AdaptationStatus>(Buffer::from_vec(encode_batch(&batch))).unwrap_err();
+    assert!(err.to_string().contains("state"), "{err}");
+}
+
+#[test]
 fn inconsistent_sizes_are_rejected() {
     let mut f = frame(8, 6);
     f.width = 9;
@@ -149,6 +195,7 @@ fn decode_all(bytes: &[u8]) -> usize {
         decode::<Demonstration>(buf()).is_ok(),
         decode::<GraspSet>(buf()).is_ok(),
         decode::<ExecutionResult>(buf()).is_ok(),
+        decode::<AdaptationStatus>(buf()).is_ok(),
         Header::from_bytes(bytes).is_ok(),
     ]
     .into_iter()

@@ -15,9 +15,11 @@ pub mod max_flow;
 pub mod noc;
 pub mod raster;
 pub mod region_graph;
+pub mod session_table;
 pub mod slic;
 pub mod task_name;
 pub mod task_store;
+pub mod tls;
 pub mod web_api;
 pub mod web_operator;
 

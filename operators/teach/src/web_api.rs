@@ -2,9 +2,11 @@
 //! [`TeachServer::set_frame`] and receives accepted demonstrations through a
 //! [`DemonstrationSink`]; the Zenoh wiring lives elsewhere.
 //!
-//! One click session at a time (one teacher per node). Every `/api` route needs
-//! `Authorization: Bearer TOKEN` (401 without); bodies are limited in size; clicks are checked
-//! against the frame; task names cannot escape a directory.
+//! One click session per client: the page sends a random id in the `X-Gasflow-Session` header
+//! (a client without it gets one session per token), so several teachers click at once without
+//! mixing; sessions are bounded in number and expire unused ([`crate::session_table`]). Every
+//! `/api` route needs `Authorization: Bearer TOKEN` (401 without); bodies are limited in size;
+//! clicks are checked against the frame; task names cannot escape a directory.
 //!
 //! | method and path | body | answer |
 //! |---|---|---|
@@ -30,13 +32,14 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::{Json, Router};
+use axum::{Extension, Json, Router};
 use serde::{Deserialize, Serialize};
 
 use crate::auth::TokenSet;
 use crate::click_segmenter::{Click, SegmenterConfig};
 use crate::click_session::ClickSession;
 use crate::raster::{Mask, ProbabilityMap, RgbImage};
+use crate::session_table::{SESSION_HEADER, SessionKey, SessionLimits, SessionTable};
 use crate::task_name::TaskName;
 use crate::task_store::{StoreError, TaskInfo};
 
@@ -46,6 +49,9 @@ const STYLE_CSS: &str = include_str!("../web/style.css");
 
 /// Largest accepted request body, bytes: clicks and task names are tiny.
 pub const DEFAULT_MAX_BODY_BYTES: usize = 16 * 1024;
+
+/// Tasks whose adaptation status is remembered: a bound on what the dataflow can make us hold.
+pub const MAX_ADAPTATION_TASKS: usize = 4096;
 
 /// Frames remembered for matching predictions that arrive after their frame.
 pub const RECENT_FRAMES: usize = 16;
@@ -151,21 +157,80 @@ pub struct PublishRequest {
     pub done: tokio::sync::oneshot::Sender<Result<u64, String>>,
 }
 
-/// How far the task model is adapted to a task's demonstrations. Filled by the few-shot side
-/// through [`TeachServer::set_adaptation`]; until then every task is honestly `not_adapted`.
+/// How far the task model is adapted to a task, as the picker shows it. Filled from the
+/// dataflow's `adaptation_status` messages ([`TeachServer::set_adaptation_status`]); a task no
+/// message named yet is honestly `not_adapted`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "state", rename_all = "snake_case")]
 pub enum AdaptationStatus {
     #[default]
     NotAdapted,
-    Adapting,
+    /// Adapting on this many demonstrations; `steps` and `seconds` so far.
+    Adapting {
+        demonstrations: u32,
+        steps: u32,
+        #[serde(default)]
+        seconds: Option<f32>,
+        updated_ns: u64,
+    },
     /// Adapted to this many demonstrations.
     Adapted {
-        demonstrations: usize,
+        demonstrations: u32,
+        steps: u32,
+        #[serde(default)]
+        loss: Option<f32>,
+        #[serde(default)]
+        seconds: Option<f32>,
+        updated_ns: u64,
     },
     Failed {
+        demonstrations: u32,
         reason: String,
+        updated_ns: u64,
     },
+}
+
+impl AdaptationStatus {
+    /// When the status was determined (ns since the Unix epoch); 0 for `not_adapted`.
+    pub fn updated_ns(&self) -> u64 {
+        match self {
+            Self::NotAdapted => 0,
+            Self::Adapting { updated_ns, .. }
+            | Self::Adapted { updated_ns, .. }
+            | Self::Failed { updated_ns, .. } => *updated_ns,
+        }
+    }
+}
+
+impl From<&gasflow_schemas::AdaptationStatus> for AdaptationStatus {
+    fn from(m: &gasflow_schemas::AdaptationStatus) -> Self {
+        use gasflow_schemas::AdaptationState as S;
+        // Non-finite numbers have no JSON form: they are dropped rather than failing the list.
+        let finite = |v: Option<f32>| v.filter(|v| v.is_finite());
+        match m.state {
+            S::Adapting => Self::Adapting {
+                demonstrations: m.demonstrations,
+                steps: m.steps,
+                seconds: finite(m.seconds),
+                updated_ns: m.updated_ns,
+            },
+            S::Adapted => Self::Adapted {
+                demonstrations: m.demonstrations,
+                steps: m.steps,
+                loss: finite(m.loss),
+                seconds: finite(m.seconds),
+                updated_ns: m.updated_ns,
+            },
+            S::Failed => Self::Failed {
+                demonstrations: m.demonstrations,
+                reason: m
+                    .message
+                    .clone()
+                    .unwrap_or_else(|| "no reason given".into()),
+                updated_ns: m.updated_ns,
+            },
+        }
+    }
 }
 
 /// A task as the picker shows it.
@@ -235,7 +300,7 @@ struct Slot {
     id: u64,
     origin: FrameOrigin,
     frame: Arc<RgbImage>,
-    prediction: Option<ProbabilityMap>,
+    prediction: Option<Arc<ProbabilityMap>>,
     prediction_task: Option<String>,
 }
 
@@ -247,7 +312,8 @@ struct Inner {
     /// The newest frame that has a prediction.
     review: Option<Slot>,
     next_id: u64,
-    session: Option<Session>,
+    /// The teachers' click sessions; each has its own lock.
+    sessions: SessionTable<Session>,
     adaptation: HashMap<String, AdaptationStatus>,
 }
 
@@ -320,7 +386,7 @@ impl TeachServer {
             recent: VecDeque::new(),
             review: None,
             next_id: 1,
-            session: None,
+            sessions: SessionTable::new(SessionLimits::default()),
             adaptation: HashMap::new(),
         };
         let shared = Shared {
@@ -345,9 +411,50 @@ impl TeachServer {
         self.lock().adaptation.insert(task.to_string(), status);
     }
 
+    /// Records an `adaptation_status` message of the dataflow. A message older than the one
+    /// already held for its task (by `updated_ns`) is ignored, so a late `adapting` cannot
+    /// hide the `adapted` that followed it; returns whether it was recorded. At most
+    /// [`MAX_ADAPTATION_TASKS`] tasks are remembered (the oldest status goes first).
+    pub fn set_adaptation_status(
+        &self,
+        message: &gasflow_schemas::AdaptationStatus,
+    ) -> Result<bool, crate::task_name::BadTaskName> {
+        let task = TaskName::parse(&message.task)?;
+        let status = AdaptationStatus::from(message);
+        let mut inner = self.lock();
+        if let Some(held) = inner.adaptation.get(task.as_str()) {
+            if held.updated_ns() > status.updated_ns() {
+                return Ok(false);
+            }
+        } else if inner.adaptation.len() >= MAX_ADAPTATION_TASKS {
+            let oldest = inner
+                .adaptation
+                .iter()
+                .min_by_key(|(_, s)| s.updated_ns())
+                .map(|(name, _)| name.clone());
+            if let Some(oldest) = oldest {
+                inner.adaptation.remove(&oldest);
+            }
+        }
+        inner.adaptation.insert(task.to_string(), status);
+        Ok(true)
+    }
+
     pub fn with_max_body_bytes(mut self, bytes: usize) -> Self {
         self.max_body_bytes = bytes;
         self
+    }
+
+    /// How many click sessions may be open at once and when an unused one is dropped
+    /// (default [`SessionLimits::default`]). Drops the current sessions.
+    pub fn with_session_limits(self, limits: SessionLimits) -> Self {
+        self.lock().sessions = SessionTable::new(limits);
+        self
+    }
+
+    /// Click sessions open now (expired ones not yet dropped included).
+    pub fn session_count(&self) -> usize {
+        self.lock().sessions.len()
     }
 
     /// Offers a new camera frame; returns its id. The current session keeps its frame until
@@ -394,7 +501,7 @@ impl TeachServer {
             id,
             origin,
             frame: Arc::new(frame),
-            prediction,
+            prediction: prediction.map(Arc::new),
             prediction_task: None,
         };
         if slot.prediction.is_some() {
@@ -422,7 +529,7 @@ impl TeachServer {
             return Ok(None);
         };
         check_prediction(&slot.frame, &prediction)?;
-        slot.prediction = Some(prediction);
+        slot.prediction = Some(Arc::new(prediction));
         slot.prediction_task = task;
         let slot = slot.clone();
         let newer = inner.review.as_ref().is_none_or(|r| r.id <= slot.id);
@@ -482,12 +589,26 @@ impl TeachServer {
             .with_state(self.shared.clone())
     }
 
-    /// Serves until the listener fails or `shutdown` completes.
+    /// Serves plain HTTP until the listener fails or `shutdown` completes.
     pub async fn serve(
         self,
         listener: tokio::net::TcpListener,
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> std::io::Result<()> {
+        axum::serve(listener, self.router())
+            .with_graceful_shutdown(shutdown)
+            .await
+    }
+
+    /// Serves HTTPS (TLS with `config`, see [`crate::tls::server_config`]) until `shutdown`
+    /// completes.
+    pub async fn serve_tls(
+        self,
+        listener: tokio::net::TcpListener,
+        config: Arc<rustls::ServerConfig>,
+        shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
+        let listener = crate::tls::TlsListener::new(listener, config)?;
         axum::serve(listener, self.router())
             .with_graceful_shutdown(shutdown)
             .await
@@ -506,7 +627,7 @@ impl TeachServer {
 
 async fn require_token(
     State(shared): State<Arc<Shared>>,
-    request: Request,
+    mut request: Request,
     next: Next,
 ) -> Response {
     let header = request
@@ -514,7 +635,29 @@ async fn require_token(
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
     if shared.tokens.accepts_header(header) {
-        next.run(request).await
+        let token = header
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .unwrap_or("")
+            .trim()
+            .to_string();
+        let id = match request.headers().get(SESSION_HEADER).map(|v| v.to_str()) {
+            None => None,
+            Some(Ok(id)) => Some(id.to_string()),
+            Some(Err(_)) => {
+                return ApiError(
+                    StatusCode::BAD_REQUEST,
+                    format!("the {SESSION_HEADER} header is not text"),
+                )
+                .into_response();
+            }
+        };
+        match SessionKey::new(&token, id.as_deref()) {
+            Ok(key) => {
+                request.extensions_mut().insert(key);
+                next.run(request).await
+            }
+            Err(e) => ApiError(StatusCode::BAD_REQUEST, e.to_string()).into_response(),
+        }
     } else {
         let mut r = ApiError(
             StatusCode::UNAUTHORIZED,
@@ -557,18 +700,20 @@ fn run_length(mask: &Mask) -> Vec<u32> {
     runs
 }
 
-fn state_of(inner: &Inner) -> Result<SessionState, ApiError> {
-    let s = inner
-        .session
-        .as_ref()
-        .ok_or_else(|| ApiError(StatusCode::CONFLICT, "no frame received yet".into()))?;
+/// What a request saw of the frames when it looked up its session.
+struct Frames {
+    latest: Option<Slot>,
+    review: Option<Slot>,
+}
+
+fn state_of(s: &Session, frames: &Frames) -> SessionState {
     let seg = s.clicks.segmentation();
-    Ok(SessionState {
+    SessionState {
         frame_id: s.frame_id,
         reviewing: s.reviewing,
-        latest_frame_id: inner.latest.as_ref().map_or(0, |l| l.id),
+        latest_frame_id: frames.latest.as_ref().map_or(0, |l| l.id),
         prediction_task: s.prediction_task.clone(),
-        review_frame_id: inner.review.as_ref().map(|r| r.id),
+        review_frame_id: frames.review.as_ref().map(|r| r.id),
         width: s.frame.width,
         height: s.frame.height,
         clicks: s.clicks.clicks().to_vec(),
@@ -576,7 +721,7 @@ fn state_of(inner: &Inner) -> Result<SessionState, ApiError> {
         can_redo: s.clicks.can_redo(),
         area: seg.mask.area(),
         mask_rle: run_length(&seg.mask),
-    })
+    }
 }
 
 /// Which frame a session starts on.
@@ -590,24 +735,39 @@ enum Start {
     Review,
 }
 
-/// Runs `f` on the locked state off the async threads (segmenting takes tens of milliseconds),
-/// first starting a session as `start` says.
+/// Runs `f` on the client's session off the async threads (segmenting takes tens of
+/// milliseconds), first starting it as `start` says. The server-wide lock is held only to find
+/// the session and the newest frames; the work runs under the session's own lock, so other
+/// teachers and incoming frames do not wait for it.
 async fn with_session<T: Send + 'static>(
     shared: Arc<Shared>,
+    key: SessionKey,
     start: Start,
-    f: impl FnOnce(&mut Inner) -> Result<T, ApiError> + Send + 'static,
+    f: impl FnOnce(&mut Session, &Frames) -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(move || {
-        let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
-        if start != Start::Keep || inner.session.is_none() {
+        let (cell, frames) = {
+            let mut inner = shared.inner.lock().unwrap_or_else(|e| e.into_inner());
+            let cell = inner
+                .sessions
+                .get_or_create(&key, std::time::Instant::now())
+                .map_err(|full| ApiError(StatusCode::SERVICE_UNAVAILABLE, full.to_string()))?;
+            let frames = Frames {
+                latest: inner.latest.clone(),
+                review: inner.review.clone(),
+            };
+            (cell, frames)
+        };
+        let mut session = cell.lock().unwrap_or_else(|e| e.into_inner());
+        if start != Start::Keep || session.is_none() {
             let slot = match start {
-                Start::Review => inner.review.clone().ok_or_else(|| {
+                Start::Review => frames.review.clone().ok_or_else(|| {
                     ApiError(
                         StatusCode::CONFLICT,
                         "no prediction received yet: nothing to review".into(),
                     )
                 })?,
-                _ => inner.latest.clone().ok_or_else(|| {
+                _ => frames.latest.clone().ok_or_else(|| {
                     ApiError(StatusCode::CONFLICT, "no frame received yet".into())
                 })?,
             };
@@ -615,10 +775,12 @@ async fn with_session<T: Send + 'static>(
                 |e: crate::TeachError| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
             let mut clicks = ClickSession::new(&slot.frame, &shared.segmenter).map_err(internal)?;
             let reviewing = slot.prediction.is_some();
-            if reviewing {
-                clicks.set_prior(slot.prediction).map_err(internal)?;
+            if let Some(prediction) = &slot.prediction {
+                clicks
+                    .set_prior(Some(ProbabilityMap::clone(prediction)))
+                    .map_err(internal)?;
             }
-            inner.session = Some(Session {
+            *session = Some(Session {
                 frame_id: slot.id,
                 reviewing,
                 prediction_task: slot.prediction_task,
@@ -627,7 +789,7 @@ async fn with_session<T: Send + 'static>(
                 clicks,
             });
         }
-        f(&mut inner)
+        f(session.as_mut().expect("started above"), &frames)
     })
     .await
     .map_err(|e| {
@@ -638,27 +800,40 @@ async fn with_session<T: Send + 'static>(
     })?
 }
 
-async fn state(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Keep, |inner| state_of(inner))
+type Client = Extension<SessionKey>;
+
+async fn state(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Keep, |s, f| Ok(state_of(s, f)))
         .await
         .map(Json)
 }
 
-async fn new_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Latest, |inner| state_of(inner))
+async fn new_session(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Latest, |s, f| Ok(state_of(s, f)))
         .await
         .map(Json)
 }
 
-async fn review_session(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Review, |inner| state_of(inner))
+async fn review_session(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Review, |s, f| Ok(state_of(s, f)))
         .await
         .map(Json)
 }
 
-async fn frame_png(State(shared): State<Arc<Shared>>) -> Result<Response, ApiError> {
-    let png = with_session(shared, Start::Keep, |inner| {
-        let s = inner.session.as_ref().expect("session started");
+async fn frame_png(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Response, ApiError> {
+    let png = with_session(shared, key, Start::Keep, |s, _| {
         let mut out = Vec::new();
         image::ImageEncoder::write_image(
             image::codecs::png::PngEncoder::new(&mut out),
@@ -696,11 +871,11 @@ struct ClickBody {
 
 async fn click(
     State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
     body: Result<Json<ClickBody>, JsonRejection>,
 ) -> Result<Json<SessionState>, ApiError> {
     let Json(b) = body?;
-    with_session(shared, Start::Keep, move |inner| {
-        let s = inner.session.as_mut().expect("session started");
+    with_session(shared, key, Start::Keep, move |s, frames| {
         s.clicks
             .add_click(Click {
                 x: b.x,
@@ -708,49 +883,43 @@ async fn click(
                 positive: b.positive,
             })
             .map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
-        state_of(inner)
+        Ok(state_of(s, frames))
     })
     .await
     .map(Json)
 }
 
-async fn undo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Keep, |inner| {
-        inner
-            .session
-            .as_mut()
-            .expect("session started")
-            .clicks
-            .undo();
-        state_of(inner)
+async fn undo(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Keep, |s, frames| {
+        s.clicks.undo();
+        Ok(state_of(s, frames))
     })
     .await
     .map(Json)
 }
 
-async fn redo(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Keep, |inner| {
-        inner
-            .session
-            .as_mut()
-            .expect("session started")
-            .clicks
-            .redo();
-        state_of(inner)
+async fn redo(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Keep, |s, frames| {
+        s.clicks.redo();
+        Ok(state_of(s, frames))
     })
     .await
     .map(Json)
 }
 
-async fn reset(State(shared): State<Arc<Shared>>) -> Result<Json<SessionState>, ApiError> {
-    with_session(shared, Start::Keep, |inner| {
-        inner
-            .session
-            .as_mut()
-            .expect("session started")
-            .clicks
-            .reset();
-        state_of(inner)
+async fn reset(
+    State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
+) -> Result<Json<SessionState>, ApiError> {
+    with_session(shared, key, Start::Keep, |s, frames| {
+        s.clicks.reset();
+        Ok(state_of(s, frames))
     })
     .await
     .map(Json)
@@ -766,13 +935,13 @@ struct AcceptBody {
 /// not held while storing or publishing, so frames keep arriving meanwhile.
 async fn accept(
     State(shared): State<Arc<Shared>>,
+    Extension(key): Client,
     body: Result<Json<AcceptBody>, JsonRejection>,
 ) -> Result<Json<Accepted>, ApiError> {
     let Json(b) = body?;
     let task =
         TaskName::parse(&b.task).map_err(|e| ApiError(StatusCode::BAD_REQUEST, e.to_string()))?;
-    let demo = with_session(shared.clone(), Start::Keep, move |inner| {
-        let s = inner.session.as_ref().expect("session started");
+    let demo = with_session(shared.clone(), key, Start::Keep, move |s, _| {
         let mask = s.clicks.segmentation().mask.clone();
         if mask.area() == 0 {
             return Err(ApiError(

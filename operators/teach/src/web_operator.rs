@@ -1,5 +1,5 @@
 //! `teach/web`: serves the teaching page and its API ([`crate::web_api`]) while it receives the
-//! dataflow's camera frames and the task model's predictions; every accepted demonstration is
+//! dataflow's camera frames, the task model's predictions and its adaptation status per task; every accepted demonstration is
 //! first written durably to the task store ([`crate::task_store`]), then published on the
 //! `demonstration` output, and only then acknowledged to the browser. When every input is closed
 //! the HTTP server shuts down (gracefully, up to [`SHUTDOWN_GRACE`]) and the operator returns.
@@ -13,14 +13,16 @@ use anyhow::Context;
 use gasflow_node::{
     Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
 };
-use gasflow_schemas::{Frame, Mask, MessageKind};
+use gasflow_schemas::{AdaptationStatus, Frame, Mask, MessageKind};
 use serde::Deserialize;
 use tokio::sync::{mpsc, oneshot};
 
 use crate::auth::TokenSet;
 use crate::click_segmenter::SegmenterConfig;
 use crate::raster::{ProbabilityMap, RgbImage};
+use crate::session_table::SessionLimits;
 use crate::task_store::TaskStore;
+use crate::tls::TlsParams;
 use crate::web_api::{DEFAULT_MAX_BODY_BYTES, FrameOrigin, PublishRequest, TeachServer};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
@@ -38,6 +40,11 @@ pub const SPEC: OperatorSpec = OperatorSpec {
                 kind: MessageKind::Mask,
                 doc: "the task model's predicted grasp area on a frame (matched by scene and frame index), for review mode",
             },
+            PortSpec {
+                name: "status",
+                kind: MessageKind::AdaptationStatus,
+                doc: "the few-shot model's adaptation to each task (adapting, adapted, failed), shown in the task picker",
+            },
         ],
         required: &["frame"],
     },
@@ -47,12 +54,14 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         doc: "each accepted demonstration, published after it is stored",
     }],
     params_doc: &[
-        "listen (address, default 127.0.0.1:8080): where the page and its API are served (plain HTTP: keep it on loopback or behind a TLS proxy)",
+        "listen (address, default 127.0.0.1:8080): where the page and its API are served; plain HTTP unless `tls` is given, so without `tls` keep it on loopback (or behind a TLS proxy)",
+        "tls (mapping {cert: PATH, key: PATH}, optional): serve HTTPS with this PEM certificate chain (server certificate first) and PEM private key (PKCS#8, RSA or EC); the files are read when the operator starts",
         "store (path, required): the task store directory (one Parquet file per demonstration); created if missing",
         "tokens_file (path, optional): access tokens, one per line (blank lines and # comments ignored); kept only hashed",
         "tokens (list of strings, default []): access tokens given inline (each at least 16 bytes); tokens_file or tokens is required",
         "max_body_bytes (integer, default 16384): largest request body the API accepts (413 beyond)",
         "segmenter (mapping, default the crate's SegmenterConfig): click segmentation constants",
+        "sessions (mapping {max_sessions, idle_seconds}, default {max_sessions: 16, idle_seconds: 900}): one click session per browser tab (or per token for clients without the X-Gasflow-Session header); beyond max_sessions a new one gets 503 until one has been unused for idle_seconds",
     ],
     source: false,
     build,
@@ -77,6 +86,12 @@ pub struct Params {
     pub max_body_bytes: usize,
     #[serde(default)]
     pub segmenter: SegmenterConfig,
+    /// Default none: plain HTTP. With it, HTTPS only (plain HTTP on the port is refused).
+    #[serde(default)]
+    pub tls: Option<TlsParams>,
+    /// Default 16 sessions, dropped after 900 s unused.
+    #[serde(default)]
+    pub sessions: SessionLimits,
 }
 
 /// Never prints the inline tokens.
@@ -89,6 +104,8 @@ impl std::fmt::Debug for Params {
             .field("tokens", &format_args!("[{} hidden]", self.tokens.len()))
             .field("max_body_bytes", &self.max_body_bytes)
             .field("segmenter", &self.segmenter)
+            .field("tls", &self.tls)
+            .field("sessions", &self.sessions)
             .finish()
     }
 }
@@ -118,6 +135,22 @@ fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
             params.span(),
             "params.max_body_bytes: at least 1024 bytes are needed for the API's bodies",
         ));
+    }
+    if p.sessions.max_sessions == 0 || p.sessions.idle_seconds == 0 {
+        return Err(ParamsError::at(
+            params.span(),
+            "params.sessions: max_sessions and idle_seconds must be at least 1",
+        ));
+    }
+    if let Some(tls) = &p.tls {
+        for (field, path) in [("cert", &tls.cert), ("key", &tls.key)] {
+            if path.as_os_str().is_empty() {
+                return Err(ParamsError::at(
+                    params.span(),
+                    format!("params.tls.{field}: give the path of a PEM file"),
+                ));
+            }
+        }
     }
     Ok(Box::new(TeachWeb { params: p }))
 }
@@ -180,6 +213,10 @@ pub async fn run_on(
 ) -> anyhow::Result<()> {
     let tokens = token_set(&params)?;
     params.tokens = Vec::new(); // from here on only the hashes are kept
+    let tls = match &params.tls {
+        None => None,
+        Some(t) => Some(crate::tls::server_config(t).context("teach/web: params.tls")?),
+    };
     let store = params.store.clone();
     let store = tokio::task::spawn_blocking(move || TaskStore::open(&store))
         .await?
@@ -196,18 +233,24 @@ pub async fn run_on(
         publish_tx,
         params.segmenter.clone(),
     )
-    .with_max_body_bytes(params.max_body_bytes);
+    .with_max_body_bytes(params.max_body_bytes)
+    .with_session_limits(params.sessions);
     let address = listener.local_addr().ok();
     tracing::info!(
         node = node.id(),
-        "teach/web: serving the teaching page on http://{}",
+        "teach/web: serving the teaching page on {}://{}",
+        if tls.is_some() { "https" } else { "http" },
         address.map_or("?".into(), |a| a.to_string())
     );
 
     let (stop, stopped) = oneshot::channel::<()>();
-    let mut http = tokio::spawn(server.clone().serve(listener, async move {
+    let stopped = async move {
         let _ = stopped.await;
-    }));
+    };
+    let mut http = match tls {
+        None => tokio::spawn(server.clone().serve(listener, stopped)),
+        Some(config) => tokio::spawn(server.clone().serve_tls(listener, config, stopped)),
+    };
     let mut stop = Some(stop);
     let mut deadline = None;
     let result: anyhow::Result<()> = loop {
@@ -270,6 +313,12 @@ fn handle_input(server: &TeachServer, input: &Input) {
             }
             Ok(())
         }),
+        "status" => input.decode::<AdaptationStatus>().map_err(anyhow::Error::from).and_then(|s| {
+            if !server.set_adaptation_status(&s)? {
+                tracing::debug!(task = %s.task, state = %s.state, "teach/web: adaptation status older than the one held: ignored");
+            }
+            Ok(())
+        }),
         other => Err(anyhow::anyhow!("unexpected input port `{other}`")),
     };
     if let Err(e) = outcome {
@@ -312,6 +361,25 @@ mod tests {
         let p = build_from("store: data/tasks\ntokens_file: secrets/teach-tokens\n").unwrap();
         assert_eq!(p.listen, "127.0.0.1:8080".parse().unwrap());
         assert_eq!(p.max_body_bytes, 16 * 1024);
+        assert_eq!(
+            p.sessions,
+            SessionLimits {
+                max_sessions: 16,
+                idle_seconds: 900
+            }
+        );
+        let q = build_from("store: s\ntokens: [abcdefghijklmnop]\nsessions: { max_sessions: 4 }\n")
+            .unwrap();
+        assert_eq!((q.sessions.max_sessions, q.sessions.idle_seconds), (4, 900));
+        assert!(
+            build_from("store: s\ntokens: [abcdefghijklmnop]\nsessions: { max_sessions: 0 }\n")
+                .unwrap_err()
+                .message
+                .contains("sessions")
+        );
+        assert!(
+            build_from("store: s\ntokens: [abcdefghijklmnop]\nsessions: { max: 4 }\n").is_err()
+        );
         assert_eq!(p.store, PathBuf::from("data/tasks"));
         let p =
             build_from("store: s\nlisten: \"0.0.0.0:9000\"\ntokens: [abcdefghijklmnop]\n").unwrap();
@@ -336,6 +404,31 @@ mod tests {
         );
         assert!(build_from("store: s\ntokens: [abcdefghijklmnop]\nport: 1\n").is_err());
         assert!(build_from("store: s\ntokens: [abcdefghijklmnop]\nlisten: nowhere\n").is_err());
+        // TLS: the shape is checked, the files are not touched.
+        let p = build_from(
+            "store: s\ntokens: [abcdefghijklmnop]\ntls: { cert: no/such/cert.pem, key: no/such/key.pem }\n",
+        )
+        .unwrap();
+        assert_eq!(
+            p.tls,
+            Some(TlsParams {
+                cert: "no/such/cert.pem".into(),
+                key: "no/such/key.pem".into()
+            })
+        );
+        assert!(
+            build_from("store: s\ntokens: [abcdefghijklmnop]\ntls: { cert: c.pem }\n").is_err()
+        );
+        assert!(
+            build_from("store: s\ntokens: [abcdefghijklmnop]\ntls: { cert: c, key: k, ca: x }\n")
+                .is_err()
+        );
+        assert!(
+            build_from("store: s\ntokens: [abcdefghijklmnop]\ntls: { cert: \"\", key: k }\n")
+                .unwrap_err()
+                .message
+                .contains("tls.cert")
+        );
     }
 
     #[test]
@@ -358,6 +451,8 @@ mod tests {
             tokens: vec![],
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             segmenter: SegmenterConfig::default(),
+            tls: None,
+            sessions: SessionLimits::default(),
         };
         let set = token_set(&p).unwrap();
         let shown = format!(

@@ -406,6 +406,26 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
     let ids = store.demonstration_ids(&task).unwrap();
     assert_eq!(ids.len(), 1);
     assert_eq!(stored, json!(format!("cup_handle/{}", ids[0])));
+
+    // The few-shot side reports an adaptation: the picker shows it without any action.
+    server
+        .set_adaptation_status(&gasflow_schemas::AdaptationStatus::adapted(
+            "cup_handle",
+            1,
+            40,
+            Some(0.0625),
+            Some(2.5),
+            1,
+        ))
+        .unwrap();
+    let info = browser.wait_for(
+        "the adaptation status",
+        "const t = document.getElementById('taskinfo').textContent; return t.includes('adapted to') ? t : null",
+    );
+    assert_eq!(
+        info,
+        json!("1 demonstration, adapted to 1 demonstration (40 steps, loss 0.0625, 2.5 s)")
+    );
     drop(browser);
 
     // Read back from a freshly opened store, as after a restart.

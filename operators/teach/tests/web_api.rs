@@ -42,7 +42,7 @@ struct Reply {
     body: Vec<u8>,
 }
 
-/// One HTTP/1.1 request with `Connection: close`.
+/// One HTTP/1.1 request with `Connection: close`, in the token's default session.
 async fn request(
     addr: std::net::SocketAddr,
     method: &str,
@@ -50,10 +50,25 @@ async fn request(
     token: Option<&str>,
     body: Option<&str>,
 ) -> Reply {
+    request_in(addr, method, path, token, None, body).await
+}
+
+/// As [`request`], in the click session `session` (the `X-Gasflow-Session` header).
+async fn request_in(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    session: Option<&str>,
+    body: Option<&str>,
+) -> Reply {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
     let mut req = format!("{method} {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n");
     if let Some(t) = token {
         req += &format!("Authorization: Bearer {t}\r\n");
+    }
+    if let Some(id) = session {
+        req += &format!("X-Gasflow-Session: {id}\r\n");
     }
     let body = body.unwrap_or("");
     if !body.is_empty() {
@@ -472,10 +487,20 @@ async fn task_picker_over_http_with_the_task_store() {
     assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
     let accepted: serde_json::Value = serde_json::from_slice(&ok.body).unwrap();
     assert_eq!(accepted["published"], false);
-    server.set_adaptation(
-        &TaskName::parse("cup").unwrap(),
-        AdaptationStatus::Adapted { demonstrations: 1 },
-    );
+    // The dataflow's messages: a newer one replaces, an older one (out of order) does not.
+    let adapted = gasflow_schemas::AdaptationStatus::adapted("cup", 1, 30, Some(0.5), None, 200);
+    assert!(server.set_adaptation_status(&adapted).unwrap());
+    let late = gasflow_schemas::AdaptationStatus::adapting("cup", 1, 100);
+    assert!(!server.set_adaptation_status(&late).unwrap());
+    let bad = gasflow_schemas::AdaptationStatus::adapting("../cup", 1, 300);
+    assert!(server.set_adaptation_status(&bad).is_err());
+    let expected = AdaptationStatus::Adapted {
+        demonstrations: 1,
+        steps: 30,
+        loss: Some(0.5),
+        seconds: None,
+        updated_ns: 200,
+    };
     let renamed = list(
         request(
             addr,
@@ -494,10 +519,7 @@ async fn task_picker_over_http_with_the_task_store() {
         ),
         ("cup_handle", 1)
     );
-    assert_eq!(
-        renamed.tasks[0].adaptation,
-        AdaptationStatus::Adapted { demonstrations: 1 }
-    );
+    assert_eq!(renamed.tasks[0].adaptation, expected);
     assert_eq!(
         request(
             addr,
@@ -600,5 +622,133 @@ async fn predictions_find_their_frame_for_review() {
     assert_eq!((review.frame_id, review.reviewing), (first, true));
     assert_eq!(review.prediction_task.as_deref(), Some("cup"));
     assert!((1000..1300).contains(&review.area), "area {}", review.area);
+    let _ = stop.send(());
+}
+
+/// A frame with a different colour, so that sessions on different frames can be told apart.
+fn frame_blue() -> RgbImage {
+    let mut f = frame();
+    for px in f.data.chunks_mut(3) {
+        if px == [210, 30, 30] {
+            px.copy_from_slice(&[30, 30, 210]);
+        }
+    }
+    f
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_teachers_click_at_once_without_mixing() {
+    let (addr, server, sink, stop) = start().await;
+    server.set_frame(frame()).unwrap();
+    let click = |session: &'static str, x: u32, y: u32, positive: bool| {
+        let body = format!(r#"{{"x":{x},"y":{y},"positive":{positive}}}"#);
+        async move {
+            request_in(
+                addr,
+                "POST",
+                "/api/click",
+                Some(TOKEN),
+                Some(session),
+                Some(&body),
+            )
+            .await
+        }
+    };
+    let call = |session: &'static str, method: &'static str, path: &'static str| async move {
+        request_in(addr, method, path, Some(TOKEN), Some(session), None).await
+    };
+
+    // Both click at the same time: teacher A on the square, teacher B on the background.
+    let (a, b) = tokio::join!(
+        click("teacher-a", 48, 32, true),
+        click("teacher-b", 5, 5, true)
+    );
+    let (a, b) = (state(&a), state(&b));
+    assert_eq!((a.clicks.len(), a.clicks[0].x), (1, 48));
+    assert_eq!((b.clicks.len(), b.clicks[0].x), (1, 5));
+    assert!(
+        (1000..1300).contains(&a.area),
+        "A's mask is the square: {}",
+        a.area
+    );
+    // B's click near the border (a weak background seed) makes a small mask of its own.
+    assert!(b.area < 1000, "B's mask is not A's square: {}", b.area);
+    // A clicks again while B undoes: neither sees the other's change.
+    let (a, b) = tokio::join!(
+        click("teacher-a", 10, 10, false),
+        call("teacher-b", "POST", "/api/undo")
+    );
+    let (a, b) = (state(&a), state(&b));
+    assert_eq!(a.clicks.len(), 2);
+    assert!(b.clicks.is_empty() && b.can_redo);
+
+    // The camera moves on; B starts over on the new frame, A keeps its own.
+    let blue = server.set_frame(frame_blue()).unwrap();
+    let b = state(&call("teacher-b", "POST", "/api/session").await);
+    assert_eq!(b.frame_id, blue);
+    let a = state(&call("teacher-a", "GET", "/api/state").await);
+    assert_eq!(
+        (a.frame_id, a.latest_frame_id, a.clicks.len()),
+        (1, blue, 2)
+    );
+    let png = call("teacher-b", "GET", "/api/frame.png").await;
+    let b_frame = image::load_from_memory(&png.body).unwrap().to_rgb8();
+    assert_eq!(b_frame.get_pixel(48, 32).0, [30, 30, 210]);
+
+    // A accepts: the demonstration is A's mask on A's frame, with A's clicks only.
+    let ok = request_in(
+        addr,
+        "POST",
+        "/api/accept",
+        Some(TOKEN),
+        Some("teacher-a"),
+        Some(r#"{"task":"cup_handle"}"#),
+    )
+    .await;
+    assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
+    {
+        let stored = sink.0.lock().unwrap();
+        assert_eq!(stored.len(), 1);
+        assert_eq!(stored[0].frame_id, 1);
+        assert_eq!(stored[0].clicks.len(), 2);
+        assert_eq!(stored[0].frame.data, frame().data);
+    }
+
+    // A client without the header has its own session per token, on the newest frame.
+    let plain = state(&request(addr, "GET", "/api/state", Some(TOKEN), None).await);
+    assert_eq!((plain.frame_id, plain.clicks.len()), (blue, 0));
+    assert_eq!(server.session_count(), 3);
+    // A session id that is not a plain word is refused.
+    let bad = request_in(addr, "GET", "/api/state", Some(TOKEN), Some("../a"), None).await;
+    assert_eq!(bad.status, 400, "{}", String::from_utf8_lossy(&bad.body));
+    let _ = stop.send(());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_are_bounded_and_expire() {
+    use gasflow_teach::session_table::SessionLimits;
+    let (addr, server, _sink, stop) = start().await;
+    let server = server.with_session_limits(SessionLimits {
+        max_sessions: 2,
+        idle_seconds: 1,
+    });
+    server.set_frame(frame()).unwrap();
+    let get = |session: &'static str| async move {
+        request_in(addr, "GET", "/api/state", Some(TOKEN), Some(session), None).await
+    };
+    assert_eq!(get("one").await.status, 200);
+    assert_eq!(get("two").await.status, 200);
+    let full = get("three").await;
+    assert_eq!(full.status, 503);
+    assert!(
+        String::from_utf8_lossy(&full.body).contains("2 teaching sessions"),
+        "{}",
+        String::from_utf8_lossy(&full.body)
+    );
+    // The existing ones still answer; once they are unused for a second, a new one fits.
+    assert_eq!(get("one").await.status, 200);
+    tokio::time::sleep(std::time::Duration::from_millis(1100)).await;
+    assert_eq!(get("three").await.status, 200);
+    assert_eq!(server.session_count(), 1);
     let _ = stop.send(());
 }

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_node::{NodeWiring, declare_node, now_ns};
-use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
+use gasflow_schemas::{AdaptationStatus, Demonstration, Frame, Mask, MessageKind};
 use gasflow_teach::task_name::TaskName;
 use gasflow_teach::web_api::SessionState;
 use gasflow_teach::web_operator::{Params, run_on};
@@ -121,11 +121,18 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     )
     .await
     .unwrap();
+    let (fewshot, _t5) = declare_node(
+        &session,
+        &wiring("fewshot", &[], &[("status", MessageKind::AdaptationStatus)]),
+    )
+    .await
+    .unwrap();
     let teach_wiring = wiring(
         "teach",
         &[
             ("frame", "camera", "frame"),
             ("prediction", "segment", "mask"),
+            ("status", "fewshot", "status"),
         ],
         &[("demonstration", MessageKind::Demonstration)],
     );
@@ -146,6 +153,8 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
         tokens: vec![TOKEN.into()],
         max_body_bytes: 16 * 1024,
         segmenter: SegmenterConfig::default(),
+        tls: None,
+        sessions: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
@@ -227,9 +236,27 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
     assert_eq!(tasks["tasks"][0]["demonstrations"], 1);
     assert_eq!(tasks["tasks"][0]["adaptation"]["state"], "not_adapted");
 
+    // The few-shot side reports its adaptation: the task list shows it.
+    let status = AdaptationStatus::failed("cup_handle", 1, "out of memory", now_ns());
+    fewshot.send("status", &status, now_ns()).await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let tasks = request(addr, "GET", "/api/tasks", None).await.unwrap();
+        let tasks: serde_json::Value = serde_json::from_slice(&tasks.body).unwrap();
+        let adaptation = &tasks["tasks"][0]["adaptation"];
+        if adaptation["state"] == "failed" {
+            assert_eq!(adaptation["reason"], "out of memory");
+            assert_eq!(adaptation["demonstrations"], 1);
+            break;
+        }
+        assert!(Instant::now() < deadline, "no adaptation status: {tasks}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+
     // End of both input streams: the operator stops its server and returns.
     camera.outputs_handle().close_all().await.unwrap();
     segment.outputs_handle().close_all().await.unwrap();
+    fewshot.outputs_handle().close_all().await.unwrap();
     tokio::time::timeout(Duration::from_secs(15), operator)
         .await
         .expect("the operator returned")

@@ -25,6 +25,14 @@ if (fragment.get("token")) {
 $("token").value = sessionStorage.getItem("gasflow-token") || "";
 $("token").addEventListener("change", () => { sessionStorage.setItem("gasflow-token", $("token").value); load(); });
 
+// One click session per tab: a random id (getRandomValues works without HTTPS, unlike
+// randomUUID), kept in sessionStorage so a reload finds its clicks again.
+if (!sessionStorage.getItem("gasflow-session")) {
+  const bytes = crypto.getRandomValues(new Uint8Array(16));
+  sessionStorage.setItem("gasflow-session", Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join(""));
+}
+const sessionId = sessionStorage.getItem("gasflow-session");
+
 function setStatus(text, error) {
   $("status").textContent = text;
   $("status").className = error ? "error" : "";
@@ -34,7 +42,7 @@ async function api(method, path, body) {
   busy = true;
   $("busy").hidden = false;
   try {
-    const headers = { "Authorization": "Bearer " + $("token").value };
+    const headers = { "Authorization": "Bearer " + $("token").value, "X-Gasflow-Session": sessionId };
     if (body !== undefined) headers["Content-Type"] = "application/json";
     const r = await fetch("/api/" + path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
     if (r.status === 401) throw new Error("enter a valid access token");
@@ -160,10 +168,12 @@ async function accept() {
 }
 
 // The task picker: names with their demonstration counts and the model's adaptation status.
+function plural(n, word) { return `${n} ${word}${n === 1 ? "" : "s"}`; }
 function adaptationText(a) {
+  const details = (a) => [plural(a.steps, "step"), a.loss != null ? `loss ${a.loss.toPrecision(3)}` : null, a.seconds != null ? `${a.seconds.toFixed(1)} s` : null].filter((d) => d).join(", ");
   switch (a && a.state) {
-    case "adapting": return "adapting…";
-    case "adapted": return `adapted to ${a.demonstrations}`;
+    case "adapting": return `adapting on ${plural(a.demonstrations, "demonstration")}… (${details(a)})`;
+    case "adapted": return `adapted to ${plural(a.demonstrations, "demonstration")} (${details(a)})`;
     case "failed": return "adaptation failed: " + a.reason;
     default: return "not adapted";
   }
@@ -184,13 +194,26 @@ function showTasks(list, select) {
 
 function showTaskInfo() {
   const t = tasks.find((t) => t.name === $("task").value);
-  $("taskinfo").textContent = t ? `${t.demonstrations} demonstration${t.demonstrations === 1 ? "" : "s"}, ${adaptationText(t.adaptation)}` : "no task yet: create one";
+  $("taskinfo").textContent = t ? `${plural(t.demonstrations, "demonstration")}, ${adaptationText(t.adaptation)}` : "no task yet: create one";
   $("taskinfo").dataset.demonstrations = t ? t.demonstrations : 0;
 }
 
 async function loadTasks(select) {
   try { showTasks(await (await api("GET", "tasks")).json(), select); } catch (e) { setStatus(e.message, true); }
 }
+
+// The adaptation status changes on the server's side: refresh the picker quietly (no busy
+// indicator, errors left to the next action) while the page is visible and idle.
+const TASK_POLL_MS = 2000;
+setInterval(async () => {
+  if (busy || document.visibilityState !== "visible" || !$("token").value) return;
+  try {
+    const r = await fetch("/api/tasks", { headers: { "Authorization": "Bearer " + $("token").value } });
+    const list = await r.json();
+    // Unchanged: leave the picker alone (an open drop-down would close).
+    if (r.ok && !busy && JSON.stringify(list.tasks) !== JSON.stringify(tasks)) showTasks(list);
+  } catch (_) {}
+}, TASK_POLL_MS);
 
 async function createTask() {
   const name = $("taskname").value.trim();
