@@ -98,8 +98,32 @@ Examples:
         name: Option<String>,
     },
     /// Meta-train the U-Net with Reptile on GAS shards (resumable checkpoints).
+    #[command(after_help = "\
+The paper's settings are the defaults (U-Net base 64 at 182 px, 50,000 iterations: days on a CPU).
+A config JSON overrides any subset; models/gas-small/train-config.json is the shipped small run.
+
+Example (the shipped checkpoint, about an hour on 2 cores):
+  gasflow dataset synth --out data/graspnet-train --scenes 12 --size 640x360 --frames 13 --seed 11
+  gasflow dataset gas --graspnet data/graspnet-train --out data/gas-train --frame-step 1 --last-frame 12
+  gasflow train --shards data/gas-train --out runs/gas-small --config models/gas-small/train-config.json
+
+Ctrl-C stops after the current iteration with a checkpoint; continue with:
+  gasflow train --shards data/gas-train --out runs/gas-small --resume")]
     Train(gasflow_fewshot::cli::TrainArgs),
     /// Adapt a meta-checkpoint to k shots per task and report mIoU per task (and overlays).
+    #[command(after_help = "\
+Prints the paper's tables: 1 (one row per --run: loss, augmentation), 2 (per task), 3 (per shot
+count), with the paper's custom-set figures beside ours; JSON and overlay PNGs land in each run.
+
+Example (the custom set's five tasks, 1 / 5 / 10 shots, against the same U-Net not meta-trained):
+  gasflow dataset custom --out data/custom --size 640x360
+  gasflow train --shards data/gas-train --out runs/gas-small-init \\
+    --config models/gas-small/train-config.json --until 0
+  gasflow eval --run models/gas-small --run runs/gas-small-init --shards data/custom --shots 1,5,10
+
+Example (predicted masks for the grasp bench):
+  gasflow eval --run models/gas-small --shards data/custom --shots 10 --masks-out out/pred
+  gasflow bench grasp --scenes data/custom/graspnet --masks out/pred")]
     Eval(gasflow_fewshot::cli::EvalArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
     /// custom test set, and a look inside shards.
@@ -122,7 +146,11 @@ Example:
     /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
     Grasp(gasflow_grasp::cli::BenchGraspArgs),
     /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px).
-    Fewshot,
+    Fewshot {
+        /// `flex` (CPU), `wgpu` or `cuda[:N]` (builds with those features).
+        #[arg(long, default_value = "flex", value_parser = gasflow_fewshot::cli::parse_device)]
+        device: gasflow_fewshot::Device,
+    },
 }
 
 fn main() -> ExitCode {
@@ -237,8 +265,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             gasflow_fewshot::cli::run_eval(&args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench(Bench::Fewshot) => {
-            gasflow_fewshot::cli::run_bench_cli()?;
+        Command::Bench(Bench::Fewshot { device }) => {
+            gasflow_fewshot::cli::run_bench_cli(&device)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(cmd) => {
@@ -250,7 +278,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Grasp(args)) => {
-            gasflow_grasp::cli::run_bench_grasp(&args)?;
+            gasflow_execute::scene_bench::run_bench_grasp(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Transport(args)) => {

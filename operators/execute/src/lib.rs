@@ -5,12 +5,14 @@
 //!   `zenoh-bridge-ros2dds`); the operator waits for a raw-publish API in `gasflow-node`.
 //! - [`selection`]: the safety checks both executors apply to a grasp set.
 //! - [`scene_geometry`], [`sim_executor`]: the plain logic behind `execute/sim`.
+//! - [`scene_bench`]: `gasflow bench grasp --scenes DIR`, the planner judged on those scenes.
 //!
 //! Frames: grasps in the camera frame (graspnetAPI's 17 floats), TCP poses in the robot base
 //! frame (`GraspSet.tcp_in_base`), metres.
 
 pub mod ros2_operator;
 pub mod ros2_payloads;
+pub mod scene_bench;
 pub mod scene_geometry;
 pub mod selection;
 pub mod sim_executor;

@@ -91,6 +91,10 @@ pub struct AdaptedModel {
     pub threshold: f32,
     /// The inner Adam after adaptation (its state may seed a re-adaptation).
     pub adam: InnerAdam,
+    /// Loss of the last adaptation step (NaN after 0 steps).
+    pub last_loss: f32,
+    /// Adaptation steps taken.
+    pub steps: usize,
 }
 
 /// Adapt `meta` to the support pairs with `config.steps` Adam steps, starting from `adam`
@@ -142,6 +146,8 @@ pub fn adapt(
         image_size: config.image_size,
         threshold: config.threshold,
         adam,
+        last_loss: result.last_loss,
+        steps: config.steps,
     })
 }
 

@@ -39,6 +39,10 @@ pub struct TrainArgs {
     /// continues from there. Ctrl-C also stops after the current iteration, with a checkpoint.
     #[arg(long, value_name = "ITERATION")]
     pub until: Option<u64>,
+    /// Compute device: `flex` (CPU, default), `wgpu` (GPU through wgpu; build with
+    /// `--features wgpu`) or `cuda` / `cuda:N` (NVIDIA; build with `--features cuda`).
+    #[arg(long, default_value = "flex", value_parser = parse_device)]
+    pub device: Device,
 }
 
 /// `gasflow eval --run RUN [--run RUN2 ..] --shards DIR --shots 1,5,10 [--outlier-elim]`.
@@ -79,6 +83,39 @@ pub struct EvalArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Compute device: `flex` (CPU, default), `wgpu` (GPU through wgpu; build with
+    /// `--features wgpu`) or `cuda` / `cuda:N` (NVIDIA; build with `--features cuda`).
+    #[arg(long, default_value = "flex", value_parser = parse_device)]
+    pub device: Device,
+}
+
+/// `--device`: `flex`, `wgpu`, `cuda` or `cuda:N`; a GPU name in a build without its feature
+/// says which feature to build with.
+pub fn parse_device(name: &str) -> Result<Device, String> {
+    let (kind, index) = match name.split_once(':') {
+        Some((k, i)) => (
+            k,
+            i.parse::<usize>()
+                .map_err(|_| format!("`{name}`: the device index must be a number"))?,
+        ),
+        None => (name, 0),
+    };
+    match kind {
+        "flex" | "cpu" => Ok(Device::flex()),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(Default::default())),
+        #[cfg(feature = "cuda")]
+        "cuda" => Ok(Device::cuda(index)),
+        "wgpu" | "cuda" => {
+            let _ = index;
+            Err(format!(
+                "this gasflow was built without the `{kind}` backend: rebuild with `cargo build --release --features {kind}`"
+            ))
+        }
+        other => Err(format!(
+            "unknown device `{other}`: use flex, wgpu or cuda[:N]"
+        )),
+    }
 }
 
 /// The tasks of a shard directory: an index (file, row group, names) read without images;
@@ -238,7 +275,7 @@ struct LogLine {
 
 /// Meta-train on the `train` split of `--shards`, validating on its `val` split.
 pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
-    let device = Device::flex();
+    let device = args.device.clone();
     let mut learner = if args.resume {
         let loaded = checkpoint::load(&args.out, &device).context("--resume")?;
         if let Some(path) = &args.config {
@@ -390,7 +427,7 @@ const PAPER_CUSTOM_SHOTS: [(usize, f64); 3] = [(1, 0.230), (5, 0.698), (10, 0.80
 /// Adapt on k support images per task, score the query images; print the paper's three
 /// tables (runs, tasks, shots) and write JSON, overlays and optionally the predicted masks.
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
-    let device = Device::flex();
+    let device = args.device.clone();
     let mut tasks = ShardTasks::open(&args.shards, args.split.as_deref())?;
     tasks.split_override = args.support_first;
     if tasks.is_empty() {
@@ -653,8 +690,8 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
 }
 
 /// Print seconds per training step, meta-iteration and adaptation (base 16, 128 px, batch 5).
-pub fn run_bench_cli() -> anyhow::Result<()> {
-    let report = run_bench(&BenchConfig::default(), &Device::flex());
+pub fn run_bench_cli(device: &Device) -> anyhow::Result<()> {
+    let report = run_bench(&BenchConfig::default(), device);
     println!("{report}");
     Ok(())
 }

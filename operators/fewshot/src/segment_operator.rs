@@ -7,10 +7,10 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, Request,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, Request, now_ns,
     parse_params,
 };
-use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
+use gasflow_schemas::{AdaptationStatus, Demonstration, Frame, Mask, MessageKind};
 use image::{GrayImage, RgbImage};
 use serde::Deserialize;
 
@@ -37,11 +37,18 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ],
         required: &["frame", "demonstration"],
     },
-    outputs: &[PortSpec {
-        name: "mask",
-        kind: MessageKind::Mask,
-        doc: "the predicted grasp area with its probability, per frame",
-    }],
+    outputs: &[
+        PortSpec {
+            name: "mask",
+            kind: MessageKind::Mask,
+            doc: "the predicted grasp area with its probability, per frame",
+        },
+        PortSpec {
+            name: "status",
+            kind: MessageKind::AdaptationStatus,
+            doc: "per task: adapting, adapted (steps, loss, seconds) or failed (why); e.g. for teach/web's task picker",
+        },
+    ],
     params_doc: &[
         "checkpoint (path, required): a meta-checkpoint file or a `gasflow train` run directory",
         "task (name, default the task of the latest demonstration): which task to predict",
@@ -115,7 +122,8 @@ struct Adapting {
 }
 
 /// The operator's state between inputs: demonstrations per task, adapted models, the
-/// adaptation in flight, and the newest frame waiting for its task's first model.
+/// adaptation in flight, and the newest frame waiting for a first model (frames and
+/// demonstrations come on different keys, so their relative order is not guaranteed).
 struct State {
     params: Params,
     /// `None` while an adaptation holds it.
@@ -132,16 +140,15 @@ struct State {
 
 impl State {
     /// Starts adapting `task` on its newest demonstrations, unless an adaptation is running
-    /// (then the task is adapted again as soon as that one ends).
-    fn adapt_soon(&mut self, task: String) {
+    /// (then the task is adapted again as soon as that one ends). The status to publish when
+    /// one started.
+    fn adapt_soon(&mut self, task: String) -> Option<AdaptationStatus> {
         if self.adapting.is_some() {
             self.stale.retain(|t| *t != task);
             self.stale.push(task);
-            return;
+            return None;
         }
-        let Some(list) = self.demos.get(&task) else {
-            return;
-        };
+        let list = self.demos.get(&task)?;
         let (images, masks): (Vec<RgbImage>, Vec<GrayImage>) = list.iter().cloned().unzip();
         let m = self
             .meta
@@ -159,13 +166,23 @@ impl State {
             );
             (m, r)
         });
+        let status = AdaptationStatus::adapting(task.clone(), shots as u32, now_ns());
         self.adapting = Some(Adapting {
             task,
             shots,
             started: std::time::Instant::now(),
             handle,
         });
+        Some(status)
     }
+}
+
+/// Publishes an adaptation status on `status`.
+async fn send_status(node: &Node, status: Option<AdaptationStatus>) -> anyhow::Result<()> {
+    if let Some(status) = status {
+        node.send("status", &status, now_ns()).await?;
+    }
+    Ok(())
 }
 
 async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
@@ -213,7 +230,8 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                 finish_adaptation(&mut state, &node, job, result).await?;
                 if let Some(next) = state.stale.pop() {
                     state.stale.clear();
-                    state.adapt_soon(next);
+                    let status = state.adapt_soon(next);
+                    send_status(&node, status).await?;
                 }
             }
             request = rpc.recv() => {
@@ -237,23 +255,33 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                     ) else {
                         continue; // sizes are checked when decoding
                     };
+                    // A demonstration that cannot be learned from (an empty mask) is refused
+                    // on arrival, so it never spoils the task's later adaptations.
+                    if let Err(e) = crate::task::check_pair(&d.task, 0, &rgb, &mask) {
+                        tracing::warn!(node = %node.id(), task = %d.task, id = %d.id, "demonstration refused: {e}");
+                        let shots = state.demos.get(&d.task).map_or(0, Vec::len) as u32;
+                        let why = format!("demonstration `{}` refused: {e}", d.id);
+                        send_status(&node, Some(AdaptationStatus::failed(&d.task, shots, why, now_ns()))).await?;
+                        continue;
+                    }
                     let list = state.demos.entry(d.task.clone()).or_default();
                     list.push((rgb, mask));
                     if list.len() > state.params.shots {
                         list.remove(0);
                     }
                     state.active = Some(d.task.clone());
-                    state.adapt_soon(d.task);
+                    let status = state.adapt_soon(d.task);
+                    send_status(&node, status).await?;
                     continue;
                 }
                 let frame: Frame = input.decode()?;
                 let capture = input.header.capture_time_ns;
+                // Without a model yet, only the newest frame is kept for the first one.
                 match state.active.as_ref() {
                     Some(task) if state.adapted.contains_key(task) => {
                         predict_and_send(&mut state, &node, frame, capture).await?;
                     }
-                    Some(_) => state.waiting = Some((frame, capture)),
-                    None => {}
+                    _ => state.waiting = Some((frame, capture)),
                 }
             }
         }
@@ -273,16 +301,22 @@ async fn finish_adaptation(
     result: Result<AdaptedModel, crate::FewshotError>,
 ) -> anyhow::Result<()> {
     let seconds = job.started.elapsed().as_secs_f32();
-    match result {
+    let shots = job.shots as u32;
+    let status = match result {
         Ok(model) => {
-            tracing::info!(node = %node.id(), task = %job.task, shots = job.shots, seconds, "adapted");
+            tracing::info!(node = %node.id(), task = %job.task, shots, seconds, "adapted");
+            let loss = Some(model.last_loss).filter(|l| l.is_finite());
+            let steps = model.steps as u32;
             state.adapted.insert(job.task.clone(), model);
+            AdaptationStatus::adapted(&job.task, shots, steps, loss, Some(seconds), now_ns())
         }
         Err(e) => {
-            tracing::error!(node = %node.id(), task = %job.task, shots = job.shots,
+            tracing::error!(node = %node.id(), task = %job.task, shots,
                 "adaptation failed, keeping the previous model: {e}");
+            AdaptationStatus::failed(&job.task, shots, e.to_string(), now_ns())
         }
-    }
+    };
+    send_status(node, Some(status)).await?;
     let ready = state
         .active
         .as_ref()

@@ -104,6 +104,7 @@ fn train_resume_and_eval_on_shards() {
         config: Some(config.clone()),
         resume: false,
         until: Some(1),
+        device: gasflow_fewshot::Device::flex(),
     };
     // Stop at iteration 1 (checkpointed), as if killed after logging a later iteration ...
     run_train(&args).unwrap();
@@ -153,6 +154,7 @@ fn train_resume_and_eval_on_shards() {
         masks_out: None,
         json: None,
         quiet: true,
+        device: gasflow_fewshot::Device::flex(),
     };
     run_eval(&eval).unwrap();
     let report: serde_json::Value =

@@ -5,7 +5,7 @@ use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
 use gasflow_fewshot::{Device, MetaLearner, TrainConfig, UNetConfig, checkpoint};
 use gasflow_node::{NodeWiring, declare_node, now_ns};
-use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
+use gasflow_schemas::{AdaptationState, AdaptationStatus, Demonstration, Frame, Mask, MessageKind};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn adapts_on_demonstrations_and_predicts_frames() {
@@ -50,7 +50,10 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
                 ("frame", "feeder", "frame"),
                 ("demonstration", "feeder", "demo"),
             ],
-            &[("mask", MessageKind::Mask)],
+            &[
+                ("mask", MessageKind::Mask),
+                ("status", MessageKind::AdaptationStatus),
+            ],
         ),
     )
     .await
@@ -58,6 +61,12 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     let (mut sink, _t3) = declare_node(&session, &w("sink", &[("mask", "segment", "mask")], &[]))
         .await
         .unwrap();
+    let (mut statuses, _t4) = declare_node(
+        &session,
+        &w("status-sink", &[("status", "segment", "status")], &[]),
+    )
+    .await
+    .unwrap();
     let yaml = format!("checkpoint: {}\nsteps: 3\n", dir.path().display());
     let operator = (gasflow_fewshot::segment_operator::SPEC.build)(
         &marked_yaml::parse_yaml(0, &yaml).unwrap(),
@@ -82,8 +91,23 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
         intrinsics: [30.0, 0.0, 16.0, 0.0, 30.0, 16.0, 0.0, 0.0, 1.0],
         extrinsics: std::array::from_fn(|k| if k % 5 == 0 { 1.0 } else { 0.0 }),
     };
-    // A frame before any demonstration: nothing to predict with yet.
+    // A frame before any demonstration: nothing to predict with yet, and frame 2 (newer)
+    // replaces it as the one that waits for the first model.
     feeder.send("frame", &frame(3), now_ns()).await.unwrap();
+    // A demonstration with an empty mask is refused with a status, not learned from.
+    let empty = Demonstration {
+        task: "grip".into(),
+        id: "empty".into(),
+        scene: "synthetic".into(),
+        frame_index: 0,
+        width: 32,
+        height: 32,
+        rgb: task.images[0].as_raw().clone(),
+        mask: vec![0; 32 * 32],
+        clicks: Vec::new(),
+        accepted_ns: now_ns(),
+    };
+    feeder.send("demo", &empty, now_ns()).await.unwrap();
     for i in 0..2 {
         let demo = Demonstration {
             task: "grip".into(),
@@ -99,7 +123,8 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
         };
         feeder.send("demo", &demo, now_ns()).await.unwrap();
     }
-    // Arrives while the first adaptation runs: it waits for the model, then is predicted.
+    // Arrives before or during the first adaptation (frames and demonstrations travel on
+    // different keys): it waits for the model, then is predicted.
     feeder.send("frame", &frame(2), now_ns()).await.unwrap();
 
     let mask: Mask = sink
@@ -147,9 +172,32 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     assert!(text.contains("task `racket` is not adapted"), "{text}");
 
     feeder.outputs_handle().close_all().await.unwrap();
+    // Statuses: the refusal, then adapting on 1 demonstration; the second demonstration came
+    // during that adaptation, so once it ends (adapted on 1) it adapts again on 2.
+    let mut seen = Vec::new();
+    while let Some(input) = statuses.recv().await.unwrap() {
+        let s: AdaptationStatus = input.decode().unwrap();
+        assert_eq!(s.task, "grip");
+        seen.push((s.state, s.demonstrations));
+        if s.state == AdaptationState::Adapted {
+            assert_eq!(s.steps, 3);
+            assert!(s.loss.is_some_and(f32::is_finite) && s.seconds.is_some());
+        }
+    }
+    use AdaptationState::*;
+    assert_eq!(
+        seen,
+        vec![
+            (Failed, 0),
+            (Adapting, 1),
+            (Adapted, 1),
+            (Adapting, 2),
+            (Adapted, 2)
+        ]
+    );
     assert!(
         sink.recv().await.unwrap().is_none(),
-        "one mask: the first frame came before any demonstration"
+        "one mask: only the newest frame waits for the first model"
     );
     running.await.unwrap().unwrap();
 }

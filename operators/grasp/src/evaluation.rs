@@ -1,9 +1,10 @@
 //! Evaluation of the planner on scenes with ground truth: top-1 / top-10 success, in-area
 //! rate, GraspNet-style AP and planning time.
 
-use crate::frame::Mask;
+use crate::frame::{Intrinsics, Mask};
 use crate::friction::MU_LADDER;
-use crate::planner::{PlannerConfig, plan_grasps};
+use crate::grasp::Grasp;
+use crate::planner::{GraspSet, PlanError, PlannerConfig, plan_grasps};
 use crate::sim::SimOutcome;
 use crate::synthetic_scene::{SceneParams, SyntheticScene, generate_scene};
 use serde::{Deserialize, Serialize};
@@ -33,6 +34,23 @@ pub fn average_precision(ranked: &[SimOutcome]) -> (f32, [f32; 6]) {
 pub struct TaskResult {
     pub scene: u64,
     pub task: String,
+    /// Frame of a GraspNet-format scene (`--scenes DIR`); `None` for generated scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<u32>,
+    /// GraspNet object id of the target (`--scenes DIR`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object: Option<u32>,
+    /// Target part name, `None` for a whole object (`--scenes DIR`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<String>,
+    /// Pixels of the true target part and of the mask the planner was given.
+    #[serde(default)]
+    pub target_pixels: usize,
+    #[serde(default)]
+    pub mask_pixels: usize,
+    /// IoU of the planner's mask with the true target part (1 for ground-truth masks).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask_iou: Option<f32>,
     /// Why planning failed, if it did (then every success figure is 0).
     pub error: Option<String>,
     pub grasps: usize,
@@ -78,7 +96,21 @@ pub struct EvalSummary {
     pub returned_success_rate: f32,
     pub planning_time_mean_s: f64,
     pub planning_time_median_s: f64,
+    #[serde(default)]
+    pub planning_time_p90_s: f64,
     pub planning_time_max_s: f64,
+    /// Planning time per frame (all targets of one frame of a GraspNet-format scene), wall
+    /// seconds: median and 90th percentile; `None` for generated scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_planning_time_median_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_planning_time_p90_s: Option<f64>,
+    /// Frames planned on (`--scenes DIR`).
+    #[serde(default)]
+    pub frames: usize,
+    /// Mean IoU of the planner's masks with the true parts, where known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask_iou: Option<f32>,
     /// Mean CPU seconds per plan divided by the worker threads: the wall time on idle cores.
     pub planning_time_idle_estimate_s: Option<f64>,
 }
@@ -124,11 +156,41 @@ pub fn evaluate_scene(
     let success_mu = opts.success_mu;
     let mut out = Vec::new();
     for target in &scene.tasks {
-        let mask = change_mask(&scene.mask(target), opts.mask_change_px);
-        let name = scene.task_name(target);
-        let mut r = TaskResult {
-            scene: scene_id,
-            task: name,
+        let truth = scene.mask(target);
+        let mask = change_mask(&truth, opts.mask_change_px);
+        let mut r = TaskResult::new(scene_id, scene.task_name(target));
+        r.target_pixels = truth.area();
+        r.mask_pixels = mask.area();
+        let cpu0 = process_cpu_seconds();
+        let t0 = std::time::Instant::now();
+        let planned = plan_grasps(&scene.depth, &mask, &scene.intrinsics, planner);
+        r.planning_time_s = t0.elapsed().as_secs_f64();
+        r.planning_cpu_s = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
+        score_plan(
+            &mut r,
+            &planned,
+            &mask,
+            &scene.intrinsics,
+            success_mu,
+            |g| scene.sim.simulate(g, target, &planner.hand),
+        );
+        out.push(r);
+    }
+    out
+}
+
+impl TaskResult {
+    /// A task that has not been planned yet: every figure 0.
+    pub fn new(scene: u64, task: String) -> TaskResult {
+        TaskResult {
+            scene,
+            task,
+            frame: None,
+            object: None,
+            part: None,
+            target_pixels: 0,
+            mask_pixels: 0,
+            mask_iou: None,
             error: None,
             grasps: 0,
             planning_time_s: 0.0,
@@ -142,55 +204,76 @@ pub fn evaluate_scene(
             ap_per_mu: [0.0; 6],
             top1_failure: None,
             returned_success_rate: 0.0,
-        };
-        let cpu0 = process_cpu_seconds();
-        let t0 = std::time::Instant::now();
-        let planned = plan_grasps(&scene.depth, &mask, &scene.intrinsics, planner);
-        r.planning_time_s = t0.elapsed().as_secs_f64();
-        r.planning_cpu_s = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
-        match planned {
-            Err(e) => r.error = Some(e.to_string()),
-            Ok(set) => {
-                let outcomes: Vec<SimOutcome> = set
-                    .grasps
-                    .iter()
-                    .map(|g| scene.sim.simulate(&g.camera, target, &planner.hand))
-                    .collect();
-                let n = outcomes.len();
-                r.grasps = n;
-                r.top1_success = outcomes.first().is_some_and(|o| o.success_at(success_mu));
-                if let Some(o) = outcomes.first().filter(|o| !o.success_at(success_mu)) {
-                    r.top1_failure = Some(describe_failure(o));
-                }
-                let top10 = outcomes
-                    .iter()
-                    .take(10)
-                    .filter(|o| o.success_at(success_mu))
-                    .count();
-                r.top10_any_success = top10 > 0;
-                r.top10_precision = top10 as f32 / 10.0;
-                let in_area = set
-                    .grasps
-                    .iter()
-                    .filter(|g| {
-                        g.camera
-                            .contacts
-                            .iter()
-                            .all(|&c| scene.intrinsics.projects_into(c, &mask))
-                    })
-                    .count();
-                r.in_area_rate = in_area as f32 / n.max(1) as f32;
-                r.returned_success_rate =
-                    outcomes.iter().filter(|o| o.success_at(success_mu)).count() as f32
-                        / n.max(1) as f32;
-                r.true_contacts_on_target_rate =
-                    outcomes.iter().filter(|o| o.on_target).count() as f32 / n.max(1) as f32;
-                (r.ap, r.ap_per_mu) = average_precision(&outcomes);
-            }
         }
-        out.push(r);
     }
-    out
+}
+
+/// Intersection over union of two masks of the same size (1 when both are empty).
+pub fn mask_iou(a: &Mask, b: &Mask) -> f32 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (&x, &y) in a.data.iter().zip(&b.data) {
+        inter += (x != 0 && y != 0) as usize;
+        union += (x != 0 || y != 0) as usize;
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f32 / union as f32
+    }
+}
+
+/// Fills a task's figures from one plan: every returned grasp is executed by `simulate`
+/// (on the true geometry, against the true target part); the in-area rate is measured against
+/// `mask`, the mask the planner was given. A failed plan records its reason.
+pub fn score_plan(
+    r: &mut TaskResult,
+    planned: &Result<GraspSet, PlanError>,
+    mask: &Mask,
+    k: &Intrinsics,
+    success_mu: f32,
+    simulate: impl Fn(&Grasp) -> SimOutcome,
+) {
+    let set = match planned {
+        Err(e) => {
+            r.error = Some(e.to_string());
+            return;
+        }
+        Ok(set) => set,
+    };
+    let outcomes: Vec<SimOutcome> = set.grasps.iter().map(|g| simulate(&g.camera)).collect();
+    let n = outcomes.len();
+    r.grasps = n;
+    r.top1_success = outcomes.first().is_some_and(|o| o.success_at(success_mu));
+    if let Some(o) = outcomes.first().filter(|o| !o.success_at(success_mu)) {
+        r.top1_failure = Some(describe_failure(o));
+    }
+    let top10 = outcomes
+        .iter()
+        .take(10)
+        .filter(|o| o.success_at(success_mu))
+        .count();
+    r.top10_any_success = top10 > 0;
+    r.top10_precision = top10 as f32 / 10.0;
+    let in_area = set
+        .grasps
+        .iter()
+        .filter(|g| g.camera.contacts.iter().all(|&c| k.projects_into(c, mask)))
+        .count();
+    r.in_area_rate = in_area as f32 / n.max(1) as f32;
+    r.returned_success_rate =
+        outcomes.iter().filter(|o| o.success_at(success_mu)).count() as f32 / n.max(1) as f32;
+    r.true_contacts_on_target_rate =
+        outcomes.iter().filter(|o| o.on_target).count() as f32 / n.max(1) as f32;
+    (r.ap, r.ap_per_mu) = average_precision(&outcomes);
+}
+
+/// The `q`-quantile (0..=1, nearest rank) of sorted values, 0 when empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
+    sorted[i]
 }
 
 fn describe_failure(o: &SimOutcome) -> String {
@@ -215,6 +298,15 @@ pub fn summarise(tasks: &[TaskResult], scenes: usize, success_mu: f32) -> EvalSu
     };
     let mut times: Vec<f64> = tasks.iter().map(|t| t.planning_time_s).collect();
     times.sort_by(f64::total_cmp);
+    let mut per_frame: std::collections::BTreeMap<(u64, u32), f64> = Default::default();
+    for t in tasks {
+        if let Some(f) = t.frame {
+            *per_frame.entry((t.scene, f)).or_default() += t.planning_time_s;
+        }
+    }
+    let mut frame_times: Vec<f64> = per_frame.values().copied().collect();
+    frame_times.sort_by(f64::total_cmp);
+    let ious: Vec<f32> = tasks.iter().filter_map(|t| t.mask_iou).collect();
     let mut ap_per_mu = [0.0; 6];
     for (m, v) in ap_per_mu.iter_mut().enumerate() {
         *v = mean(&|t| t.ap_per_mu[m]);
@@ -233,8 +325,14 @@ pub fn summarise(tasks: &[TaskResult], scenes: usize, success_mu: f32) -> EvalSu
         ap_per_mu,
         returned_success_rate: planned_mean(&|t| t.returned_success_rate),
         planning_time_mean_s: times.iter().sum::<f64>() / times.len().max(1) as f64,
-        planning_time_median_s: times.get(times.len() / 2).copied().unwrap_or(0.0),
+        planning_time_median_s: quantile(&times, 0.5),
+        planning_time_p90_s: quantile(&times, 0.9),
         planning_time_max_s: times.last().copied().unwrap_or(0.0),
+        frame_planning_time_median_s: (!frame_times.is_empty())
+            .then(|| quantile(&frame_times, 0.5)),
+        frame_planning_time_p90_s: (!frame_times.is_empty()).then(|| quantile(&frame_times, 0.9)),
+        frames: per_frame.len(),
+        mask_iou: (!ious.is_empty()).then(|| ious.iter().sum::<f32>() / ious.len() as f32),
         planning_time_idle_estimate_s: {
             let cpu: Vec<f64> = tasks.iter().filter_map(|t| t.planning_cpu_s).collect();
             (!cpu.is_empty() && cpu.len() == tasks.len()).then(|| {

@@ -186,11 +186,44 @@ impl Mask {
     pub fn read_png(path: &std::path::Path) -> Result<Self, ImageReadError> {
         let p = path.display().to_string();
         let img = image::open(path).map_err(|source| ImageReadError::Decode { path: p, source })?;
-        let g = img.to_luma8();
-        Ok(Mask {
-            width: g.width(),
-            height: g.height(),
-            data: g.into_raw(),
-        })
+        Ok(Mask::from_image(&img))
+    }
+
+    /// A mask from any decoded image: inside where any colour channel is non-zero (alpha is
+    /// ignored). 16-bit images are tested before any scaling, so a value of 1 counts.
+    pub fn from_image(img: &image::DynamicImage) -> Mask {
+        let (width, height) = (img.width(), img.height());
+        let on = |b: bool| if b { 255u8 } else { 0 };
+        let data = match img {
+            image::DynamicImage::ImageLuma8(b) => b.as_raw().iter().map(|&v| on(v != 0)).collect(),
+            image::DynamicImage::ImageLuma16(b) => b.as_raw().iter().map(|&v| on(v != 0)).collect(),
+            image::DynamicImage::ImageLumaA8(b) => {
+                b.as_raw().chunks(2).map(|p| on(p[0] != 0)).collect()
+            }
+            image::DynamicImage::ImageLumaA16(b) => {
+                b.as_raw().chunks(2).map(|p| on(p[0] != 0)).collect()
+            }
+            image::DynamicImage::ImageRgb16(b) => b
+                .as_raw()
+                .chunks(3)
+                .map(|p| on(p.iter().any(|&v| v != 0)))
+                .collect(),
+            image::DynamicImage::ImageRgba16(b) => b
+                .as_raw()
+                .chunks(4)
+                .map(|p| on(p[..3].iter().any(|&v| v != 0)))
+                .collect(),
+            other => other
+                .to_rgb8()
+                .as_raw()
+                .chunks(3)
+                .map(|p| on(p.iter().any(|&v| v != 0)))
+                .collect(),
+        };
+        Mask {
+            width,
+            height,
+            data,
+        }
     }
 }

@@ -71,15 +71,17 @@ const X_BINS: usize = 6;
 const Z_BINS: usize = 4;
 
 /// Closes the jaws at fingertip depth `depth` on `points` (gripper frame, any order; only
-/// points with `|z| < finger_height / 2 + collision_margin` matter). Checks the fingers (not
-/// the hand body, see [`body_collides`]).
+/// points with `|z| <` [`PandaHand::finger_half_height`] `+ collision_margin` matter). The
+/// pads close on the points within the pad height (the object swept along the approach, so
+/// points above the pads count too); the pads and the links above them must be free. Checks
+/// the fingers (not the hand body, see [`body_collides`]).
 pub fn close_jaws(
     points: &[LocalPoint],
     depth: f32,
     hand: &PandaHand,
     params: &ClosingParams,
 ) -> Result<Closing, Rejection> {
-    let hz = 0.5 * hand.finger_height;
+    let hz = 0.5 * hand.pad_height;
     let root = depth - hand.finger_length;
     let half_open = 0.5 * hand.max_opening;
     let inside = |q: &[f32; 3]| q[2].abs() < hz && q[0] > root && q[0] <= depth;
@@ -117,30 +119,39 @@ pub fn close_jaws(
     if !points[i_min].target || !points[i_max].target {
         return Err(Rejection::OffTarget);
     }
-    // Fingers (grown by the margin): anything beside the object out to the outer faces.
+    // Pads and links (grown by the margin): anything beside the object in their boxes. The
+    // inner faces sit `clearance` outside the extremes; `out` is a point's distance outward
+    // of its side's inner face. Within the pads' height a point anywhere along the finger
+    // counts against the pad: the object swept along the approach reaches down to it.
     let m = params.collision_margin.max(0.0);
-    let outer_l = y_min - params.clearance - hand.finger_thickness - m;
-    let outer_r = y_max + params.clearance + hand.finger_thickness + m;
-    let inner_l = y_min - params.clearance + m;
-    let inner_r = y_max + params.clearance - m;
+    let pad_top = depth - hand.pad_length;
+    let (link_in, link_out) = (hand.link_setback, hand.link_setback + hand.link_thickness);
+    let lz = 0.5 * hand.link_height;
+    let reach = hand.finger_reach() + m;
     for lp in points {
         let q = lp.p;
-        if (q[1] > y_min && q[1] < y_max) || q[1] <= outer_l || q[1] >= outer_r {
+        if q[1] > y_min && q[1] < y_max {
             continue;
         }
-        let near = q[2].abs() < hz + m && q[0] > root - m && q[0] <= depth + m;
-        // Between the object's extremes and the inner faces: squeezed (inside the slab).
-        let squeezed = inside(&q) && (q[1] < y_min || q[1] > y_max);
-        // In a grown finger box.
-        let in_finger = q[1] < inner_l.min(y_min) || q[1] > inner_r.max(y_max);
-        if near && (squeezed || in_finger) {
+        let out = if q[1] <= y_min {
+            (y_min - params.clearance) - q[1]
+        } else {
+            q[1] - (y_max + params.clearance)
+        };
+        if out >= reach || q[0] <= root - m || q[0] > depth + m {
+            continue;
+        }
+        let in_pad = q[2].abs() < hz + m && out > -m && out < hand.pad_thickness + m;
+        let in_link =
+            q[0] <= pad_top + m && q[2].abs() < lz + m && out > link_in - m && out < link_out + m;
+        if in_pad || in_link {
             return Err(Rejection::Collision);
         }
     }
 
     // Envelopes of the points between the fingers, binned along x (approach) and z (height).
     let dx = hand.finger_length / X_BINS as f32;
-    let dz = hand.finger_height / Z_BINS as f32;
+    let dz = hand.pad_height / Z_BINS as f32;
     let mut hi_x = [f32::NEG_INFINITY; X_BINS];
     let mut lo_x = [f32::INFINITY; X_BINS];
     let mut hi_z = [f32::NEG_INFINITY; Z_BINS];
@@ -362,6 +373,38 @@ mod tests {
             (c.required_friction - t).abs() < 0.08,
             "{} vs {t}",
             c.required_friction
+        );
+    }
+
+    #[test]
+    fn the_pads_and_the_links_are_separate_boxes() {
+        let hand = PandaHand::default();
+        // A 6 cm box: at depth 3 cm the inner faces sit at y = +-3.5 cm, beyond the 4 cm half
+        // opening, so the extra points below are obstacles, never contacts.
+        let base = scene(0.03, 0.0, 0.05);
+        assert!(close_jaws(&base, 0.03, &hand, &PARAMS).is_ok());
+        let with = |p: [f32; 3]| {
+            let mut v = base.clone();
+            v.push(LocalPoint {
+                p,
+                target: false,
+                index: 9999,
+            });
+            close_jaws(&v, 0.03, &hand, &PARAMS)
+        };
+        // At the pad, 14 mm outward: inside the 15.2 mm pad (graspnetAPI's 10 mm finger,
+        // grown by the 3 mm margin, would miss it); 20 mm outward: clear.
+        assert_eq!(
+            with([0.02, 0.035 + 0.014, 0.0]).unwrap_err(),
+            Rejection::Collision
+        );
+        assert!(with([0.02, 0.035 + 0.020, 0.0]).is_ok());
+        // Above the pad and higher than it, 3 mm outward: in the gap under the link's 7 mm
+        // setback (a 20 mm high full-length finger would hit it); 10 mm outward: the link.
+        assert!(with([0.0, 0.035 + 0.003, 0.0125]).is_ok());
+        assert_eq!(
+            with([0.0, 0.035 + 0.010, 0.0125]).unwrap_err(),
+            Rejection::Collision
         );
     }
 

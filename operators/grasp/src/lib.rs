@@ -13,6 +13,7 @@ pub mod free_space;
 pub mod friction;
 pub mod grasp;
 pub mod jaw_contacts;
+pub mod mask_index;
 pub mod mesh;
 pub mod nms;
 pub mod normals;

@@ -314,19 +314,31 @@ fn validate(
     let dims = [
         h.max_opening,
         h.finger_length,
-        h.finger_thickness,
         h.finger_height,
         h.pad_length,
+        h.pad_thickness,
+        h.pad_height,
+        h.link_setback,
+        h.link_thickness,
+        h.link_height,
         h.body_length,
         h.body_width,
         h.body_height,
         h.approach_distance,
         h.tcp_offset,
     ];
-    if !(positive(h.max_opening) && positive(h.finger_length) && positive(h.finger_height))
+    if !(positive(h.max_opening)
+        && positive(h.finger_length)
+        && positive(h.finger_height)
+        && positive(h.pad_length)
+        && positive(h.pad_height))
+        || h.pad_length > h.finger_length
         || dims.iter().any(|&v| !(0.0..=0.5).contains(&v))
     {
-        return bad("hand dimensions must lie in 0..0.5 m (opening, finger length and height > 0)");
+        return bad(
+            "hand dimensions must lie in 0..0.5 m (opening, finger length and height, pad length \
+             and height > 0; the pad no longer than the finger)",
+        );
     }
     // Bounds that keep the neighbour searches finite.
     if cfg.depths.iter().any(|d| d.abs() > 0.2) || cfg.normal_radius > 0.1 || cfg.voxel_size > 0.05
@@ -490,13 +502,12 @@ pub fn plan_on_cloud(
     let d_max = cfg.depths.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let d_min = cfg.depths.iter().copied().fold(f32::INFINITY, f32::min);
     // Reach of the fingers and of the whole hand from the grasp point.
-    let y_reach = 0.5 * hand.max_opening + cfg.clearance + hand.finger_thickness;
+    let y_reach = 0.5 * hand.max_opening + cfg.clearance + hand.finger_reach();
     let x_reach = d_max.abs().max((d_min - hand.finger_length).abs());
-    let fine_radius =
-        (x_reach * x_reach + y_reach * y_reach + 0.25 * hand.finger_height * hand.finger_height)
-            .sqrt()
-            + cfg.voxel_size
-            + 2.0 * cfg.collision_margin;
+    let fine_radius = (x_reach * x_reach + y_reach * y_reach + hand.finger_half_height().powi(2))
+        .sqrt()
+        + cfg.voxel_size
+        + 2.0 * cfg.collision_margin;
     let back = (d_min - hand.finger_length - hand.body_length - hand.approach_distance).abs();
     let body_radius = (back.max(d_max.abs()).powi(2)
         + 0.25 * hand.body_width.powi(2)
@@ -511,7 +522,7 @@ pub fn plan_on_cloud(
     let cone = cfg.approach_cone_deg.to_radians();
     let normal_cone = cfg.normal_cone_deg.to_radians();
     let facing_cos = cfg.contact_facing_deg.to_radians().cos();
-    let hz = 0.5 * hand.finger_height;
+    let hz = hand.finger_half_height();
     // Half a coarse voxel's diagonal: no fine point inside the body escapes the coarse check.
     let body_margin = 0.87 * cfg.coarse_voxel_size;
     let angle_step = std::f32::consts::PI / cfg.num_angles as f32;

@@ -1,7 +1,7 @@
 //! The `execute/sim` executor's scoring: a grasp succeeds on ground-truth geometry when the
-//! Panda hand (fingers at the commanded opening, body, approach corridor) is collision-free with
-//! every mesh, and the jaws, closing, first touch the target part on both sides with the two
-//! contacts in force closure at the given friction coefficient.
+//! Panda hand (pads and finger links at the commanded opening, body, approach corridor) is
+//! collision-free with every mesh, and the pads, closing, first touch the target part on both
+//! sides with the two contacts in force closure at the given friction coefficient.
 
 use crate::friction::required_friction;
 use crate::grasp::{Grasp, to_matrix4};
@@ -227,8 +227,9 @@ impl SimScene {
         }
     }
 
-    /// Where each jaw touches when closing. Rays from a grid on each finger's inner face along
-    /// the closing axis; the jaw is a plate, so it touches a patch: every hit within
+    /// Where each jaw touches when closing. Rays from a grid on each pad's inner face (the
+    /// fingers touch with their pads only) along the closing axis; the pad is a plate, so it
+    /// touches a patch: every hit within
     /// [`CONTACT_PATCH`] of the first touch, normals turned to face the finger. `None` when a
     /// jaw touches nothing.
     pub fn jaw_patches(&self, grasp: &Grasp, hand: &PandaHand) -> Option<[Vec<SceneHit>; 2]> {
@@ -248,10 +249,9 @@ impl SimScene {
             let dir = [-sign * y[0], -sign * y[1], -sign * y[2]];
             let mut hits = Vec::new();
             for i in 0..nx {
-                let x =
-                    grasp.depth - hand.finger_length * (0.02 + 0.96 * i as f32 / (nx - 1) as f32);
+                let x = grasp.depth - hand.pad_length * (0.02 + 0.96 * i as f32 / (nx - 1) as f32);
                 for k in 0..nz {
-                    let z = hand.finger_height * (-0.45 + 0.9 * k as f32 / (nz - 1) as f32);
+                    let z = hand.pad_height * (-0.45 + 0.9 * k as f32 / (nz - 1) as f32);
                     if let Some(mut h) =
                         self.cast_ray(to_world([x, sign * hw, z]), dir, grasp.width)
                     {

@@ -94,7 +94,7 @@ fn collisions_are_found() {
     assert!(
         o.collision
             .as_deref()
-            .is_some_and(|c| c.contains("finger / box")),
+            .is_some_and(|c| c.contains("pad / box")),
         "{o:?}"
     );
     // Fingertips 7 cm below the box top: through the table.
@@ -162,4 +162,73 @@ fn the_mug_handle_is_its_own_part() {
         )
         .on_target
     );
+}
+
+#[test]
+fn the_pads_collide_as_their_own_boxes_and_carry_the_contacts() {
+    let hand = PandaHand::default();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    // Across the 4 cm side at opening 5 cm: the pads' inner faces at x = +-2.5 cm, fingertips
+    // 3 cm below the box top (z 0.03), pads from z 0.03 to 0.0485, links above.
+    let across_x = |s: &SimScene| {
+        let g = (0..12)
+            .map(|k| {
+                top_down(
+                    [0.0, 0.0, 0.06],
+                    k as f32 * std::f32::consts::PI / 12.0,
+                    0.05,
+                    0.03,
+                )
+            })
+            .find(|g| g.axis(1)[0].abs() > 0.99)
+            .unwrap();
+        s.simulate(&g, &target, &hand)
+    };
+    let with_wall = |x: f32| {
+        SimScene::new(&[
+            table_mesh(IDENTITY_POSE),
+            box_mesh("box", [0.04, 0.10, 0.06], yaw_pose(0.0, 0.0, 0.0, 0.0)),
+            // 4.5 cm high: beside the pads, below the links.
+            box_mesh("wall", [0.004, 0.10, 0.045], yaw_pose(x, 0.0, 0.0, 0.0)),
+        ])
+        .unwrap()
+    };
+    // A wall 12..16 mm outward of the +x pad's inner face: inside the 15.2 mm pad (a 10 mm
+    // finger, graspnetAPI's, would clear it).
+    let o = across_x(&with_wall(0.025 + 0.014));
+    assert!(
+        o.collision
+            .as_deref()
+            .is_some_and(|c| c.contains("pad / wall")),
+        "{o:?}"
+    );
+    // 16..20 mm outward: clear of the pad, below the link: the grasp holds.
+    let o = across_x(&with_wall(0.025 + 0.018));
+    assert!(o.collision.is_none() && o.success_at(0.2), "{o:?}");
+    // The contacts lie on the pads: the box spans the whole finger (z 0.03..0.06), the
+    // patches only the pads' 18.5 mm (z 0.03..0.0485).
+    let s = scene();
+    let g = (0..12)
+        .map(|k| {
+            top_down(
+                [0.0, 0.0, 0.06],
+                k as f32 * std::f32::consts::PI / 12.0,
+                0.05,
+                0.03,
+            )
+        })
+        .find(|g| g.axis(1)[0].abs() > 0.99)
+        .unwrap();
+    let patches = s.jaw_patches(&g, &hand).unwrap();
+    for h in patches.iter().flatten() {
+        assert!(
+            h.point[2] >= 0.03 - 1e-4 && h.point[2] <= 0.0485 + 1e-4,
+            "{:?}",
+            h.point
+        );
+    }
+    assert!(patches.iter().all(|p| !p.is_empty()));
 }
