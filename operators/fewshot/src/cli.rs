@@ -538,11 +538,16 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         let out = dir.join(format!("eval-{split}.json"));
         std::fs::write(&out, serde_json::to_string_pretty(&eval)? + "\n")
             .with_context(|| format!("writing {}", out.display()))?;
-        bar.println(format!(
+        let wrote = format!(
             "wrote {} and overlays in {}",
             out.display(),
             overlays.display()
-        ));
+        );
+        if args.quiet {
+            println!("{wrote}");
+        } else {
+            bar.println(wrote);
+        }
         runs.push(eval);
     }
     bar.finish_and_clear();
@@ -654,6 +659,12 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
         }
         let _ = writeln!(t);
     }
+    if custom {
+        let _ = writeln!(
+            t,
+            "(paper: its 10-shot figures with outlier elimination, on its own data and full model)"
+        );
+    }
     let _ = writeln!(t, "\nTable 3: shots ({label})");
     header(&mut t, "shots");
     let mut shots: Vec<usize> = runs
@@ -685,6 +696,12 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
             }
         }
         let _ = writeln!(t);
+    }
+    if custom {
+        let _ = writeln!(
+            t,
+            "(paper: its 1 / 5 / 10-shot averages with outlier elimination)"
+        );
     }
     t
 }

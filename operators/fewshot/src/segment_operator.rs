@@ -21,7 +21,7 @@ use crate::{Device, InnerAdam, UNet};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "fewshot/segment",
-    summary: "Adapts a meta-trained U-Net to a task's demonstrations and predicts its grasp area on every frame.",
+    summary: "Adapts a meta-trained U-Net to a task's demonstrations (in the background) and predicts its grasp area on every frame; also on demand at gasflow/<dataflow>/<node>/rpc/predict (a frame in, a mask out).",
     inputs: Ports::Fixed {
         ports: &[
             PortSpec {

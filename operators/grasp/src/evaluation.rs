@@ -92,7 +92,8 @@ pub struct EvalSummary {
     pub true_contacts_on_target_rate: f32,
     pub ap: f32,
     pub ap_per_mu: [f32; 6],
-    /// Mean of [`TaskResult::returned_success_rate`] (tasks that planned).
+    /// Mean of [`TaskResult::returned_success_rate`] over all tasks (a task that planned
+    /// nothing counts 0, as it does for top-1), so the two compare.
     pub returned_success_rate: f32,
     pub planning_time_mean_s: f64,
     pub planning_time_median_s: f64,
@@ -323,7 +324,7 @@ pub fn summarise(tasks: &[TaskResult], scenes: usize, success_mu: f32) -> EvalSu
         true_contacts_on_target_rate: planned_mean(&|t| t.true_contacts_on_target_rate),
         ap: mean(&|t| t.ap),
         ap_per_mu,
-        returned_success_rate: planned_mean(&|t| t.returned_success_rate),
+        returned_success_rate: mean(&|t| t.returned_success_rate),
         planning_time_mean_s: times.iter().sum::<f64>() / times.len().max(1) as f64,
         planning_time_median_s: quantile(&times, 0.5),
         planning_time_p90_s: quantile(&times, 0.9),
