@@ -648,14 +648,8 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
             let _ = write!(t, " {v:>20.3}");
         }
         if custom {
-            match PAPER_CUSTOM_PER_TASK.iter().find(|(n, _)| n == name) {
-                Some((_, p)) => {
-                    let _ = write!(t, " {p:>8.3}");
-                }
-                None => {
-                    let _ = write!(t, " {:>8}", "-");
-                }
-            }
+            let paper = PAPER_CUSTOM_PER_TASK.iter().find(|(n, _)| n == name);
+            cell(&mut t, paper.map(|p| p.1), 8);
         }
         let _ = writeln!(t);
     }
@@ -676,24 +670,12 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
     for k in shots {
         let _ = write!(t, "{k:<20}");
         for run in runs {
-            match run.summary.iter().find(|s| s.shots == k) {
-                Some(s) => {
-                    let _ = write!(t, " {:>20.3}", pick(s.miou, s.miou_outlier_elim));
-                }
-                None => {
-                    let _ = write!(t, " {:>20}", "-");
-                }
-            }
+            let row = run.summary.iter().find(|s| s.shots == k);
+            cell(&mut t, row.map(|s| pick(s.miou, s.miou_outlier_elim)), 20);
         }
         if custom {
-            match PAPER_CUSTOM_SHOTS.iter().find(|(n, _)| *n == k) {
-                Some((_, p)) => {
-                    let _ = write!(t, " {p:>8.3}");
-                }
-                None => {
-                    let _ = write!(t, " {:>8}", "-");
-                }
-            }
+            let paper = PAPER_CUSTOM_SHOTS.iter().find(|(n, _)| *n == k);
+            cell(&mut t, paper.map(|p| p.1), 8);
         }
         let _ = writeln!(t);
     }
@@ -704,6 +686,15 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
         );
     }
     t
+}
+
+/// One right-aligned table cell: the value to 3 decimals, or `-`.
+fn cell(t: &mut String, value: Option<f64>, width: usize) {
+    use std::fmt::Write;
+    let _ = match value {
+        Some(v) => write!(t, " {v:>width$.3}"),
+        None => write!(t, " {:>width$}", "-"),
+    };
 }
 
 /// Print seconds per training step, meta-iteration and adaptation (base 16, 128 px, batch 5).
