@@ -256,7 +256,7 @@ fn config_rejects_unknown_fields_and_fills_defaults() {
     assert_eq!(cfg.top_k, 5);
     assert_eq!(cfg.hand.max_opening, 0.07);
     assert_eq!(cfg.hand.tcp_offset, 0.1034);
-    assert_eq!(cfg.depths, vec![0.01, 0.02, 0.03, 0.04]);
+    assert_eq!(cfg.depths, vec![0.005, 0.01, 0.02, 0.03, 0.04]);
     let e = serde_json::from_str::<PlannerConfig>(r#"{"top_kk": 5}"#).unwrap_err();
     assert!(e.to_string().contains("top_kk"), "{e}");
 }
