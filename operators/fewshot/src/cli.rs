@@ -89,6 +89,14 @@ pub struct EvalArgs {
     pub device: Device,
 }
 
+/// A GPU backend this binary was built without: say which feature to build with.
+#[allow(dead_code, reason = "unused when both GPU features are on")]
+fn not_built(feature: &str) -> String {
+    format!(
+        "this gasflow was built without the `{feature}` backend: rebuild with `cargo build --features {feature}`"
+    )
+}
+
 /// `--device`: `flex`, `wgpu`, `cuda` or `cuda:N`; a GPU name in a build without its feature
 /// says which feature to build with.
 pub fn parse_device(name: &str) -> Result<Device, String> {
@@ -104,13 +112,14 @@ pub fn parse_device(name: &str) -> Result<Device, String> {
         "flex" | "cpu" => Ok(Device::flex()),
         #[cfg(feature = "wgpu")]
         "wgpu" => Ok(Device::wgpu(Default::default())),
+        #[cfg(not(feature = "wgpu"))]
+        "wgpu" => Err(not_built("wgpu")),
         #[cfg(feature = "cuda")]
         "cuda" => Ok(Device::cuda(index)),
-        "wgpu" | "cuda" => {
+        #[cfg(not(feature = "cuda"))]
+        "cuda" => {
             let _ = index;
-            Err(format!(
-                "this gasflow was built without the `{kind}` backend: rebuild with `cargo build --release --features {kind}`"
-            ))
+            Err(not_built("cuda"))
         }
         other => Err(format!(
             "unknown device `{other}`: use flex, wgpu or cuda[:N]"
