@@ -10,6 +10,7 @@ pub const OPERATORS: &[&OperatorSpec] = &[
     &gasflow_fewshot::segment_operator::SPEC,
     &gasflow_grasp::planner_operator::SPEC,
     &gasflow_record::files::SPEC,
+    &gasflow_teach::simulated_teacher::SPEC,
     &gasflow_teach::web_operator::SPEC,
 ];
 

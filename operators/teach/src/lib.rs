@@ -16,6 +16,7 @@ pub mod noc;
 pub mod raster;
 pub mod region_graph;
 pub mod session_table;
+pub mod simulated_teacher;
 pub mod slic;
 pub mod task_name;
 pub mod task_store;

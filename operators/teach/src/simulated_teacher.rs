@@ -1,0 +1,281 @@
+//! `teach/simulated`: a simulated teacher. On the first frames that come with a ground-truth
+//! mask it clicks as the standard click protocol does (first deep inside the object, then deep
+//! inside the largest error, until 90 % IoU or 20 clicks), with gasflow's own click
+//! segmentation, and publishes the result as a demonstration: the path `teach/web` takes with a
+//! person, without one, for demos and evaluation of the whole pipeline.
+
+use std::collections::HashMap;
+
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
+    parse_params,
+};
+use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
+use serde::Deserialize;
+
+use crate::click_segmenter::{ImageIndex, SegmenterConfig};
+use crate::noc::{GroundTruth, THRESHOLD, run_sample};
+use crate::raster::RgbImage;
+use crate::task_name::TaskName;
+
+pub const SPEC: OperatorSpec = OperatorSpec {
+    name: "teach/simulated",
+    summary: "A simulated teacher: clicks on the first frames as the standard click protocol does (against their ground-truth masks) and publishes the segmentations as demonstrations.",
+    inputs: Ports::Fixed {
+        ports: &[
+            PortSpec {
+                name: "frame",
+                kind: MessageKind::Frame,
+                doc: "camera frames",
+            },
+            PortSpec {
+                name: "truth",
+                kind: MessageKind::Mask,
+                doc: "the ground-truth grasp area of a frame (e.g. camera/part-mask), matched by scene and frame index",
+            },
+        ],
+        required: &["frame", "truth"],
+    },
+    outputs: &[PortSpec {
+        name: "demonstration",
+        kind: MessageKind::Demonstration,
+        doc: "one per taught frame: the click segmentation's mask and the clicks",
+    }],
+    params_doc: &[
+        "task (name, required): the task the demonstrations teach",
+        "demonstrations (integer, default 3): how many frames to teach; later frames are ignored",
+        "target_iou (number, default 0.9): stop clicking at this IoU with the ground truth",
+        "max_clicks (integer, default 20): stop clicking after this many clicks",
+        "segmenter (mapping, default the crate's SegmenterConfig): click segmentation constants",
+    ],
+    source: false,
+    build,
+};
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    pub task: String,
+    #[serde(default = "default_demonstrations")]
+    pub demonstrations: usize,
+    #[serde(default = "default_target_iou")]
+    pub target_iou: f64,
+    #[serde(default = "default_max_clicks")]
+    pub max_clicks: usize,
+    #[serde(default)]
+    pub segmenter: SegmenterConfig,
+}
+
+fn default_demonstrations() -> usize {
+    3
+}
+
+fn default_target_iou() -> f64 {
+    0.9
+}
+
+fn default_max_clicks() -> usize {
+    20
+}
+
+fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
+    let p: Params = parse_params(params)?;
+    TaskName::parse(&p.task)
+        .map_err(|e| ParamsError::at(params.span(), format!("params.task: {e}")))?;
+    if p.demonstrations == 0 || p.max_clicks == 0 || !(0.0..=1.0).contains(&p.target_iou) {
+        return Err(ParamsError::at(
+            params.span(),
+            "params: demonstrations and max_clicks must be at least 1, target_iou in 0..1",
+        ));
+    }
+    Ok(Box::new(SimulatedTeacher { params: p }))
+}
+
+pub struct SimulatedTeacher {
+    pub params: Params,
+}
+
+impl Operator for SimulatedTeacher {
+    fn run(self: Box<Self>, node: Node) -> OperatorFuture {
+        Box::pin(run(self.params, node))
+    }
+}
+
+/// What one simulated teaching of a frame produced.
+#[derive(Clone, Debug)]
+pub struct Taught {
+    /// 255 inside the segmentation, 0 outside, row-major.
+    pub mask: Vec<u8>,
+    pub clicks: Vec<gasflow_schemas::Click>,
+    /// IoU with the ground truth after the last click.
+    pub iou: f64,
+}
+
+/// Clicks on `image` against `truth` (non-zero = object) with the click protocol until
+/// `target_iou` or `max_clicks`; `None` for an empty truth (nothing to teach).
+pub fn teach_frame(
+    image: &RgbImage,
+    truth: &[u8],
+    params: &Params,
+) -> Result<Option<Taught>, crate::TeachError> {
+    if !truth.iter().any(|&v| v != 0) {
+        return Ok(None);
+    }
+    let index = ImageIndex::new(image, &params.segmenter)?;
+    let truth = GroundTruth {
+        width: image.width as usize,
+        height: image.height as usize,
+        data: truth
+            .iter()
+            .map(|&v| if v != 0 { 255 } else { 0 })
+            .collect(),
+    };
+    let mut last = Vec::new();
+    let run = run_sample(
+        "frame",
+        &truth,
+        params.max_clicks,
+        params.target_iou,
+        |clicks| {
+            last = index.segment(clicks, None).probability.data;
+            last.clone()
+        },
+    );
+    Ok(Some(Taught {
+        mask: last
+            .iter()
+            .map(|&p| if p > THRESHOLD { 255 } else { 0 })
+            .collect(),
+        clicks: run
+            .clicks
+            .iter()
+            .map(|c| gasflow_schemas::Click {
+                x: c.x,
+                y: c.y,
+                positive: c.positive,
+            })
+            .collect(),
+        iou: run.ious.last().copied().unwrap_or(0.0),
+    }))
+}
+
+type FrameKey = (String, u32);
+
+/// Frames and masks wait here for their partner (they travel on different keys); the oldest
+/// is dropped beyond this many.
+const PENDING: usize = 16;
+
+/// Drops the oldest entries beyond [`PENDING`] (a partner that never comes).
+fn trim<V>(map: &mut HashMap<FrameKey, V>) {
+    while map.len() > PENDING {
+        let Some(oldest) = map.keys().min().cloned() else {
+            return;
+        };
+        map.remove(&oldest);
+    }
+}
+
+async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
+    let mut frames: HashMap<FrameKey, Frame> = HashMap::new();
+    let mut truths: HashMap<FrameKey, Mask> = HashMap::new();
+    let mut taught = 0usize;
+    while let Some(input) = node.recv().await? {
+        if taught >= p.demonstrations {
+            continue; // drain until the inputs close
+        }
+        let key = if input.port == "frame" {
+            let f: Frame = input.decode()?;
+            let key = (f.scene.clone(), f.index);
+            frames.insert(key.clone(), f);
+            key
+        } else {
+            let m: Mask = input.decode()?;
+            let key = (m.scene.clone(), m.frame_index);
+            truths.insert(key.clone(), m);
+            key
+        };
+        trim(&mut frames);
+        trim(&mut truths);
+        if !(frames.contains_key(&key) && truths.contains_key(&key)) {
+            continue;
+        }
+        let (Some(frame), Some(truth)) = (frames.remove(&key), truths.remove(&key)) else {
+            continue;
+        };
+        if (truth.width, truth.height) != (frame.width, frame.height) {
+            tracing::warn!(node = %node.id(), frame = frame.index,
+                "truth is {}x{}, frame {}x{}: skipped", truth.width, truth.height, frame.width, frame.height);
+            continue;
+        }
+        let image = RgbImage::new(frame.width, frame.height, frame.rgb.to_vec())?;
+        let params = p.clone();
+        let truth_mask = truth.mask.clone();
+        let rgb = image.data.clone();
+        let result = tokio::task::spawn_blocking(move || teach_frame(&image, &truth_mask, &params))
+            .await??;
+        let Some(t) = result else {
+            tracing::info!(node = %node.id(), frame = frame.index, "no grasp area in the truth: not taught");
+            continue;
+        };
+        tracing::info!(node = %node.id(), frame = frame.index, clicks = t.clicks.len(), iou = t.iou, "taught");
+        let demo = Demonstration {
+            task: p.task.clone(),
+            id: format!("simulated-{}-{}", frame.scene, frame.index),
+            scene: frame.scene.clone(),
+            frame_index: frame.index,
+            width: frame.width,
+            height: frame.height,
+            rgb,
+            mask: t.mask,
+            clicks: t.clicks,
+            accepted_ns: now_ns(),
+        };
+        node.send("demonstration", &demo, input.header.capture_time_ns)
+            .await?;
+        taught += 1;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> Params {
+        serde_json::from_str(r#"{"task": "grip"}"#).unwrap()
+    }
+
+    #[test]
+    fn clicks_until_the_target_on_a_clear_object() {
+        // A red bar on grey: the protocol reaches 90 % IoU in a few clicks.
+        let (w, h) = (64u32, 48u32);
+        let mut data = Vec::new();
+        let mut truth = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (20..44).contains(&x) && (16..32).contains(&y);
+                data.extend_from_slice(if inside {
+                    &[200, 30, 30]
+                } else {
+                    &[90, 90, 90]
+                });
+                truth.push(if inside { 255 } else { 0 });
+            }
+        }
+        let image = RgbImage::new(w, h, data).unwrap();
+        let t = teach_frame(&image, &truth, &params())
+            .unwrap()
+            .expect("taught");
+        assert!(t.iou >= 0.9, "IoU {}", t.iou);
+        assert!(!t.clicks.is_empty() && t.clicks.len() <= 20);
+        assert!(t.clicks[0].positive, "the first click is on the object");
+        assert_eq!(t.mask.len(), (w * h) as usize);
+        assert!(t.mask.iter().all(|&v| v == 0 || v == 255));
+        // An empty truth has nothing to teach.
+        assert!(
+            teach_frame(&image, &vec![0; truth.len()], &params())
+                .unwrap()
+                .is_none()
+        );
+    }
+}
