@@ -35,6 +35,17 @@ pub struct Click {
     pub positive: bool,
 }
 
+/// The same click as the `demonstration` message carries it.
+impl From<Click> for gasflow_schemas::Click {
+    fn from(c: Click) -> Self {
+        Self {
+            x: c.x,
+            y: c.y,
+            positive: c.positive,
+        }
+    }
+}
+
 /// The tunable constants of the segmenter. Defaults are the values measured best on the GrabCut
 /// benchmark (see the crate README).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

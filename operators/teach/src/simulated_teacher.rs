@@ -146,15 +146,7 @@ pub fn teach_frame(
             .iter()
             .map(|&p| if p > THRESHOLD { 255 } else { 0 })
             .collect(),
-        clicks: run
-            .clicks
-            .iter()
-            .map(|c| gasflow_schemas::Click {
-                x: c.x,
-                y: c.y,
-                positive: c.positive,
-            })
-            .collect(),
+        clicks: run.clicks.iter().map(|&c| c.into()).collect(),
         iou: run.ious.last().copied().unwrap_or(0.0),
     }))
 }

@@ -96,15 +96,7 @@ impl Demonstration {
                 .iter()
                 .map(|&v| if v != 0 { 255 } else { 0 })
                 .collect(),
-            clicks: self
-                .clicks
-                .iter()
-                .map(|c| gasflow_schemas::Click {
-                    x: c.x,
-                    y: c.y,
-                    positive: c.positive,
-                })
-                .collect(),
+            clicks: self.clicks.iter().map(|&c| c.into()).collect(),
             accepted_ns: self.accepted_ns,
         }
     }
