@@ -318,58 +318,69 @@ pub struct TaskEntry {
 /// training run can keep an index and read each task ([`read_task`]) when it is drawn.
 pub fn task_index(path: &Path) -> Result<Vec<TaskEntry>, DatasetError> {
     let builder = open_shard(path)?;
-    let groups = builder.metadata().num_row_groups();
+    let rows_per_group: Vec<usize> = builder
+        .metadata()
+        .row_groups()
+        .iter()
+        .map(|g| g.num_rows() as usize)
+        .collect();
     let wanted = ["task_id", "split", "task_name"];
     let projection = parquet::arrow::ProjectionMask::columns(builder.parquet_schema(), wanted);
-    let mut out = Vec::with_capacity(groups);
-    for group in 0..groups {
-        let reader = open_shard(path)?
-            .with_projection(projection.clone())
-            .with_row_groups(vec![group])
-            .with_batch_size(1 << 16)
-            .build()
-            .map_err(|e| DatasetError::invalid(path, format!("row group {group}: {e}")))?;
-        let mut entry: Option<TaskEntry> = None;
-        for batch in reader {
-            let b = batch.map_err(|e| {
-                DatasetError::invalid(path, format!("row group {group} is corrupt: {e}"))
-            })?;
-            let task_id = col::<StringArray>(&b, "task_id", path)?;
-            let split = col::<StringArray>(&b, "split", path)?;
-            let task_name = col::<StringArray>(&b, "task_name", path)?;
-            for r in 0..b.num_rows() {
-                match entry.as_mut() {
-                    Some(e) if e.task_id == task_id.value(r) => e.images += 1,
-                    Some(e) => {
-                        return Err(DatasetError::invalid(
-                            path,
-                            format!(
-                                "row group {group} mixes tasks `{}` and `{}` (one task per row group)",
-                                e.task_id,
-                                task_id.value(r)
-                            ),
-                        ));
-                    }
-                    None => {
-                        entry = Some(TaskEntry {
-                            path: path.to_path_buf(),
-                            group,
-                            task_id: task_id.value(r).to_string(),
-                            split: split.value(r).to_string(),
-                            task_name: task_name.value(r).to_string(),
-                            images: 1,
-                        })
-                    }
+    // One pass over the three name columns; rows are assigned to row groups by their counts.
+    let reader = builder
+        .with_projection(projection)
+        .with_batch_size(1 << 16)
+        .build()
+        .map_err(|e| DatasetError::invalid(path, format!("not readable: {e}")))?;
+    let mut entries: Vec<Option<TaskEntry>> = vec![None; rows_per_group.len()];
+    let (mut group, mut left) = (0usize, rows_per_group.first().copied().unwrap_or(0));
+    for batch in reader {
+        let b = batch.map_err(|e| {
+            DatasetError::invalid(path, format!("row group {group} is corrupt: {e}"))
+        })?;
+        let task_id = col::<StringArray>(&b, "task_id", path)?;
+        let split = col::<StringArray>(&b, "split", path)?;
+        let task_name = col::<StringArray>(&b, "task_name", path)?;
+        for r in 0..b.num_rows() {
+            while left == 0 {
+                group += 1;
+                left = *rows_per_group.get(group).ok_or_else(|| {
+                    DatasetError::invalid(path, "holds more rows than its row groups count")
+                })?;
+            }
+            left -= 1;
+            match entries[group].as_mut() {
+                Some(e) if e.task_id == task_id.value(r) => e.images += 1,
+                Some(e) => {
+                    return Err(DatasetError::invalid(
+                        path,
+                        format!(
+                            "row group {group} mixes tasks `{}` and `{}` (one task per row group)",
+                            e.task_id,
+                            task_id.value(r)
+                        ),
+                    ));
+                }
+                None => {
+                    entries[group] = Some(TaskEntry {
+                        path: path.to_path_buf(),
+                        group,
+                        task_id: task_id.value(r).to_string(),
+                        split: split.value(r).to_string(),
+                        task_name: task_name.value(r).to_string(),
+                        images: 1,
+                    })
                 }
             }
         }
-        out.push(
-            entry.ok_or_else(|| {
-                DatasetError::invalid(path, format!("row group {group} is empty"))
-            })?,
-        );
     }
-    Ok(out)
+    entries
+        .into_iter()
+        .enumerate()
+        .map(|(g, e)| {
+            e.ok_or_else(|| DatasetError::invalid(path, format!("row group {g} is empty")))
+        })
+        .collect()
 }
 
 fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, DatasetError> {

@@ -476,18 +476,13 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         let overlays = dir.join(format!("eval-{split}-overlays"));
         std::fs::create_dir_all(&overlays)
             .with_context(|| format!("creating {}", overlays.display()))?;
-        let mut scored = Vec::new();
-        let mut summary = Vec::new();
-        for &shots in &args.shots {
-            let mut scores = Vec::new();
-            for i in 0..tasks.len() {
-                bar.set_message(format!(
-                    "{} {shots}-shot {}",
-                    dir.display(),
-                    tasks.entry(i).task_id
-                ));
-                let meta = tasks.read(i)?;
-                let task = decode(&meta, tasks.split_of(&meta))?;
+        // Each task is read and decoded once per run, then adapted at every shot count.
+        let mut per_shot: Vec<Vec<ScoredTask>> = args.shots.iter().map(|_| Vec::new()).collect();
+        for i in 0..tasks.len() {
+            let meta = tasks.read(i)?;
+            let task = decode(&meta, tasks.split_of(&meta))?;
+            for (&shots, scores) in args.shots.iter().zip(&mut per_shot) {
+                bar.set_message(format!("{} {shots}-shot {}", dir.display(), meta.task_id));
                 let (score, predictions) = evaluate_task_predictions(
                     &loaded.model,
                     &loaded.adam,
@@ -526,6 +521,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
                 });
                 bar.inc(1);
             }
+        }
+        let mut scored = Vec::new();
+        let mut summary = Vec::new();
+        for (&shots, scores) in args.shots.iter().zip(per_shot) {
             let plain: Vec<TaskScore> = scores.iter().map(|s| s.score.clone()).collect();
             summary.push(ShotRow {
                 shots,

@@ -132,8 +132,8 @@ struct State {
     adapted: HashMap<String, AdaptedModel>,
     active: Option<String>,
     adapting: Option<Adapting>,
-    /// Tasks that got demonstrations during the running adaptation (newest last).
-    stale: Vec<String>,
+    /// The task whose demonstration came last during the running adaptation: adapted next.
+    stale: Option<String>,
     /// The newest frame that arrived while the active task had no model yet.
     waiting: Option<(Frame, u64)>,
 }
@@ -144,8 +144,7 @@ impl State {
     /// one started.
     fn adapt_soon(&mut self, task: String) -> Option<AdaptationStatus> {
         if self.adapting.is_some() {
-            self.stale.retain(|t| *t != task);
-            self.stale.push(task);
+            self.stale = Some(task);
             return None;
         }
         let list = self.demos.get(&task)?;
@@ -215,7 +214,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         demos: HashMap::new(),
         adapted: HashMap::new(),
         adapting: None,
-        stale: Vec::new(),
+        stale: None,
         waiting: None,
     };
     let rpc = node.declare_rpc("predict").await?;
@@ -228,8 +227,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                 let (m, result) = done?;
                 state.meta = Some(m);
                 finish_adaptation(&mut state, &node, job, result).await?;
-                if let Some(next) = state.stale.pop() {
-                    state.stale.clear();
+                if let Some(next) = state.stale.take() {
                     let status = state.adapt_soon(next);
                     send_status(&node, status).await?;
                 }

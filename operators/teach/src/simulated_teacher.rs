@@ -191,9 +191,8 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         if !(frames.contains_key(&key) && truths.contains_key(&key)) {
             continue;
         }
-        let (Some(frame), Some(truth)) = (frames.remove(&key), truths.remove(&key)) else {
-            continue;
-        };
+        let frame = frames.remove(&key).expect("checked above");
+        let truth = truths.remove(&key).expect("checked above");
         if (truth.width, truth.height) != (frame.width, frame.height) {
             tracing::warn!(node = %node.id(), frame = frame.index,
                 "truth is {}x{}, frame {}x{}: skipped", truth.width, truth.height, frame.width, frame.height);
@@ -201,10 +200,12 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         }
         let image = RgbImage::new(frame.width, frame.height, frame.rgb.to_vec())?;
         let params = p.clone();
-        let truth_mask = truth.mask.clone();
-        let rgb = image.data.clone();
-        let result = tokio::task::spawn_blocking(move || teach_frame(&image, &truth_mask, &params))
-            .await??;
+        let (image, result) = tokio::task::spawn_blocking(move || {
+            let r = teach_frame(&image, &truth.mask, &params);
+            (image, r)
+        })
+        .await?;
+        let result = result?;
         let Some(t) = result else {
             tracing::info!(node = %node.id(), frame = frame.index, "no grasp area in the truth: not taught");
             continue;
@@ -217,7 +218,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
             frame_index: frame.index,
             width: frame.width,
             height: frame.height,
-            rgb,
+            rgb: image.data,
             mask: t.mask,
             clicks: t.clicks,
             accepted_ns: now_ns(),
