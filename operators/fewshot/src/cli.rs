@@ -67,6 +67,11 @@ pub struct EvalArgs {
     /// Adaptation steps (default: the run's `inner_steps_test`, paper: 60).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Side of the square input the support and query images are resized to for adaptation
+    /// and prediction (default: the run's `test_image_size`; the paper trains at 182 px and
+    /// tests at 360 px, the U-Net being fully convolutional).
+    #[arg(long, value_name = "PIXELS", value_parser = clap::value_parser!(u32).range(1..))]
+    pub image_size: Option<u32>,
     /// Support = images 0..N, query = the rest, for every task. Default: the custom set's
     /// tasks use 0-9 / 10-11, GAS tasks the paper's 0,2,4,6,8 / 1,3,5,7 (so at most 5 shots;
     /// the paper's GAS 8-shot figure is `--support-first 8`).
@@ -467,6 +472,9 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         let mut config = AdaptConfig::test_of(&loaded.config.reptile);
         if let Some(steps) = args.steps {
             config.steps = steps;
+        }
+        if let Some(size) = args.image_size {
+            config.image_size = size;
         }
         let dir = if run.is_dir() {
             run.clone()

@@ -150,6 +150,7 @@ fn train_resume_and_eval_on_shards() {
         outlier_elim: true,
         split: Some("test".into()),
         steps: Some(2),
+        image_size: None,
         support_first: None,
         masks_out: None,
         json: None,
@@ -175,12 +176,14 @@ fn train_resume_and_eval_on_shards() {
         format!("{err:#}").contains("6 shots requested but only 5"),
         "{err:#}"
     );
-    // The paper's GAS 8-shot figure: support 0-7, query 8; predicted masks for the grasp bench.
+    // The paper's GAS 8-shot figure: support 0-7, query 8; predicted masks for the grasp bench;
+    // adapted at another input size than the run's (masks still come back at the image's size).
     let masks = root.path().join("masks");
     let tables = root.path().join("tables.json");
     let eight = EvalArgs {
         shots: vec![8],
         support_first: Some(8),
+        image_size: Some(24),
         masks_out: Some(masks.clone()),
         json: Some(tables.clone()),
         ..eval
@@ -201,4 +204,5 @@ fn train_resume_and_eval_on_shards() {
     let runs: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&tables).unwrap()).unwrap();
     assert_eq!(runs[0]["summary"][0]["shots"], 8);
+    assert_eq!(runs[0]["adaptation"]["image_size"], 24);
 }
