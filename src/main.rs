@@ -145,11 +145,24 @@ Example:
     Clicks(gasflow_teach::cli::BenchClicksArgs),
     /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
     Grasp(gasflow_grasp::cli::BenchGraspArgs),
-    /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px).
+    /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px), and
+    /// the ratio against the same benchmark in PyTorch.
+    #[command(after_help = "\
+The PyTorch figures are measured in the same run when --pytorch names a Python that imports
+torch (operators/fewshot/bench/install-pytorch.sh makes one: a venv with torch 2.15 from PyPI,
+about 5.4 GB); without it the ratio is against figures recorded once on the project's machine.
+
+Examples:
+  gasflow bench fewshot
+  operators/fewshot/bench/install-pytorch.sh .venv-pytorch
+  gasflow bench fewshot --pytorch .venv-pytorch/bin/python")]
     Fewshot {
         /// `flex` (CPU), `wgpu` or `cuda[:N]` (builds with those features).
         #[arg(long, default_value = "flex", value_parser = gasflow_fewshot::cli::parse_device)]
         device: gasflow_fewshot::Device,
+        /// A Python interpreter with torch: also run the benchmark in PyTorch, in this run.
+        #[arg(long, value_name = "PYTHON")]
+        pytorch: Option<std::path::PathBuf>,
     },
 }
 
@@ -265,8 +278,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             gasflow_fewshot::cli::run_eval(&args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench(Bench::Fewshot { device }) => {
-            gasflow_fewshot::cli::run_bench_cli(&device)?;
+        Command::Bench(Bench::Fewshot { device, pytorch }) => {
+            gasflow_fewshot::cli::run_bench_cli(&device, pytorch.as_deref())?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(cmd) => {

@@ -1,6 +1,9 @@
 //! Timing of the learning core: seconds per training step, per meta-iteration and per
-//! adaptation, at the issue's size (base width 16, 128 x 128 px, batch 5).
+//! adaptation, at the issue's size (base width 16, 128 x 128 px, batch 5), and the same in
+//! PyTorch in the same run when a Python with torch is given ([`run_pytorch`]).
 
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
 
 use burn::prelude::*;
@@ -16,10 +19,30 @@ use crate::synthetic::{SyntheticTasks, generate_tasks};
 use crate::task::TensorSet;
 
 /// PyTorch 2.15 on the CPU (2 threads) on the project's machine, seconds per training step at
-/// the benchmark size (measured once, outside this program).
+/// the benchmark size (measured once, outside this program): the reference when no Python with
+/// torch is given.
 pub const PYTORCH_STEP_S: f64 = 0.22;
 /// The same, seconds per meta-iteration (5 tasks x 5 steps x batch 5).
 pub const PYTORCH_META_ITERATION_S: f64 = 5.0;
+
+/// The PyTorch side of the benchmark: the same U-Net, loss, inner Adam and Reptile loop, timed
+/// the same way (`bench/pytorch_baseline.py`, embedded so the binary runs it from anywhere).
+pub const PYTORCH_SCRIPT: &str = include_str!("../bench/pytorch_baseline.py");
+
+/// What the PyTorch script measured.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PytorchReport {
+    /// `torch.__version__`.
+    pub torch: String,
+    /// Threads PyTorch used.
+    pub threads: usize,
+    /// Seconds per training step.
+    pub step_s: f64,
+    /// Seconds per meta-iteration.
+    pub meta_iteration_s: f64,
+    /// Seconds per adaptation plus prediction of 2 images.
+    pub adaptation_s: f64,
+}
 
 /// What to time.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -59,6 +82,8 @@ pub struct BenchReport {
     pub meta_iteration_s: f64,
     /// Seconds per adaptation (60 steps on 10 shots, batch 5) plus prediction of 2 images.
     pub adaptation_s: f64,
+    /// The same benchmark in PyTorch, in the same run (`None`: the recorded reference is used).
+    pub pytorch: Option<PytorchReport>,
 }
 
 impl std::fmt::Display for BenchReport {
@@ -69,24 +94,76 @@ impl std::fmt::Display for BenchReport {
             "U-Net base {}, depth 4, {}x{} px, batch 5, burn flex CPU",
             c.base_width, c.image_size, c.image_size
         )?;
-        writeln!(
-            f,
-            "  training step     {:8.3} s   (PyTorch CPU reference {PYTORCH_STEP_S} s: x{:.2})",
-            self.step_s,
-            self.step_s / PYTORCH_STEP_S
-        )?;
-        writeln!(
-            f,
-            "  meta-iteration    {:8.3} s   (PyTorch CPU reference {PYTORCH_META_ITERATION_S} s: x{:.2})",
-            self.meta_iteration_s,
-            self.meta_iteration_s / PYTORCH_META_ITERATION_S
-        )?;
-        write!(
-            f,
-            "  adaptation        {:8.3} s   (60 steps, 10 shots, + predicting 2 images)",
-            self.adaptation_s
-        )
+        let (label, step, meta, adapt) = match &self.pytorch {
+            Some(p) => (
+                format!("PyTorch {} CPU, {} threads, this run", p.torch, p.threads),
+                p.step_s,
+                p.meta_iteration_s,
+                Some(p.adaptation_s),
+            ),
+            None => (
+                "PyTorch CPU as recorded, not this run (--pytorch PYTHON measures it)".to_string(),
+                PYTORCH_STEP_S,
+                PYTORCH_META_ITERATION_S,
+                None,
+            ),
+        };
+        writeln!(f, "  against {label}")?;
+        let row = |f: &mut std::fmt::Formatter<'_>, name: &str, ours: f64, theirs: Option<f64>| {
+            write!(f, "  {name:<18}{ours:8.3} s")?;
+            match theirs {
+                Some(t) => write!(f, "   PyTorch {t:8.3} s: x{:.2} slower", ours / t),
+                None => Ok(()),
+            }
+        };
+        row(f, "training step", self.step_s, Some(step))?;
+        writeln!(f)?;
+        row(f, "meta-iteration", self.meta_iteration_s, Some(meta))?;
+        writeln!(f)?;
+        row(f, "adaptation", self.adaptation_s, adapt)?;
+        write!(f, "   (60 steps, 10 shots, + predicting 2 images)")
     }
+}
+
+/// Runs the PyTorch side of the benchmark with `python` (an interpreter that can import torch)
+/// at `config`'s size. The error says what failed: the interpreter, the script (its last lines
+/// of stderr, e.g. `No module named 'torch'`), or its output.
+pub fn run_pytorch(config: &BenchConfig, python: &Path) -> Result<PytorchReport, String> {
+    let script = std::env::temp_dir().join(format!(
+        "gasflow-pytorch-baseline-{}.py",
+        std::process::id()
+    ));
+    std::fs::write(&script, PYTORCH_SCRIPT)
+        .map_err(|e| format!("writing {}: {e}", script.display()))?;
+    let output = Command::new(python)
+        .arg(&script)
+        .args(["--base-width", &config.base_width.to_string()])
+        .args(["--size", &config.image_size.to_string()])
+        .args(["--steps", &config.steps.to_string()])
+        .args(["--meta-iterations", &config.meta_iterations.to_string()])
+        .args(["--adaptations", &config.adaptations.to_string()])
+        .output();
+    let _ = std::fs::remove_file(&script);
+    let output = output.map_err(|e| format!("could not run `{}`: {e}", python.display()))?;
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        return Err(format!(
+            "the PyTorch baseline failed under `{}` ({}): {}",
+            python.display(),
+            output.status,
+            tail.join(" | ")
+        ));
+    }
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let last = stdout.lines().last().unwrap_or_default();
+    serde_json::from_str(last).map_err(|e| {
+        format!(
+            "the PyTorch baseline under `{}` printed no report ({e}): {last:?}",
+            python.display()
+        )
+    })
 }
 
 /// Run the benchmark on `device`.
@@ -165,5 +242,60 @@ pub fn run_bench(config: &BenchConfig, device: &Device) -> BenchReport {
         step_s,
         meta_iteration_s,
         adaptation_s,
+        pytorch: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    /// An executable `python` that runs `body` as a shell script (it ignores its arguments).
+    fn fake_python(dir: &Path, body: &str) -> std::path::PathBuf {
+        let path = dir.join("python");
+        std::fs::write(&path, format!("#!/bin/sh\n{body}\n")).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+        path
+    }
+
+    #[test]
+    fn pytorch_report_is_read_and_printed_as_a_same_run_ratio() {
+        let dir = tempfile::tempdir().unwrap();
+        let python = fake_python(
+            dir.path(),
+            r#"echo "loading"; echo '{"torch":"2.15.0","threads":2,"step_s":0.5,"meta_iteration_s":10.0,"adaptation_s":30.0}'"#,
+        );
+        let config = BenchConfig::default();
+        let pytorch = run_pytorch(&config, &python).unwrap();
+        assert_eq!((pytorch.threads, pytorch.step_s), (2, 0.5));
+        let report = BenchReport {
+            config,
+            step_s: 2.0,
+            meta_iteration_s: 15.0,
+            adaptation_s: 60.0,
+            pytorch: Some(pytorch),
+        };
+        let text = report.to_string();
+        assert!(text.contains("PyTorch 2.15.0 CPU, 2 threads, this run"), "{text}");
+        assert!(text.contains("x4.00 slower") && text.contains("x1.50 slower"), "{text}");
+        assert!(text.contains("x2.00 slower"), "adaptation ratio: {text}");
+    }
+
+    #[test]
+    fn pytorch_failures_say_what_failed() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = BenchConfig::default();
+        let missing = run_pytorch(&config, &dir.path().join("no-such-python")).unwrap_err();
+        assert!(missing.contains("could not run") && missing.contains("no-such-python"), "{missing}");
+        let python = fake_python(
+            dir.path(),
+            "echo \"ModuleNotFoundError: No module named 'torch'\" >&2; exit 1",
+        );
+        let failed = run_pytorch(&config, &python).unwrap_err();
+        assert!(failed.contains("No module named 'torch'"), "{failed}");
+        let python = fake_python(dir.path(), "echo not json");
+        let garbled = run_pytorch(&config, &python).unwrap_err();
+        assert!(garbled.contains("printed no report"), "{garbled}");
     }
 }

@@ -714,8 +714,20 @@ fn cell(t: &mut String, value: Option<f64>, width: usize) {
 }
 
 /// Print seconds per training step, meta-iteration and adaptation (base 16, 128 px, batch 5).
-pub fn run_bench_cli(device: &Device) -> anyhow::Result<()> {
-    let report = run_bench(&BenchConfig::default(), device);
+pub fn run_bench_cli(device: &Device, pytorch: Option<&Path>) -> anyhow::Result<()> {
+    let config = BenchConfig::default();
+    // PyTorch first: a Python without torch fails in seconds, not after our run.
+    let pytorch = pytorch
+        .map(|python| crate::bench::run_pytorch(&config, python))
+        .transpose()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "{e}\n(--pytorch needs a Python that imports torch: \
+                 operators/fewshot/bench/install-pytorch.sh makes one)"
+            )
+        })?;
+    let mut report = run_bench(&config, device);
+    report.pytorch = pytorch;
     println!("{report}");
     Ok(())
 }
