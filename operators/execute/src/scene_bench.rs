@@ -196,15 +196,16 @@ pub fn truth_mask(label: &LabelImage, parts: &LabelImage, t: &FrameTarget) -> Ma
 }
 
 /// One frame's inputs as the planner takes them, and its ground truth.
-struct FrameInputs {
-    depth: DepthImage,
-    intrinsics: Intrinsics,
-    label: LabelImage,
-    parts: LabelImage,
-    geometry: FrameGeometry,
+pub struct FrameInputs {
+    pub depth: DepthImage,
+    pub intrinsics: Intrinsics,
+    pub label: LabelImage,
+    pub parts: LabelImage,
+    pub geometry: FrameGeometry,
 }
 
-fn read_frame(g: &mut SceneGeometry, frame: u32) -> anyhow::Result<FrameInputs> {
+/// Reads frame `frame` of an opened scene: depth, intrinsics, labels, part labels, meshes.
+pub fn read_frame(g: &mut SceneGeometry, frame: u32) -> anyhow::Result<FrameInputs> {
     let cam = &g.scene.camera;
     let d = cam.read_depth(frame)?;
     let label = g.scene.read_label(frame)?;

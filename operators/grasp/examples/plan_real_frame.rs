@@ -23,6 +23,65 @@ fn main() -> anyhow::Result<()> {
         None => PlannerConfig::default(),
     };
     println!("threads: {}", rayon::current_num_threads());
+    {
+        use gasflow_grasp::point_cloud::{CloudParams, build_scene_cloud};
+        use gasflow_grasp::support_plane::{SupportParams, find_support_plane};
+        let cloud = build_scene_cloud(
+            &depth,
+            &mask,
+            &k,
+            &CloudParams {
+                voxel_size: cfg.voxel_size,
+                min_depth: cfg.min_depth,
+                max_depth: cfg.max_depth,
+                pixel_stride: cfg.pixel_stride,
+            },
+        );
+        let plane = find_support_plane(
+            &cloud.points,
+            &cloud.is_target,
+            &SupportParams {
+                inlier_distance: cfg.voxel_size,
+                min_fraction: 0.3,
+                iterations: 200,
+                seed: cfg.seed,
+            },
+        );
+        if let Some(pl) = plane {
+            let on = |t: bool| {
+                cloud
+                    .points
+                    .iter()
+                    .zip(&cloud.is_target)
+                    .filter(|(q, it)| {
+                        **it == t
+                            && pl.height(**q).abs()
+                                < (3.0 * pl.noise).min(cfg.voxel_size).max(cfg.support_gap)
+                    })
+                    .count()
+            };
+            println!(
+                "support plane: normal {:.3?}, offset {:.3} m, noise {:.4} m; within its band: {} of {} target points, {} of {} others",
+                pl.normal,
+                pl.offset,
+                pl.noise,
+                on(true),
+                cloud.target_count(),
+                on(false),
+                cloud.len() - cloud.target_count()
+            );
+            for tol in [0.001f32, 0.002, 0.003, 0.004, 0.006, 0.01] {
+                let n = cloud
+                    .points
+                    .iter()
+                    .filter(|q| pl.height(**q).abs() < tol)
+                    .count();
+                println!("  within {tol} m: {n}");
+            }
+        } else {
+            println!("no support plane");
+        }
+    }
     let mut times = Vec::new();
     let mut cpu = Vec::new();
     for run in 0..5 {

@@ -81,35 +81,110 @@ pub fn close_jaws(
     hand: &PandaHand,
     params: &ClosingParams,
 ) -> Result<Closing, Rejection> {
-    let hz = 0.5 * hand.pad_height;
-    let root = depth - hand.finger_length;
-    let half_open = 0.5 * hand.max_opening;
-    let inside = |q: &[f32; 3]| q[2].abs() < hz && q[0] > root && q[0] <= depth;
+    let mut out = Vec::with_capacity(1);
+    close_jaws_at_depths(points, &[depth], hand, params, &mut out);
+    out.pop().unwrap_or(Err(Rejection::Empty))
+}
 
-    let (mut y_min, mut y_max) = (f32::INFINITY, f32::NEG_INFINITY);
-    let (mut i_min, mut i_max) = (0usize, 0usize);
-    let mut count = 0usize;
+/// The points the pads squeeze at one depth: their extremes along y and how many.
+#[derive(Clone, Copy, Debug)]
+struct Span {
+    y_min: f32,
+    y_max: f32,
+    i_min: usize,
+    i_max: usize,
+    count: usize,
+    too_wide: bool,
+}
+
+/// [`close_jaws`] at each of `depths` (results in `out`, in that order): one pass over the
+/// points finds the extremes for every depth, the remaining tests run per depth.
+pub fn close_jaws_at_depths(
+    points: &[LocalPoint],
+    depths: &[f32],
+    hand: &PandaHand,
+    params: &ClosingParams,
+    out: &mut Vec<Result<Closing, Rejection>>,
+) {
+    out.clear();
+    let hz = 0.5 * hand.pad_height;
+    let half_open = 0.5 * hand.max_opening;
     let widest = hand.max_opening - 2.0 * params.clearance;
     let enough = params.empty_threshold.max(1);
+    let mut spans = vec![
+        Span {
+            y_min: f32::INFINITY,
+            y_max: f32::NEG_INFINITY,
+            i_min: 0,
+            i_max: 0,
+            count: 0,
+            too_wide: false,
+        };
+        depths.len()
+    ];
+    let mut open = depths.len();
+    // The depths' windows along the approach: (root, tip].
+    let windows: Vec<(f32, f32)> = depths
+        .iter()
+        .map(|&d| (d - hand.finger_length, d))
+        .collect();
+    let (x_lo, x_hi) = windows
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |a, w| {
+            (a.0.min(w.0), a.1.max(w.1))
+        });
     for (i, lp) in points.iter().enumerate() {
         let q = lp.p;
-        if inside(&q) && q[1].abs() < half_open {
-            count += 1;
-            if q[1] < y_min {
-                y_min = q[1];
-                i_min = i;
+        if q[2].abs() >= hz || q[1].abs() >= half_open || q[0] <= x_lo || q[0] > x_hi {
+            continue;
+        }
+        for k in 0..windows.len() {
+            let (root, tip) = windows[k];
+            let sp = &mut spans[k];
+            if sp.too_wide || q[0] <= root || q[0] > tip {
+                continue;
             }
-            if q[1] > y_max {
-                y_max = q[1];
-                i_max = i;
+            sp.count += 1;
+            if q[1] < sp.y_min {
+                sp.y_min = q[1];
+                sp.i_min = i;
+            }
+            if q[1] > sp.y_max {
+                sp.y_max = q[1];
+                sp.i_max = i;
             }
             // Already too wide (a table, a big object): no need to look further.
-            if count >= enough && y_max - y_min > widest {
-                return Err(Rejection::TooWide);
+            if sp.count >= enough && sp.y_max - sp.y_min > widest {
+                sp.too_wide = true;
+                open -= 1;
             }
         }
+        if open == 0 {
+            break;
+        }
     }
-    if count < enough {
+    for (sp, &depth) in spans.iter().zip(depths) {
+        out.push(if sp.too_wide {
+            Err(Rejection::TooWide)
+        } else {
+            finish_closing(points, depth, sp, hand, params)
+        });
+    }
+}
+
+/// The tests after the extremes: width, contacts on the target, finger collisions, normals.
+fn finish_closing(
+    points: &[LocalPoint],
+    depth: f32,
+    sp: &Span,
+    hand: &PandaHand,
+    params: &ClosingParams,
+) -> Result<Closing, Rejection> {
+    let hz = 0.5 * hand.pad_height;
+    let root = depth - hand.finger_length;
+    let inside = |q: &[f32; 3]| q[2].abs() < hz && q[0] > root && q[0] <= depth;
+    let (y_min, y_max, i_min, i_max) = (sp.y_min, sp.y_max, sp.i_min, sp.i_max);
+    if sp.count < params.empty_threshold.max(1) {
         return Err(Rejection::Empty);
     }
     let width = y_max - y_min + 2.0 * params.clearance;
@@ -156,7 +231,7 @@ pub fn close_jaws(
     let mut lo_x = [f32::INFINITY; X_BINS];
     let mut hi_z = [f32::NEG_INFINITY; Z_BINS];
     let mut lo_z = [f32::INFINITY; Z_BINS];
-    count = 0;
+    let mut count = 0;
     for lp in points {
         let q = lp.p;
         if inside(&q) && q[1] >= y_min && q[1] <= y_max {
@@ -406,6 +481,29 @@ mod tests {
             with([0.0, 0.035 + 0.010, 0.0125]).unwrap_err(),
             Rejection::Collision
         );
+    }
+
+    #[test]
+    fn one_pass_at_several_depths_agrees_with_each_depth_alone() {
+        let hand = PandaHand::default();
+        let mut pts = scene(0.02, 0.0, 0.05);
+        // Another object's point beside the box near its top: a collision at the deepest only.
+        pts.push(LocalPoint {
+            p: [0.045, 0.03, 0.0],
+            target: false,
+            index: 9999,
+        });
+        let depths = [0.002, 0.01, 0.03, 0.045, 0.06, 0.2];
+        let mut out = Vec::new();
+        close_jaws_at_depths(&pts, &depths, &hand, &PARAMS, &mut out);
+        assert_eq!(out.len(), depths.len());
+        let kinds: Vec<Result<f32, Rejection>> = out.iter().map(|r| r.map(|c| c.width)).collect();
+        for (k, &d) in depths.iter().enumerate() {
+            let alone = close_jaws(&pts, d, &hand, &PARAMS).map(|c| c.width);
+            assert_eq!(kinds[k], alone, "depth {d}");
+        }
+        // Not all the same answer, so the comparison means something.
+        assert!(kinds.iter().any(|r| r.is_ok()) && kinds.iter().any(|r| r.is_err()));
     }
 
     #[test]

@@ -24,6 +24,7 @@ pub mod point_cloud;
 pub mod ros2;
 pub mod safety;
 pub mod sim;
+pub mod support_plane;
 pub mod synthetic_scene;
 pub mod voxel_grid;
 

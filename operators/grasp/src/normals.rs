@@ -13,11 +13,28 @@ pub fn pca_normal(
     radius: f32,
     min_neighbours: usize,
 ) -> Option<[f32; 3]> {
+    pca_normal_among(points, grid, index, radius, min_neighbours, |_| true)
+}
+
+/// [`pca_normal`] over the neighbours `keep` accepts (by point index) only: the normal of
+/// one surface where another lies within the radius (a thin part on a table: mixed, the two
+/// parallel planes a few millimetres apart tilt the fitted plane by 15-20 degrees).
+pub fn pca_normal_among(
+    points: &[[f32; 3]],
+    grid: &VoxelGrid,
+    index: usize,
+    radius: f32,
+    min_neighbours: usize,
+    keep: impl Fn(u32) -> bool,
+) -> Option<[f32; 3]> {
     let c = points[index];
     let mut n = 0usize;
     let mut mean = Vector3::<f64>::zeros();
     let mut outer = Matrix3::<f64>::zeros();
     grid.for_each_within(points, c, radius, |j| {
+        if !keep(j) {
+            return;
+        }
         let p = points[j as usize];
         let q = Vector3::new(
             (p[0] - c[0]) as f64,
@@ -74,5 +91,29 @@ mod tests {
         let d = n[0] * expect[0] + n[1] * expect[1] + n[2] * expect[2];
         assert!(d > 0.999, "{n:?}");
         assert!(pca_normal(&pts[..2], &VoxelGrid::new(&pts[..2], 0.02), 0, 0.012, 6).is_none());
+    }
+
+    #[test]
+    fn a_strip_on_a_plane_keeps_its_own_normal_among_its_own_points() {
+        // A 2.4 cm strip 5 mm above the plane z = 0.5 (camera looking along +z): mixed, the
+        // two levels tilt the fit; among the strip's points it is the plane's normal.
+        let mut pts = Vec::new();
+        let mut on_strip = Vec::new();
+        for i in -10..=10 {
+            for j in -10..=10 {
+                let (x, y) = (i as f32 * 0.002, j as f32 * 0.002);
+                let strip = x > -0.004 && x < 0.02;
+                pts.push([x, y, if strip { 0.495 } else { 0.5 }]);
+                on_strip.push(strip);
+            }
+        }
+        let grid = VoxelGrid::new(&pts, 0.02);
+        // A point at the strip's edge.
+        let i = (0..pts.len()).find(|&i| on_strip[i] && pts[i][0] < -0.001 && pts[i][1] == 0.0);
+        let i = i.expect("an edge point");
+        let mixed = pca_normal(&pts, &grid, i, 0.012, 6).unwrap();
+        let own = pca_normal_among(&pts, &grid, i, 0.012, 6, |j| on_strip[j as usize]).unwrap();
+        assert!(own[2] < -0.9999, "{own:?}");
+        assert!(mixed[2] > -0.99, "{mixed:?}");
     }
 }

@@ -10,16 +10,19 @@
 //!    closure over the friction ladder.
 //! 5. Rank, NMS (3 cm, 30 degrees), keep the top K, express in camera and robot base frames.
 
-use crate::candidates::{approach_basis, approach_directions, dot, fibonacci_views};
+use crate::candidates::{approach_basis, approach_directions, dot, fibonacci_views, normalise};
 use crate::frame::{DepthImage, Intrinsics, Mask};
 use crate::free_space::FreeSpace;
 use crate::friction::{MU_LADDER, ladder_mu, required_friction};
 use crate::grasp::{Grasp, IDENTITY_POSE, PandaPose, Pose4, is_rigid};
-use crate::jaw_contacts::{ClosingParams, LocalPoint, Rejection, body_collides, close_jaws};
+use crate::jaw_contacts::{
+    ClosingParams, LocalPoint, Rejection, body_collides, close_jaws_at_depths,
+};
 use crate::nms::non_maximum_suppression;
-use crate::normals::pca_normal;
+use crate::normals::{pca_normal, pca_normal_among};
 use crate::panda_hand::PandaHand;
 use crate::point_cloud::{CloudParams, SceneCloud, build_scene_cloud, downsample};
+use crate::support_plane::{SupportParams, SupportPlane, find_support_plane, lowest_height};
 use crate::voxel_grid::{CellMap, VoxelGrid, cell_key, cell_of};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -69,6 +72,24 @@ pub struct PlannerConfig {
     /// A contact's own observed normal replaces the swept envelope's when it is within this
     /// angle of the finger's outward direction, degrees (75).
     pub contact_facing_deg: f32,
+    /// Find the support plane (the table: RANSAC on the points off the mask, see
+    /// [`crate::support_plane`]). Its points (masked or not: the support is never the thing
+    /// grasped), those within `support_gap` of it, are then the plane: the fingers are checked
+    /// against the plane itself (fitted on thousands of points, known far better than
+    /// `collision_margin`), and they are not sampled. Also approach square to it where that is
+    /// within `normal_cone_deg` of the camera ray, with one more fingertip depth that stops
+    /// the fingers just above it: a part lying flat, a few millimetres high (a fork's grip),
+    /// is pinched from straight above or not at all (true).
+    pub support_approach: bool,
+    /// The support plane's points are those within this distance of it, or 3 x its noise
+    /// where more (up to `voxel_size`); the fingers stay above that band, metres (0.002: twice
+    /// the depth image's resolution).
+    pub support_gap: f32,
+    /// Soft pads touch every point within this distance of their first touch (the
+    /// simulator's contact patch, `sim::CONTACT_PATCH`), metres (0.002): the friction needed is
+    /// the least over pairs of observed patch points whose own normals face the fingers, where
+    /// that is less than the contacts' (0: the two contacts only).
+    pub contact_patch: f32,
     /// A hand point this far behind the observed surface is in unseen space, metres (0.01).
     pub occlusion_margin: f32,
     /// The fingers are grown by this on every side for the collision test, metres (0.003).
@@ -113,6 +134,9 @@ impl Default for PlannerConfig {
             num_angles: 12,
             depths: vec![0.005, 0.01, 0.02, 0.03, 0.04],
             contact_facing_deg: 75.0,
+            contact_patch: 0.002,
+            support_approach: true,
+            support_gap: 0.002,
             occlusion_margin: 0.01,
             collision_margin: 0.003,
             mask_tolerance_px: 0,
@@ -350,6 +374,9 @@ fn validate(
             "depths must lie within 0.2 m, normal_radius within 0.1 m, voxel_size within 0.05 m",
         );
     }
+    if !(0.0..=0.05).contains(&cfg.support_gap) || !(0.0..=0.05).contains(&cfg.contact_patch) {
+        return bad("support_gap and contact_patch must lie in 0..0.05 m");
+    }
     if cfg.mask_tolerance_px > 50 {
         return bad("mask_tolerance_px must be at most 50");
     }
@@ -451,14 +478,26 @@ pub fn plan_grasps(
     })
 }
 
+/// Most observed points per contact patch the friction looks at.
+const MAX_PATCH: usize = 12;
+
 /// Grasp points: target points, at most one per `sample_spacing` cube, a seeded random choice
 /// of at most `num_samples` of them. A small target that yields fewer than half of
 /// `num_samples` cubes is sampled per voxel instead, so thin parts (a handle) get enough.
 pub fn sample_grasp_points(cloud: &SceneCloud, cfg: &PlannerConfig) -> Vec<usize> {
+    sample_points_among(&cloud.points, &cloud.is_target, cfg)
+}
+
+/// [`sample_grasp_points`] among the points `eligible` marks.
+pub fn sample_points_among(
+    points: &[[f32; 3]],
+    eligible: &[bool],
+    cfg: &PlannerConfig,
+) -> Vec<usize> {
     let mut seen: CellMap<()> = CellMap::default();
     let mut picks = Vec::new();
-    for (i, p) in cloud.points.iter().enumerate() {
-        if cloud.is_target[i] {
+    for (i, p) in points.iter().enumerate() {
+        if eligible[i] {
             let c = cell_of(*p, cfg.sample_spacing);
             if seen.insert(cell_key(c[0], c[1], c[2]), ()).is_none() {
                 picks.push(i);
@@ -466,7 +505,7 @@ pub fn sample_grasp_points(cloud: &SceneCloud, cfg: &PlannerConfig) -> Vec<usize
         }
     }
     if picks.len() < cfg.num_samples / 2 {
-        picks = (0..cloud.len()).filter(|&i| cloud.is_target[i]).collect();
+        picks = (0..points.len()).filter(|&i| eligible[i]).collect();
     }
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
     picks.shuffle(&mut rng);
@@ -491,19 +530,75 @@ pub fn plan_on_cloud(
         (0..cloud.len()).map(|_| OnceLock::new()).collect();
     let normal_of = |i: usize| {
         *normals[i].get_or_init(|| {
-            pca_normal(
+            // A target point's normal is its own surface's: the target's neighbours only
+            // (all of them where the target is too small for a fit).
+            let own = cloud.is_target[i];
+            pca_normal_among(
                 &cloud.points,
                 &grid,
                 i,
                 cfg.normal_radius,
                 cfg.normal_min_neighbours,
+                |j| cloud.is_target[j as usize] == own,
             )
+            .or_else(|| {
+                pca_normal(
+                    &cloud.points,
+                    &grid,
+                    i,
+                    cfg.normal_radius,
+                    cfg.normal_min_neighbours,
+                )
+            })
         })
     };
     let views = fibonacci_views(cfg.num_views);
-    let samples = sample_grasp_points(cloud, cfg);
     let d_max = cfg.depths.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let d_min = cfg.depths.iter().copied().fold(f32::INFINITY, f32::min);
+    let support = if cfg.support_approach {
+        find_support_plane(
+            &cloud.points,
+            &cloud.is_target,
+            &SupportParams {
+                inlier_distance: cfg.voxel_size,
+                min_fraction: 0.3,
+                iterations: 200,
+                seed: cfg.seed,
+            },
+        )
+    } else {
+        None
+    };
+    // Points of the support plane (within 3 sigma of its noise, at most the fit's inlier
+    // distance, at least `support_gap`): the plane stands for them in the finger tests; the
+    // fingers stay above that band.
+    let band_of =
+        |plane: &SupportPlane| (3.0 * plane.noise).min(cfg.voxel_size).max(cfg.support_gap);
+    let on_support: Vec<bool> = match &support {
+        Some(plane) => {
+            let b = band_of(plane);
+            cloud
+                .points
+                .iter()
+                .map(|&q| plane.height(q).abs() < b)
+                .collect()
+        }
+        None => vec![false; cloud.len()],
+    };
+    let support_gap = support.as_ref().map_or(cfg.support_gap, band_of);
+    let graspable: Vec<bool> = cloud
+        .is_target
+        .iter()
+        .zip(&on_support)
+        .map(|(&t, &s)| t && !s)
+        .collect();
+    let samples = sample_points_among(&cloud.points, &graspable, cfg);
+    // Depths above the support plane are shallower than the grid (only used below d_min).
+    let grid_min = cfg.depths.iter().copied().fold(f32::INFINITY, f32::min);
+    let d_min = if support.is_some() {
+        grid_min.min(0.0)
+    } else {
+        grid_min
+    };
     // Reach of the fingers and of the whole hand from the grasp point.
     let y_reach = 0.5 * hand.max_opening + cfg.clearance + hand.finger_reach();
     let x_reach = d_max.abs().max((d_min - hand.finger_length).abs());
@@ -531,6 +626,12 @@ pub fn plan_on_cloud(
     let angle_step = std::f32::consts::PI / cfg.num_angles as f32;
     // Points that can touch a finger lie within this height band.
     let band = hz + cfg.collision_margin;
+    // ... and within this distance of the approach axis along the closing axis (the widest
+    // opening, the clearance and the fingers' reach, grown by the margin): so within
+    // `y_limit.hypot(band)` of the axis whatever the in-plane angle.
+    let y_limit =
+        0.5 * hand.max_opening + cfg.clearance + hand.finger_reach() + cfg.collision_margin;
+    let axis_radius2 = y_limit * y_limit + band * band;
     let max_friction = cfg.max_friction.min(*MU_LADDER.last().unwrap_or(&1.2));
 
     let per_sample: Vec<(Vec<Grasp>, RejectionCounts)> = samples
@@ -548,6 +649,9 @@ pub fn plan_on_cloud(
             };
             let mut fine: Vec<([f32; 3], bool, u32)> = Vec::new();
             grid.for_each_within(&cloud.points, p, fine_radius, |j| {
+                if on_support[j as usize] {
+                    return;
+                }
                 let q = cloud.points[j as usize];
                 fine.push((
                     [q[0] - p[0], q[1] - p[1], q[2] - p[2]],
@@ -560,15 +664,38 @@ pub fn plan_on_cloud(
             let mut far_xuv: Vec<[f32; 3]> = Vec::new();
             let mut local: Vec<LocalPoint> = Vec::with_capacity(fine.len());
             let mut far_local: Vec<[f32; 3]> = Vec::new();
-            for a in approach_directions(p, normal, &views, cone, normal_cone) {
+            let mut approaches: Vec<([f32; 3], Option<f32>)> =
+                approach_directions(p, normal, &views, cone, normal_cone)
+                    .into_iter()
+                    .map(|a| (a, None))
+                    .collect();
+            if let Some(plane) = &support {
+                let a = [-plane.normal[0], -plane.normal[1], -plane.normal[2]];
+                if dot(a, normalise(p)) >= normal_cone.cos() {
+                    // The fingertips stop `support_gap` above the plane.
+                    let d = plane.height(p) - support_gap;
+                    approaches.push((a, (d > 0.0 && d < grid_min).then_some(d)));
+                }
+            }
+            let mut patches: [Vec<([f32; 3], [f32; 3])>; 2] = [Vec::new(), Vec::new()];
+            let mut depths: Vec<f32> = Vec::with_capacity(cfg.depths.len() + 1);
+            let mut closings = Vec::with_capacity(cfg.depths.len() + 1);
+            for (a, support_depth) in approaches {
+                depths.clear();
+                depths.extend(support_depth);
+                depths.extend_from_slice(&cfg.depths);
                 let (ay0, az0) = approach_basis(a);
+                let p_height = support.as_ref().map(|plane| plane.height(p));
                 fine_xuv.clear();
                 for &(r, t, j) in &fine {
                     let x = dot(r, a);
                     if x > d_min - hand.finger_length - cfg.collision_margin
                         && x <= d_max + cfg.collision_margin
                     {
-                        fine_xuv.push(([x, dot(r, ay0), dot(r, az0)], t, j));
+                        let (u, v) = (dot(r, ay0), dot(r, az0));
+                        if u * u + v * v < axis_radius2 {
+                            fine_xuv.push(([x, u, v], t, j));
+                        }
                     }
                 }
                 let mut far_xuv_ready = false;
@@ -578,9 +705,10 @@ pub fn plan_on_cloud(
                     local.clear();
                     for &(q, t, j) in &fine_xuv {
                         let z = -s * q[1] + c * q[2];
-                        if z.abs() < band {
+                        let y = c * q[1] + s * q[2];
+                        if z.abs() < band && y.abs() < y_limit {
                             local.push(LocalPoint {
-                                p: [q[0], c * q[1] + s * q[2], z],
+                                p: [q[0], y, z],
                                 target: t,
                                 index: j,
                             });
@@ -598,9 +726,10 @@ pub fn plan_on_cloud(
                     ];
                     let to_local = |v: [f32; 3]| [dot(v, a), dot(v, y_axis), dot(v, z_axis)];
                     let mut far_ready = false;
-                    for &d in &cfg.depths {
+                    close_jaws_at_depths(&local, &depths, hand, &params, &mut closings);
+                    for (&d, closing) in depths.iter().zip(&closings) {
                         counts.candidates += 1;
-                        let closing = match close_jaws(&local, d, hand, &params) {
+                        let closing = match *closing {
                             Ok(cl) => cl,
                             Err(r) => {
                                 counts.count(r);
@@ -619,12 +748,71 @@ pub fn plan_on_cloud(
                             }
                         }
                         let [c_lo, c_hi] = closing.local_contacts;
-                        let mu = required_friction(c_lo, n_in[0], c_hi, n_in[1]);
+                        let mut mu = required_friction(c_lo, n_in[0], c_hi, n_in[1]);
+                        if cfg.contact_patch > 0.0 && mu > MU_LADDER[0] {
+                            // Soft pads touch a patch: any pair of it may carry the squeeze.
+                            patches[0].clear();
+                            patches[1].clear();
+                            let pad_top = d - hand.pad_length;
+                            for lp in &local {
+                                let q = lp.p;
+                                if !lp.target
+                                    || q[2].abs() >= 0.5 * hand.pad_height
+                                    || q[0] <= pad_top
+                                    || q[0] > d
+                                    || q[1] < closing.y_min
+                                    || q[1] > closing.y_max
+                                {
+                                    continue;
+                                }
+                                let side = if q[1] <= closing.y_min + cfg.contact_patch {
+                                    0
+                                } else if q[1] >= closing.y_max - cfg.contact_patch {
+                                    1
+                                } else {
+                                    continue;
+                                };
+                                let sign = if side == 0 { -1.0 } else { 1.0 };
+                                if patches[side].len() < MAX_PATCH
+                                    && let Some(n) = normal_of(lp.index as usize)
+                                {
+                                    let nl = to_local(n);
+                                    if sign * nl[1] >= facing_cos {
+                                        patches[side].push((q, [-nl[0], -nl[1], -nl[2]]));
+                                    }
+                                }
+                            }
+                            for &(a, na) in &patches[0] {
+                                for &(b, nb) in &patches[1] {
+                                    mu = mu.min(required_friction(a, na, b, nb));
+                                }
+                            }
+                        }
                         let Some(rung) = ladder_mu(mu).filter(|&r| r <= max_friction + 1e-6) else {
                             counts.count(Rejection::NoForceClosure);
                             continue;
                         };
                         let yc = 0.5 * (closing.y_min + closing.y_max);
+                        if let (Some(plane), Some(h0)) = (&support, p_height) {
+                            // The fingers (pads and links) stay `support_gap` above the plane.
+                            let n = plane.normal;
+                            let axis_heights = [dot(n, a), dot(n, y_axis), dot(n, z_axis)];
+                            let low = hand.boxes(closing.width, d, false)[..4]
+                                .iter()
+                                .map(|b| {
+                                    lowest_height(
+                                        h0,
+                                        axis_heights,
+                                        [b.min[0], b.min[1] + yc, b.min[2]],
+                                        [b.max[0], b.max[1] + yc, b.max[2]],
+                                    )
+                                })
+                                .fold(f32::INFINITY, f32::min);
+                            if low < support_gap {
+                                counts.count(Rejection::Collision);
+                                continue;
+                            }
+                        }
                         if !far_ready {
                             let far = far.get_or_insert_with(|| {
                                 let mut v = Vec::new();

@@ -292,3 +292,127 @@ fn a_mask_short_of_the_outline_needs_the_tolerance() {
         }
     }
 }
+
+/// A 2.4 x 12 cm strip, 5 mm high (a fork's grip), flat on the table, seen from 45 degrees.
+fn flat_strip_scene() -> common::TestScene {
+    render_scene(
+        vec![
+            table_mesh(IDENTITY_POSE),
+            box_mesh("strip", [0.024, 0.12, 0.005], yaw_pose(0.0, 0.0, 0.0, 0.4)),
+        ],
+        [0.0, -0.45, 0.45],
+        [0.0, 0.0, 0.0],
+        0.5,
+    )
+}
+
+#[test]
+fn a_part_lying_flat_is_pinched_from_straight_above_the_table() {
+    let scene = flat_strip_scene();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let mask = scene.mask(target);
+    let cfg = PlannerConfig::default();
+    let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the strip is graspable");
+    let best = &set.grasps[0].camera;
+    // Square to the table (world -z), the fingertips between the table and the strip's top.
+    let down = scene.dir_in_camera([0.0, 0.0, -1.0]);
+    assert!(
+        dot(best.axis(0), down) > 0.99,
+        "approach {:?}",
+        best.axis(0)
+    );
+    assert!(
+        best.depth > 0.0 && best.depth < 0.005,
+        "depth {}",
+        best.depth
+    );
+    let o = scene.sim.simulate(best, &target, &cfg.hand);
+    assert!(o.success_at(0.6), "{o:?}");
+    for g in &set.grasps {
+        let o = scene.sim.simulate(&g.camera, &target, &cfg.hand);
+        assert!(o.collision.is_none(), "{:?} {:?}", o.collision, g.camera);
+    }
+    // Without the support plane every jaw across it reaches the table.
+    let without = PlannerConfig {
+        support_approach: false,
+        ..PlannerConfig::default()
+    };
+    assert!(matches!(
+        plan_grasps(&scene.depth, &mask, &scene.k, &without),
+        Err(PlanError::NoValidCandidate(_))
+    ));
+}
+
+/// A UV sphere of `radius` resting on the table at the world origin (faces counter-clockwise
+/// from outside).
+fn ball(radius: f32) -> gasflow_grasp::mesh::MeshObject {
+    let (n_lat, n_lon) = (24u32, 48u32);
+    let mut vertices = vec![[0.0, 0.0, 2.0 * radius]];
+    for i in 1..n_lat {
+        let th = std::f32::consts::PI * i as f32 / n_lat as f32;
+        for j in 0..n_lon {
+            let ph = 2.0 * std::f32::consts::PI * j as f32 / n_lon as f32;
+            vertices.push([
+                radius * th.sin() * ph.cos(),
+                radius * th.sin() * ph.sin(),
+                radius + radius * th.cos(),
+            ]);
+        }
+    }
+    vertices.push([0.0, 0.0, 0.0]);
+    let bottom = vertices.len() as u32 - 1;
+    let ring = |i: u32, j: u32| 1 + (i - 1) * n_lon + j % n_lon;
+    let mut faces = Vec::new();
+    for j in 0..n_lon {
+        faces.push([0, ring(1, j), ring(1, j + 1)]);
+        faces.push([bottom, ring(n_lat - 1, j + 1), ring(n_lat - 1, j)]);
+    }
+    for i in 1..n_lat - 1 {
+        for j in 0..n_lon {
+            faces.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
+            faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
+        }
+    }
+    gasflow_grasp::mesh::MeshObject {
+        name: "ball".into(),
+        face_parts: vec![0; faces.len()],
+        vertices,
+        faces,
+        pose: IDENTITY_POSE,
+    }
+}
+
+#[test]
+fn soft_pads_need_less_friction_on_a_ball_wider_than_the_opening() {
+    // 8.8 cm across: only chords 2.6 cm or more off its centre fit the 8 cm opening (with the
+    // clearance), their end normals about 37 degrees off the closing line (mu 0.75); pairs
+    // within the pads' 2 mm patches are nearer antipodal (the simulator judges on such
+    // patches too). The observed points hold few such pairs: the gain is small, but there.
+    let scene = render_scene(
+        vec![table_mesh(IDENTITY_POSE), ball(0.044)],
+        [0.0, -0.35, 0.55],
+        [0.0, 0.0, 0.0],
+        0.5,
+    );
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let mask = scene.mask(target);
+    let best_mu = |cfg: &PlannerConfig| {
+        plan_grasps(&scene.depth, &mask, &scene.k, cfg)
+            .expect("graspable")
+            .grasps[0]
+            .camera
+            .required_friction
+    };
+    let patch = best_mu(&PlannerConfig::default());
+    let line = best_mu(&PlannerConfig {
+        contact_patch: 0.0,
+        ..PlannerConfig::default()
+    });
+    assert!(patch < line - 0.01, "patch {patch}, line {line}");
+}

@@ -1,0 +1,261 @@
+//! One target of a GraspNet-format scene: the plan, its top grasps next to their simulated
+//! outcome, and (with `--jaws`) why the candidates square to the support plane were rejected
+//! (debug aid).
+//! `cargo run -p gasflow-execute --example debug_scene_target -- SCENE_DIR FRAME OBJECT [CONFIG.json] [--jaws]`
+use gasflow_execute::scene_bench::{default_targets, read_frame, truth_mask};
+use gasflow_execute::scene_geometry::SceneGeometry;
+use gasflow_grasp::candidates::{approach_basis, dot};
+use gasflow_grasp::jaw_contacts::{ClosingParams, LocalPoint, close_jaws};
+use gasflow_grasp::normals::pca_normal_among;
+use gasflow_grasp::planner::sample_grasp_points;
+use gasflow_grasp::point_cloud::{CloudParams, build_scene_cloud};
+use gasflow_grasp::sim::TargetPart;
+use gasflow_grasp::voxel_grid::VoxelGrid;
+use gasflow_grasp::{PlannerConfig, plan_grasps};
+use std::collections::BTreeMap;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let jaws = args.iter().any(|a| a == "--jaws");
+    let pos: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
+    anyhow::ensure!(
+        pos.len() >= 3,
+        "usage: SCENE_DIR FRAME OBJECT [CONFIG.json] [--jaws]"
+    );
+    let frame: u32 = pos[1].parse()?;
+    let object: u32 = pos[2].parse()?;
+    let cfg: PlannerConfig =
+        gasflow_grasp::cli::read_json(&pos.get(3).map(std::path::PathBuf::from))?;
+    let mut g = SceneGeometry::open(std::path::Path::new(pos[0]), "kinect", true)?;
+    let inputs = read_frame(&mut g, frame)?;
+    let t = default_targets(&inputs.geometry, None)
+        .into_iter()
+        .find(|t| t.object_id == object)
+        .ok_or_else(|| anyhow::anyhow!("object {object} is not a target of this frame"))?;
+    let mask = truth_mask(&inputs.label, &inputs.parts, &t);
+    println!("{}: mask {} px", t.name, mask.area());
+    let target = TargetPart {
+        object: t.annotation_index,
+        part: t.part,
+    };
+    match plan_grasps(&inputs.depth, &mask, &inputs.intrinsics, &cfg) {
+        Ok(set) => {
+            println!("{} grasps, {}", set.grasps.len(), set.counts);
+            for pg in set.grasps.iter().take(
+                std::env::var("TOP")
+                    .ok()
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(10),
+            ) {
+                let c = &pg.camera;
+                let o = inputs.geometry.scene.simulate(c, &target, &cfg.hand);
+                println!(
+                    "q {:.3} est mu {:.2} w {:.3} cw {:.3} d {:.4} ax {:.2?} y {:.2?} | sim coll {:?} mu {:.2} on_target {}",
+                    c.quality,
+                    c.required_friction,
+                    c.width,
+                    c.contact_width,
+                    c.depth,
+                    c.axis(0),
+                    c.axis(1),
+                    o.collision,
+                    o.required_friction,
+                    o.on_target
+                );
+                if let Some([l, r]) = &o.contacts {
+                    println!(
+                        "   sim contacts L {:.4?} n {:.2?} | R {:.4?} n {:.2?}; planned {:.4?}",
+                        l.point, l.normal, r.point, r.normal, c.contacts
+                    );
+                }
+            }
+        }
+        Err(e) => println!("{e}"),
+    }
+    if !jaws {
+        return Ok(());
+    }
+    // Why the jaws fail square to the support plane.
+    let k = &inputs.intrinsics;
+    let cloud = build_scene_cloud(
+        &inputs.depth,
+        &mask,
+        k,
+        &CloudParams {
+            voxel_size: cfg.voxel_size,
+            min_depth: cfg.min_depth,
+            max_depth: cfg.max_depth,
+            pixel_stride: cfg.pixel_stride,
+        },
+    );
+    let grid = VoxelGrid::new(&cloud.points, 0.02);
+    let params = ClosingParams {
+        clearance: cfg.clearance,
+        empty_threshold: cfg.empty_threshold,
+        collision_margin: cfg.collision_margin,
+    };
+    // The true table plane (top face z = 0 of the table frame) in the camera frame.
+    let tfc = gasflow_execute::selection::pose4(&g.scene.camera.pose(frame)?);
+    let cft = gasflow_execute::scene_geometry::rigid_inverse(&tfc);
+    let tn = [cft[0][2] as f32, cft[1][2] as f32, cft[2][2] as f32];
+    let tp = [cft[0][3] as f32, cft[1][3] as f32, cft[2][3] as f32];
+    let support = gasflow_grasp::support_plane::find_support_plane(
+        &cloud.points,
+        &cloud.is_target,
+        &gasflow_grasp::support_plane::SupportParams {
+            inlier_distance: cfg.voxel_size,
+            min_fraction: 0.3,
+            iterations: 200,
+            seed: cfg.seed,
+        },
+    );
+    println!("support plane {support:?}, true table normal {tn:?}");
+    let mut tally: BTreeMap<String, usize> = BTreeMap::new();
+    let mut shown = 0;
+    for si in sample_grasp_points(&cloud, &cfg) {
+        let p = cloud.points[si];
+        let Some(n) = pca_normal_among(&cloud.points, &grid, si, cfg.normal_radius, 6, |j| {
+            cloud.is_target[j as usize]
+        }) else {
+            continue;
+        };
+        let Some(plane) = &support else {
+            println!("no support plane");
+            break;
+        };
+        let a = [-plane.normal[0], -plane.normal[1], -plane.normal[2]];
+        let d_s = plane.height(p) - cfg.support_gap;
+        if si % 3 == 0 {
+            let h = dot([p[0] - tp[0], p[1] - tp[1], p[2] - tp[2]], tn);
+            println!(
+                "sample {si}: pca normal {n:.3?}, angle to the table normal {:.1} deg, height above the table {:.4} m",
+                dot(n, tn).clamp(-1.0, 1.0).acos().to_degrees(),
+                h,
+            );
+        }
+        let (ay0, az0) = approach_basis(a);
+        let mut pts = Vec::new();
+        grid.for_each_within(&cloud.points, p, 0.12, |j| {
+            let q = cloud.points[j as usize];
+            if !cloud.is_target[j as usize] && plane.height(q).abs() < cfg.support_gap {
+                return;
+            }
+            let r = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+            pts.push((
+                [dot(r, a), dot(r, ay0), dot(r, az0)],
+                cloud.is_target[j as usize],
+                j,
+            ));
+        });
+        for ka in 0..cfg.num_angles {
+            let ang = ka as f32 * std::f32::consts::PI / cfg.num_angles as f32;
+            let (s, c) = ang.sin_cos();
+            let local: Vec<LocalPoint> = pts
+                .iter()
+                .map(|&(q, t, j)| LocalPoint {
+                    p: [q[0], c * q[1] + s * q[2], -s * q[1] + c * q[2]],
+                    target: t,
+                    index: j,
+                })
+                .filter(|lp| lp.p[2].abs() < 0.0125)
+                .collect();
+            for d in [d_s] {
+                let r = close_jaws(&local, d, &cfg.hand, &params);
+                let key = format!(
+                    "{:?}",
+                    r.as_ref()
+                        .map(|c| format!("ok, envelope mu {:.1}", c.required_friction.min(9.9)))
+                        .map_err(|e| *e)
+                );
+                *tally.entry(key).or_default() += 1;
+                if matches!(r, Err(gasflow_grasp::jaw_contacts::Rejection::Collision)) && shown < 12
+                {
+                    shown += 1;
+                    // The jaws' extremes as close_jaws finds them, then the points in the pads.
+                    let ins: Vec<&LocalPoint> = local
+                        .iter()
+                        .filter(|lp| {
+                            lp.p[2].abs() < 0.5 * cfg.hand.pad_height
+                                && lp.p[0] > d - cfg.hand.finger_length
+                                && lp.p[0] <= d
+                                && lp.p[1].abs() < 0.04
+                        })
+                        .collect();
+                    let lo = ins.iter().map(|l| l.p[1]).fold(f32::INFINITY, f32::min);
+                    let hi = ins.iter().map(|l| l.p[1]).fold(f32::NEG_INFINITY, f32::max);
+                    let m = cfg.collision_margin;
+                    println!("sample {si} angle {ka} d {d:.4}: collision, y {lo:.4}..{hi:.4}");
+                    for lp in &local {
+                        let q = lp.p;
+                        if q[1] > lo && q[1] < hi {
+                            continue;
+                        }
+                        let out = if q[1] <= lo {
+                            lo - cfg.clearance - q[1]
+                        } else {
+                            q[1] - hi - cfg.clearance
+                        };
+                        if q[0] > d - cfg.hand.finger_length - m
+                            && q[0] <= d + m
+                            && out > -m
+                            && out < cfg.hand.pad_thickness + m
+                            && q[2].abs() < 0.5 * cfg.hand.pad_height + m
+                        {
+                            let w = cloud.points[lp.index as usize];
+                            println!(
+                                "   in pad: local {:.4?} out {out:.4} target {} height {:.4}",
+                                q,
+                                lp.target,
+                                plane.height(w)
+                            );
+                        }
+                    }
+                }
+                if false {
+                    shown += 1;
+                    // The points the pads would squeeze, by y, with their approach depth x.
+                    let inside: Vec<&LocalPoint> = local
+                        .iter()
+                        .filter(|lp| {
+                            lp.p[2].abs() < 0.5 * cfg.hand.pad_height
+                                && lp.p[0] > d - cfg.hand.finger_length
+                                && lp.p[0] <= d
+                                && lp.p[1].abs() < 0.04
+                        })
+                        .collect();
+                    let lo = inside.iter().min_by(|a, b| a.p[1].total_cmp(&b.p[1]));
+                    let hi = inside.iter().max_by(|a, b| a.p[1].total_cmp(&b.p[1]));
+                    let tx: Vec<f32> = inside
+                        .iter()
+                        .filter(|lp| lp.target)
+                        .map(|lp| lp.p[0])
+                        .collect();
+                    let ox: Vec<f32> = inside
+                        .iter()
+                        .filter(|lp| !lp.target)
+                        .map(|lp| lp.p[0])
+                        .collect();
+                    let rng = |v: &[f32]| {
+                        (
+                            v.iter().copied().fold(f32::INFINITY, f32::min),
+                            v.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                        )
+                    };
+                    println!(
+                        "sample {si} n {n:.2?} angle {ka} d {d}: {r:?}\n  inside: {} target x {:.4?}, {} other x {:.4?}\n  lo {:?}\n  hi {:?}",
+                        tx.len(),
+                        rng(&tx),
+                        ox.len(),
+                        rng(&ox),
+                        lo.map(|l| (l.p, l.target)),
+                        hi.map(|l| (l.p, l.target)),
+                    );
+                }
+            }
+        }
+    }
+    for (k, v) in tally {
+        println!("{k}: {v}");
+    }
+    Ok(())
+}
