@@ -112,7 +112,8 @@ impl std::fmt::Display for BenchReport {
         let row = |f: &mut std::fmt::Formatter<'_>, name: &str, ours: f64, theirs: Option<f64>| {
             write!(f, "  {name:<18}{ours:8.3} s")?;
             match theirs {
-                Some(t) => write!(f, "   PyTorch {t:8.3} s: x{:.2} slower", ours / t),
+                Some(t) if ours >= t => write!(f, "   PyTorch {t:8.3} s: x{:.2} slower", ours / t),
+                Some(t) => write!(f, "   PyTorch {t:8.3} s: x{:.2} faster", t / ours),
                 None => Ok(()),
             }
         };
@@ -273,13 +274,13 @@ mod tests {
             config,
             step_s: 2.0,
             meta_iteration_s: 15.0,
-            adaptation_s: 60.0,
+            adaptation_s: 20.0,
             pytorch: Some(pytorch),
         };
         let text = report.to_string();
         assert!(text.contains("PyTorch 2.15.0 CPU, 2 threads, this run"), "{text}");
         assert!(text.contains("x4.00 slower") && text.contains("x1.50 slower"), "{text}");
-        assert!(text.contains("x2.00 slower"), "adaptation ratio: {text}");
+        assert!(text.contains("x1.50 faster"), "adaptation ratio: {text}");
     }
 
     #[test]
