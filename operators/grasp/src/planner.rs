@@ -92,6 +92,9 @@ pub struct PlannerConfig {
     pub contact_patch: f32,
     /// A hand point this far behind the observed surface is in unseen space, metres (0.01).
     pub occlusion_margin: f32,
+    /// A depth pixel without a reading takes the nearest reading within this many pixels for
+    /// the unseen-space test (3): such holes lie on silhouettes, where the surface is.
+    pub occlusion_hole_px: u32,
     /// The fingers are grown by this on every side for the collision test, metres (0.003).
     pub collision_margin: f32,
     /// Contacts may lie up to this many pixels outside the mask, for masks (predicted ones)
@@ -138,6 +141,7 @@ impl Default for PlannerConfig {
             support_approach: true,
             support_gap: 0.002,
             occlusion_margin: 0.01,
+            occlusion_hole_px: 3,
             collision_margin: 0.003,
             mask_tolerance_px: 0,
             clearance: 0.005,
@@ -432,7 +436,13 @@ pub fn plan_grasps(
     }
     let t_cloud = t0.elapsed().as_secs_f64();
 
-    let free_space = FreeSpace::new(depth, k, cfg.occlusion_margin);
+    let free_space = FreeSpace::new(
+        depth,
+        k,
+        cfg.occlusion_margin,
+        cfg.collision_margin,
+        cfg.occlusion_hole_px,
+    );
     let candidates = plan_on_cloud(&cloud, Some(&free_space), cfg);
     let t_cand = t0.elapsed().as_secs_f64();
     let (grasps, counts) = candidates;
