@@ -77,9 +77,14 @@ impl FreeSpace {
     /// filled, the image extended past its border: see the module). Points behind the camera
     /// and pixels with no reading near them count as free: the camera cannot tell.
     pub fn occluded(&self, p: [f32; 3]) -> bool {
-        let Some([u, v]) = self.k.project(p) else {
-            return false;
-        };
+        self.behind(p).is_some_and(|(b, margin)| b > margin)
+    }
+
+    /// How far a camera-frame point lies behind the observed surface (holes filled, the image
+    /// extended past its border), metres, negative in front, with the margin that applies
+    /// there; `None` where the camera cannot tell (behind it, no reading near the pixel).
+    pub fn behind(&self, p: [f32; 3]) -> Option<(f32, f32)> {
+        let [u, v] = self.k.project(p)?;
         let (u, v) = (u.round(), v.round());
         let (w, h) = (self.width as f32, self.height as f32);
         let margin = if u < 0.0 || v < 0.0 || u >= w || v >= h {
@@ -92,7 +97,7 @@ impl FreeSpace {
             v.clamp(0.0, h - 1.0) as usize,
         );
         let z = self.depth_m[v * self.width as usize + u];
-        z > 0.0 && p[2] > z + margin
+        (z > 0.0).then_some((p[2] - z, margin))
     }
 }
 
@@ -145,5 +150,9 @@ mod tests {
         // 5 mm behind: within the margin inside the image, past the outside margin beyond it.
         assert!(!fs.occluded([0.0, 0.0, 0.505]));
         assert!(fs.occluded([0.101, 0.0, 0.505]));
+        // How far behind, with the margin that applies.
+        let (b, m) = fs.behind([0.0, 0.0, 0.505]).expect("a reading");
+        assert!((b - 0.005).abs() < 1e-4 && m == 0.01);
+        assert_eq!(fs.behind([0.0, 0.0, -0.1]), None);
     }
 }

@@ -92,6 +92,9 @@ pub struct PlannerConfig {
     pub contact_patch: f32,
     /// A hand point this far behind the observed surface is in unseen space, metres (0.01).
     pub occlusion_margin: f32,
+    /// Ranking: a grasp loses this much quality per margin its fingers reach behind the
+    /// observed surface (the friction scale: 0.1 = needing 0.1 more mu; 0: none).
+    pub hidden_penalty: f32,
     /// A depth pixel without a reading takes the nearest reading within this many pixels for
     /// the unseen-space test (3): such holes lie on silhouettes, where the surface is.
     pub occlusion_hole_px: u32,
@@ -142,6 +145,7 @@ impl Default for PlannerConfig {
             support_gap: 0.002,
             occlusion_margin: 0.01,
             occlusion_hole_px: 3,
+            hidden_penalty: 0.1,
             collision_margin: 0.003,
             mask_tolerance_px: 0,
             clearance: 0.005,
@@ -746,6 +750,50 @@ pub fn plan_on_cloud(
                                 continue;
                             }
                         };
+                        // A contact above the pad reaches it only as the object swept along
+                        // the approach. Where the camera saw that sweep's end (the contact
+                        // carried down to the pad's top) as free space, the object does not
+                        // reach the pad there: the pad closes on whatever lies outermost at its
+                        // own depth, and when that is not the target it touches the wrong part.
+                        let pad_top = d - hand.pad_length;
+                        if let Some(fs) = free_space
+                            && (0..2).any(|side| {
+                                let q = cloud.points[closing.contacts[side] as usize];
+                                let r = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                                let lack = pad_top - dot(r, a);
+                                let seen_free = lack > 0.0
+                                    && fs
+                                        .behind([
+                                            q[0] + lack * a[0],
+                                            q[1] + lack * a[1],
+                                            q[2] + lack * a[2],
+                                        ])
+                                        .is_some_and(|(b, _)| b < -cfg.occlusion_margin);
+                                if !seen_free {
+                                    return false;
+                                }
+                                // Outermost target and other points at the pad's depth
+                                // (outward positive); within the collision margin of each
+                                // other the other part may be touched first.
+                                let sign = if side == 0 { -1.0 } else { 1.0 };
+                                let mut outer = [f32::NEG_INFINITY; 2];
+                                for lp in &local {
+                                    if lp.p[0] >= pad_top
+                                        && lp.p[0] <= d
+                                        && lp.p[2].abs() < 0.5 * hand.pad_height
+                                        && lp.p[1] >= closing.y_min
+                                        && lp.p[1] <= closing.y_max
+                                    {
+                                        let o = &mut outer[lp.target as usize];
+                                        *o = o.max(sign * lp.p[1]);
+                                    }
+                                }
+                                outer[0] > outer[1] - cfg.collision_margin
+                            })
+                        {
+                            counts.count(Rejection::OffTarget);
+                            continue;
+                        }
                         // A contact whose observed surface faces the finger is touched on that
                         // surface: its own normal replaces the envelope's.
                         let mut n_in = closing.envelope_normals;
@@ -763,7 +811,6 @@ pub fn plan_on_cloud(
                             // Soft pads touch a patch: any pair of it may carry the squeeze.
                             patches[0].clear();
                             patches[1].clear();
-                            let pad_top = d - hand.pad_length;
                             for lp in &local {
                                 let q = lp.p;
                                 if !lp.target
@@ -858,18 +905,24 @@ pub fn plan_on_cloud(
                         ];
                         let rotation: [[f32; 3]; 3] =
                             std::array::from_fn(|i| [a[i], y_axis[i], z_axis[i]]);
-                        if let Some(fs) = free_space
-                            && hand_occluded(fs, &rotation, t, closing.width, d, hand)
-                        {
-                            counts.occluded += 1;
-                            continue;
-                        }
+                        let hidden = match free_space {
+                            Some(fs) => {
+                                match hand_hidden(fs, &rotation, t, closing.width, d, hand) {
+                                    Some(h) => h,
+                                    None => {
+                                        counts.occluded += 1;
+                                        continue;
+                                    }
+                                }
+                            }
+                            None => 0.0,
+                        };
                         counts.valid += 1;
                         out.push(Grasp {
                             score: 1.1 - rung,
                             friction: rung,
                             required_friction: mu,
-                            quality: grasp_quality(mu, d, d_max),
+                            quality: grasp_quality(mu, d, d_max) - cfg.hidden_penalty * hidden,
                             width: closing.width,
                             contact_width: closing.y_max - closing.y_min,
                             height: hand.finger_height,
@@ -906,6 +959,22 @@ pub fn hand_occluded(
     depth: f32,
     hand: &PandaHand,
 ) -> bool {
+    hand_hidden(fs, rotation, t, width, depth, hand).is_none()
+}
+
+/// `None` where sample points of the fingers or the hand body lie in space the camera could
+/// not see (more than the margin behind the observed surface); else how far the fingers reach
+/// behind it, as a fraction of the margin (0: every finger point in front of the surface, 1: at
+/// the margin). A finger that slides within the margin behind a surface may be meeting its
+/// unseen far side, or only the noise of a silhouette.
+pub fn hand_hidden(
+    fs: &FreeSpace,
+    rotation: &[[f32; 3]; 3],
+    t: [f32; 3],
+    width: f32,
+    depth: f32,
+    hand: &PandaHand,
+) -> Option<f32> {
     let to_cam = |q: [f32; 3]| {
         let mut w = t;
         for (i, wi) in w.iter_mut().enumerate() {
@@ -913,32 +982,38 @@ pub fn hand_occluded(
         }
         w
     };
-    hand.boxes(width, depth, false).iter().any(|b| {
-        let n = if b.name == "hand body" {
-            [2usize, 3, 2]
-        } else {
-            [4usize, 2, 2]
+    let mut hidden = 0.0f32;
+    for b in hand.boxes(width, depth, false) {
+        let body = b.name == "hand body";
+        let n = if body { [2usize, 3, 2] } else { [4usize, 2, 2] };
+        let f = |m: usize, n: usize| {
+            if n <= 1 {
+                0.5
+            } else {
+                m as f32 / (n - 1) as f32
+            }
         };
-        (0..n[0]).any(|i| {
-            (0..n[1]).any(|j| {
-                (0..n[2]).any(|k| {
-                    let f = |m: usize, n: usize| {
-                        if n <= 1 {
-                            0.5
-                        } else {
-                            m as f32 / (n - 1) as f32
-                        }
-                    };
+        for i in 0..n[0] {
+            for j in 0..n[1] {
+                for k in 0..n[2] {
                     let q = [
                         b.min[0] + (b.max[0] - b.min[0]) * f(i, n[0]),
                         b.min[1] + (b.max[1] - b.min[1]) * f(j, n[1]),
                         b.min[2] + (b.max[2] - b.min[2]) * f(k, n[2]),
                     ];
-                    fs.occluded(to_cam(q))
-                })
-            })
-        })
-    })
+                    if let Some((behind, margin)) = fs.behind(to_cam(q)) {
+                        if behind > margin {
+                            return None;
+                        }
+                        if !body && margin > 0.0 {
+                            hidden = hidden.max(behind / margin);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Some(hidden.max(0.0))
 }
 
 /// Ranking: less friction needed is better; among equals, deeper fingers (more of the object

@@ -416,3 +416,34 @@ fn soft_pads_need_less_friction_on_a_ball_wider_than_the_opening() {
     });
     assert!(patch < line - 0.01, "patch {patch}, line {line}");
 }
+
+#[test]
+fn fingers_within_the_margin_behind_a_surface_rank_by_how_far() {
+    use gasflow_grasp::free_space::FreeSpace;
+    use gasflow_grasp::planner::hand_hidden;
+    // A wall at 0.5 m filling the view; the hand approaches along the camera ray.
+    let depth = DepthImage {
+        width: 200,
+        height: 200,
+        data: vec![500; 200 * 200],
+    };
+    let k = Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: 100.0,
+        cy: 100.0,
+    };
+    let fs = FreeSpace::new(&depth, &k, 0.01, 0.003, 3);
+    let hand = gasflow_grasp::PandaHand::default();
+    // Columns: approach = camera z, closing = camera x, height = camera y.
+    let rotation = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]];
+    let d = 0.02;
+    let hidden = |tip_z: f32| hand_hidden(&fs, &rotation, [0.0, 0.0, tip_z - d], 0.04, d, &hand);
+    // Fingertips in front of the wall: nothing hidden.
+    assert_eq!(hidden(0.495), Some(0.0));
+    // 5 mm behind: half the 1 cm margin.
+    let h = hidden(0.505).expect("within the margin");
+    assert!((h - 0.5).abs() < 0.02, "hidden {h}");
+    // 2 cm behind: refused.
+    assert_eq!(hidden(0.52), None);
+}
