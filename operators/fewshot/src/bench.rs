@@ -278,8 +278,14 @@ mod tests {
             pytorch: Some(pytorch),
         };
         let text = report.to_string();
-        assert!(text.contains("PyTorch 2.15.0 CPU, 2 threads, this run"), "{text}");
-        assert!(text.contains("x4.00 slower") && text.contains("x1.50 slower"), "{text}");
+        assert!(
+            text.contains("PyTorch 2.15.0 CPU, 2 threads, this run"),
+            "{text}"
+        );
+        assert!(
+            text.contains("x4.00 slower") && text.contains("x1.50 slower"),
+            "{text}"
+        );
         assert!(text.contains("x1.50 faster"), "adaptation ratio: {text}");
     }
 
@@ -288,7 +294,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let config = BenchConfig::default();
         let missing = run_pytorch(&config, &dir.path().join("no-such-python")).unwrap_err();
-        assert!(missing.contains("could not run") && missing.contains("no-such-python"), "{missing}");
+        assert!(
+            missing.contains("could not run") && missing.contains("no-such-python"),
+            "{missing}"
+        );
         let python = fake_python(
             dir.path(),
             "echo \"ModuleNotFoundError: No module named 'torch'\" >&2; exit 1",
