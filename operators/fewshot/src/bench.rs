@@ -148,13 +148,12 @@ pub fn run_pytorch(config: &BenchConfig, python: &Path) -> Result<PytorchReport,
     let output = output.map_err(|e| format!("could not run `{}`: {e}", python.display()))?;
     if !output.status.success() {
         let stderr = String::from_utf8_lossy(&output.stderr);
-        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
-        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        let lines: Vec<&str> = stderr.lines().collect();
         return Err(format!(
             "the PyTorch baseline failed under `{}` ({}): {}",
             python.display(),
             output.status,
-            tail.join(" | ")
+            lines[lines.len().saturating_sub(3)..].join(" | ")
         ));
     }
     let stdout = String::from_utf8_lossy(&output.stdout);
