@@ -99,16 +99,7 @@ fn main() -> anyhow::Result<()> {
     let cft = gasflow_execute::scene_geometry::rigid_inverse(&tfc);
     let tn = [cft[0][2] as f32, cft[1][2] as f32, cft[2][2] as f32];
     let tp = [cft[0][3] as f32, cft[1][3] as f32, cft[2][3] as f32];
-    let support = gasflow_grasp::support_plane::find_support_plane(
-        &cloud.points,
-        &cloud.is_target,
-        &gasflow_grasp::support_plane::SupportParams {
-            inlier_distance: cfg.voxel_size,
-            min_fraction: 0.3,
-            iterations: 200,
-            seed: cfg.seed,
-        },
-    );
+    let support = gasflow_grasp::planner::support_plane_of(&cloud, &cfg);
     println!("support plane {support:?}, true table normal {tn:?}");
     let mut tally: BTreeMap<String, usize> = BTreeMap::new();
     let mut shown = 0;
@@ -210,46 +201,6 @@ fn main() -> anyhow::Result<()> {
                             );
                         }
                     }
-                }
-                if false {
-                    shown += 1;
-                    // The points the pads would squeeze, by y, with their approach depth x.
-                    let inside: Vec<&LocalPoint> = local
-                        .iter()
-                        .filter(|lp| {
-                            lp.p[2].abs() < 0.5 * cfg.hand.pad_height
-                                && lp.p[0] > d - cfg.hand.finger_length
-                                && lp.p[0] <= d
-                                && lp.p[1].abs() < 0.04
-                        })
-                        .collect();
-                    let lo = inside.iter().min_by(|a, b| a.p[1].total_cmp(&b.p[1]));
-                    let hi = inside.iter().max_by(|a, b| a.p[1].total_cmp(&b.p[1]));
-                    let tx: Vec<f32> = inside
-                        .iter()
-                        .filter(|lp| lp.target)
-                        .map(|lp| lp.p[0])
-                        .collect();
-                    let ox: Vec<f32> = inside
-                        .iter()
-                        .filter(|lp| !lp.target)
-                        .map(|lp| lp.p[0])
-                        .collect();
-                    let rng = |v: &[f32]| {
-                        (
-                            v.iter().copied().fold(f32::INFINITY, f32::min),
-                            v.iter().copied().fold(f32::NEG_INFINITY, f32::max),
-                        )
-                    };
-                    println!(
-                        "sample {si} n {n:.2?} angle {ka} d {d}: {r:?}\n  inside: {} target x {:.4?}, {} other x {:.4?}\n  lo {:?}\n  hi {:?}",
-                        tx.len(),
-                        rng(&tx),
-                        ox.len(),
-                        rng(&ox),
-                        lo.map(|l| (l.p, l.target)),
-                        hi.map(|l| (l.p, l.target)),
-                    );
                 }
             }
         }

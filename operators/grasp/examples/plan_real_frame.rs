@@ -24,8 +24,8 @@ fn main() -> anyhow::Result<()> {
     };
     println!("threads: {}", rayon::current_num_threads());
     {
+        use gasflow_grasp::planner::{support_band, support_plane_of};
         use gasflow_grasp::point_cloud::{CloudParams, build_scene_cloud};
-        use gasflow_grasp::support_plane::{SupportParams, find_support_plane};
         let cloud = build_scene_cloud(
             &depth,
             &mask,
@@ -37,27 +37,14 @@ fn main() -> anyhow::Result<()> {
                 pixel_stride: cfg.pixel_stride,
             },
         );
-        let plane = find_support_plane(
-            &cloud.points,
-            &cloud.is_target,
-            &SupportParams {
-                inlier_distance: cfg.voxel_size,
-                min_fraction: 0.3,
-                iterations: 200,
-                seed: cfg.seed,
-            },
-        );
+        let plane = support_plane_of(&cloud, &cfg);
         if let Some(pl) = plane {
             let on = |t: bool| {
                 cloud
                     .points
                     .iter()
                     .zip(&cloud.is_target)
-                    .filter(|(q, it)| {
-                        **it == t
-                            && pl.height(**q).abs()
-                                < (3.0 * pl.noise).min(cfg.voxel_size).max(cfg.support_gap)
-                    })
+                    .filter(|(q, it)| **it == t && pl.height(**q).abs() < support_band(&pl, &cfg))
                     .count()
             };
             println!(

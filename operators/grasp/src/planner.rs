@@ -492,6 +492,27 @@ pub fn plan_grasps(
     })
 }
 
+/// The support plane under `cloud`'s target, fitted as the planner fits it (RANSAC on the points
+/// off the mask, inliers within a voxel), whatever `support_approach` says.
+pub fn support_plane_of(cloud: &SceneCloud, cfg: &PlannerConfig) -> Option<SupportPlane> {
+    find_support_plane(
+        &cloud.points,
+        &cloud.is_target,
+        &SupportParams {
+            inlier_distance: cfg.voxel_size,
+            min_fraction: 0.3,
+            iterations: 200,
+            seed: cfg.seed,
+        },
+    )
+}
+
+/// Points within this distance of `plane` are the plane: 3 sigma of its noise, at most the
+/// fit's inlier distance (a voxel), at least `support_gap`.
+pub fn support_band(plane: &SupportPlane, cfg: &PlannerConfig) -> f32 {
+    (3.0 * plane.noise).min(cfg.voxel_size).max(cfg.support_gap)
+}
+
 /// Most observed points per contact patch the friction looks at.
 const MAX_PATCH: usize = 12;
 
@@ -569,24 +590,12 @@ pub fn plan_on_cloud(
     let views = fibonacci_views(cfg.num_views);
     let d_max = cfg.depths.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let support = if cfg.support_approach {
-        find_support_plane(
-            &cloud.points,
-            &cloud.is_target,
-            &SupportParams {
-                inlier_distance: cfg.voxel_size,
-                min_fraction: 0.3,
-                iterations: 200,
-                seed: cfg.seed,
-            },
-        )
+        support_plane_of(cloud, cfg)
     } else {
         None
     };
-    // Points of the support plane (within 3 sigma of its noise, at most the fit's inlier
-    // distance, at least `support_gap`): the plane stands for them in the finger tests; the
-    // fingers stay above that band.
-    let band_of =
-        |plane: &SupportPlane| (3.0 * plane.noise).min(cfg.voxel_size).max(cfg.support_gap);
+    // The plane stands for the points of its band in the finger tests; the fingers stay above.
+    let band_of = |plane: &SupportPlane| support_band(plane, cfg);
     let on_support: Vec<bool> = match &support {
         Some(plane) => {
             let b = band_of(plane);
@@ -948,18 +957,6 @@ pub fn plan_on_cloud(
         grasps.extend(g);
     }
     (grasps, counts)
-}
-
-/// Whether sample points of the fingers or the hand body lie in space the camera could not see.
-pub fn hand_occluded(
-    fs: &FreeSpace,
-    rotation: &[[f32; 3]; 3],
-    t: [f32; 3],
-    width: f32,
-    depth: f32,
-    hand: &PandaHand,
-) -> bool {
-    hand_hidden(fs, rotation, t, width, depth, hand).is_none()
 }
 
 /// `None` where sample points of the fingers or the hand body lie in space the camera could
