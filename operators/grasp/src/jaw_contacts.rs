@@ -60,6 +60,9 @@ pub struct Closing {
 pub struct ClosingParams {
     /// Free space the fingers need beside the object on each side, metres.
     pub clearance: f32,
+    /// Where the object is too wide for `clearance` on both sides, the fingers may come this
+    /// close (the collision margin then shrinks with it), metres.
+    pub min_clearance: f32,
     /// Fewer points between the fingers than this is an empty grasp.
     pub empty_threshold: usize,
     /// The fingers are grown by this on every side for the collision test, metres: the cloud
@@ -109,7 +112,7 @@ pub fn close_jaws_at_depths(
     out.clear();
     let hz = 0.5 * hand.pad_height;
     let half_open = 0.5 * hand.max_opening;
-    let widest = hand.max_opening - 2.0 * params.clearance;
+    let widest = hand.max_opening - 2.0 * params.min_clearance.min(params.clearance);
     let enough = params.empty_threshold.max(1);
     let mut spans = vec![
         Span {
@@ -187,10 +190,12 @@ fn finish_closing(
     if sp.count < params.empty_threshold.max(1) {
         return Err(Rejection::Empty);
     }
-    let width = y_max - y_min + 2.0 * params.clearance;
-    if width > hand.max_opening {
+    let span = y_max - y_min;
+    let clearance = params.clearance.min(0.5 * (hand.max_opening - span));
+    if clearance < params.min_clearance.min(params.clearance) - 1e-7 {
         return Err(Rejection::TooWide);
     }
+    let width = span + 2.0 * clearance;
     if !points[i_min].target || !points[i_max].target {
         return Err(Rejection::OffTarget);
     }
@@ -198,7 +203,10 @@ fn finish_closing(
     // inner faces sit `clearance` outside the extremes; `out` is a point's distance outward
     // of its side's inner face. Within the pads' height a point anywhere along the finger
     // counts against the pad: the object swept along the approach reaches down to it.
-    let m = params.collision_margin.max(0.0);
+    let m = params
+        .collision_margin
+        .min(clearance - 0.5 * params.min_clearance)
+        .max(0.0);
     let pad_top = depth - hand.pad_length;
     let (link_in, link_out) = (hand.link_setback, hand.link_setback + hand.link_thickness);
     let lz = 0.5 * hand.link_height;
@@ -209,9 +217,9 @@ fn finish_closing(
             continue;
         }
         let out = if q[1] <= y_min {
-            (y_min - params.clearance) - q[1]
+            (y_min - clearance) - q[1]
         } else {
-            q[1] - (y_max + params.clearance)
+            q[1] - (y_max + clearance)
         };
         if out >= reach || q[0] <= root - m || q[0] > depth + m {
             continue;
@@ -369,6 +377,7 @@ mod tests {
 
     const PARAMS: ClosingParams = ClosingParams {
         clearance: 0.005,
+        min_clearance: 0.005,
         empty_threshold: 10,
         collision_margin: 0.003,
     };
@@ -423,6 +432,26 @@ mod tests {
             close_jaws(&pts, 0.03, &hand, &PARAMS).unwrap_err(),
             Rejection::OffTarget
         );
+    }
+
+    #[test]
+    fn a_wide_object_gets_the_opening_that_is_left() {
+        let hand = PandaHand::default();
+        let tight = ClosingParams {
+            min_clearance: 0.0015,
+            ..PARAMS
+        };
+        // 7.6 cm: 2 mm on each side is left of the 8 cm opening; the table is far below.
+        let c = close_jaws(&scene(0.038, 0.0, 0.05), 0.03, &hand, &tight).expect("closes");
+        assert!((c.width - hand.max_opening).abs() < 1e-5, "{}", c.width);
+        // 7.8 cm: 1 mm on each side is under the least clearance.
+        assert_eq!(
+            close_jaws(&scene(0.039, 0.0, 0.05), 0.03, &hand, &tight).unwrap_err(),
+            Rejection::TooWide
+        );
+        // A narrow object keeps the full clearance.
+        let c = close_jaws(&scene(0.02, 0.0, 0.05), 0.03, &hand, &tight).expect("closes");
+        assert!((c.width - 0.05).abs() < 1e-5, "{}", c.width);
     }
 
     #[test]

@@ -105,6 +105,11 @@ pub struct PlannerConfig {
     pub mask_tolerance_px: u32,
     /// Free space each finger needs beside the object, metres (0.005).
     pub clearance: f32,
+    /// ... or what the opening leaves, down to this, where the object is too wide for
+    /// `clearance`; the collision margin then shrinks to the clearance less half of this,
+    /// metres (0.0015). Custom scenes: a 8.8 cm ball, pinched on a 7.7 cm chord, 0 -> 5 of 9
+    /// (1 mm: its pads hit it; 2 mm and more: it needs mu 0.61-0.69).
+    pub min_clearance: f32,
     /// Fewer points between the fingers is an empty grasp (10, graspnetAPI).
     pub empty_threshold: usize,
     /// Candidates needing more friction than this are dropped (1.2, the ladder's top).
@@ -149,6 +154,7 @@ impl Default for PlannerConfig {
             collision_margin: 0.003,
             mask_tolerance_px: 0,
             clearance: 0.005,
+            min_clearance: 0.0015,
             empty_threshold: 10,
             max_friction: 1.2,
             nms_translation: 0.03,
@@ -384,6 +390,9 @@ fn validate(
     }
     if !(0.0..=0.05).contains(&cfg.support_gap) || !(0.0..=0.05).contains(&cfg.contact_patch) {
         return bad("support_gap and contact_patch must lie in 0..0.05 m");
+    }
+    if !(0.0..=0.05).contains(&cfg.clearance) || !(0.0..=0.05).contains(&cfg.min_clearance) {
+        return bad("clearance and min_clearance must lie in 0..0.05 m");
     }
     if cfg.mask_tolerance_px > 50 {
         return bad("mask_tolerance_px must be at most 50");
@@ -637,6 +646,7 @@ pub fn plan_on_cloud(
         + 2.0 * cfg.coarse_voxel_size;
     let params = ClosingParams {
         clearance: cfg.clearance,
+        min_clearance: cfg.min_clearance,
         empty_threshold: cfg.empty_threshold,
         collision_margin: cfg.collision_margin,
     };

@@ -386,9 +386,9 @@ fn ball(radius: f32) -> gasflow_grasp::mesh::MeshObject {
 }
 
 #[test]
-fn soft_pads_need_less_friction_on_a_ball_wider_than_the_opening() {
-    // 8.8 cm across: only chords 2.6 cm or more off its centre fit the 8 cm opening (with the
-    // clearance), their end normals about 37 degrees off the closing line (mu 0.75); pairs
+fn a_ball_wider_than_the_opening_needs_less_friction_with_soft_pads_and_tight_fingers() {
+    // 8.8 cm across: with 5 mm clearance only chords 2.6 cm or more off its centre fit the
+    // 8 cm opening, their end normals about 37 degrees off the closing line (mu 0.75); pairs
     // within the pads' 2 mm patches are nearer antipodal (the simulator judges on such
     // patches too). The observed points hold few such pairs: the gain is small, but there.
     let scene = render_scene(
@@ -409,12 +409,23 @@ fn soft_pads_need_less_friction_on_a_ball_wider_than_the_opening() {
             .camera
             .required_friction
     };
-    let patch = best_mu(&PlannerConfig::default());
+    let full_clearance = PlannerConfig {
+        min_clearance: 0.005,
+        ..PlannerConfig::default()
+    };
+    let patch = best_mu(&full_clearance);
     let line = best_mu(&PlannerConfig {
         contact_patch: 0.0,
-        ..PlannerConfig::default()
+        ..full_clearance.clone()
     });
     assert!(patch < line - 0.01, "patch {patch}, line {line}");
+    // With the fingers 1.5 mm off the ball where 5 mm do not fit, chords up to 7.7 cm fit:
+    // about 28 degrees off the closing line, within mu 0.6.
+    let tight = best_mu(&PlannerConfig::default());
+    assert!(
+        tight <= 0.6 && tight < patch - 0.1,
+        "tight {tight}, patch {patch}"
+    );
 }
 
 #[test]
