@@ -62,6 +62,9 @@ fn main() -> anyhow::Result<()> {
                     o.required_friction,
                     o.on_target
                 );
+                if let Some(hit) = &o.collision {
+                    locate_collision(&inputs, c, &cfg.hand, hit);
+                }
                 if let Some([l, r]) = &o.contacts {
                     println!(
                         "   sim contacts L {:.4?} n {:.2?} | R {:.4?} n {:.2?}; planned {:.4?}",
@@ -91,6 +94,7 @@ fn main() -> anyhow::Result<()> {
     let grid = VoxelGrid::new(&cloud.points, 0.02);
     let params = ClosingParams {
         clearance: cfg.clearance,
+        min_clearance: cfg.min_clearance,
         empty_threshold: cfg.empty_threshold,
         collision_margin: cfg.collision_margin,
     };
@@ -209,4 +213,99 @@ fn main() -> anyhow::Result<()> {
         println!("{k}: {v}");
     }
     Ok(())
+}
+
+/// Where the colliding box meets the scene: for points of the box, whether the camera saw them
+/// free (in front of the observed surface), within 1 cm behind it, or deeper; and what the
+/// camera ray to them hits first.
+fn locate_collision(
+    inputs: &gasflow_execute::scene_bench::FrameInputs,
+    g: &gasflow_grasp::Grasp,
+    hand: &gasflow_grasp::PandaHand,
+    hit: &str,
+) {
+    let name = hit.split(" / ").next().unwrap_or("");
+    let Some(b) = hand
+        .boxes(g.width, g.depth, true)
+        .into_iter()
+        .find(|b| b.name == name)
+    else {
+        return;
+    };
+    let k = &inputs.intrinsics;
+    let (w, h) = (inputs.depth.width as i64, inputs.depth.height as i64);
+    let mut tally: BTreeMap<String, usize> = BTreeMap::new();
+    let n = 6;
+    for i in 0..n {
+        for j in 0..n {
+            for l in 0..n {
+                let f = |t: usize, lo: f32, hi: f32| lo + (hi - lo) * (t as f32 + 0.5) / n as f32;
+                let q = [
+                    f(i, b.min[0], b.max[0]),
+                    f(j, b.min[1], b.max[1]),
+                    f(l, b.min[2], b.max[2]),
+                ];
+                let r = &g.rotation;
+                let p: [f32; 3] = std::array::from_fn(|a| {
+                    g.translation[a] + r[a][0] * q[0] + r[a][1] * q[1] + r[a][2] * q[2]
+                });
+                let u = (k.fx * p[0] / p[2] + k.cx).round() as i64;
+                let v = (k.fy * p[1] / p[2] + k.cy).round() as i64;
+                let seen = if u < 0 || v < 0 || u >= w || v >= h {
+                    "outside the image".to_string()
+                } else {
+                    let z = inputs.depth.data[(v * w + u) as usize] as f32 / 1000.0;
+                    if z == 0.0 {
+                        "no depth".into()
+                    } else if p[2] < z {
+                        "seen free".into()
+                    } else if p[2] < z + 0.01 {
+                        "< 1 cm behind".into()
+                    } else {
+                        ">= 1 cm behind".into()
+                    }
+                };
+                let len = dot(p, p).sqrt();
+                let dir = [p[0] / len, p[1] / len, p[2] / len];
+                let first = match inputs.geometry.scene.cast_ray([0.0; 3], dir, 3.0) {
+                    Some(hit) if hit.distance < len => format!(
+                        "behind {} part {}",
+                        inputs.geometry.scene.name(hit.object),
+                        hit.part
+                    ),
+                    Some(_) => "in front of the first hit".into(),
+                    None => "no hit".into(),
+                };
+                *tally.entry(format!("{seen}, {first}")).or_default() += 1;
+            }
+        }
+    }
+    println!("   {name} sample points: {tally:?}");
+    // Which way out: the collision at other openings, depths and pad heights.
+    let mut tries = Vec::new();
+    for (label, dw, dd) in [
+        ("w+2mm", 0.002, 0.0),
+        ("w+4mm", 0.004, 0.0),
+        ("w-2mm", -0.002, 0.0),
+        ("d-3mm", 0.0, -0.003),
+        ("d-6mm", 0.0, -0.006),
+        ("d+3mm", 0.0, 0.003),
+    ] {
+        let mut g2 = g.clone();
+        g2.width += dw;
+        g2.depth += dd;
+        // Depth moves the fingertips along the approach, as the planner's grid does.
+        for a in 0..3 {
+            g2.translation[a] += dd * g.rotation[a][0];
+        }
+        tries.push(format!(
+            "{label}: {}",
+            inputs
+                .geometry
+                .scene
+                .hand_collision(&g2, hand)
+                .unwrap_or_else(|| "free".into())
+        ));
+    }
+    println!("   {}", tries.join("; "));
 }
