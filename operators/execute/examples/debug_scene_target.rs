@@ -281,31 +281,78 @@ fn locate_collision(
         }
     }
     println!("   {name} sample points: {tally:?}");
-    // Which way out: the collision at other openings, depths and pad heights.
-    let mut tries = Vec::new();
-    for (label, dw, dd) in [
-        ("w+2mm", 0.002, 0.0),
-        ("w+4mm", 0.004, 0.0),
-        ("w-2mm", -0.002, 0.0),
-        ("d-3mm", 0.0, -0.003),
-        ("d-6mm", 0.0, -0.006),
-        ("d+3mm", 0.0, 0.003),
-    ] {
-        let mut g2 = g.clone();
-        g2.width += dw;
-        g2.depth += dd;
-        // Depth moves the fingertips along the approach, as the planner's grid does.
-        for a in 0..3 {
-            g2.translation[a] += dd * g.rotation[a][0];
-        }
-        tries.push(format!(
-            "{label}: {}",
-            inputs
+    // Where the scene surface crosses the box: rays along the closing axis through it.
+    let r = &g.rotation;
+    let to_cam = |q: [f32; 3]| -> [f32; 3] {
+        std::array::from_fn(|a| g.translation[a] + r[a][0] * q[0] + r[a][1] * q[1] + r[a][2] * q[2])
+    };
+    let yaxis = [r[0][1], r[1][1], r[2][1]];
+    let span = b.max[1] - b.min[1];
+    let mut crossings = Vec::new();
+    for i in 0..=8 {
+        for l in 0..=8 {
+            let x = b.min[0] + (b.max[0] - b.min[0]) * i as f32 / 8.0;
+            let z = b.min[2] + (b.max[2] - b.min[2]) * l as f32 / 8.0;
+            if let Some(hit) = inputs
                 .geometry
                 .scene
-                .hand_collision(&g2, hand)
-                .unwrap_or_else(|| "free".into())
-        ));
+                .cast_ray(to_cam([x, b.min[1], z]), yaxis, span)
+            {
+                let yl = b.min[1] + hit.distance;
+                let cam = to_cam([x, yl, z]);
+                let u = (k.fx * cam[0] / cam[2] + k.cx).round() as i64;
+                let v = (k.fy * cam[1] / cam[2] + k.cy).round() as i64;
+                let obs = if u >= 0 && v >= 0 && u < w && v < h {
+                    inputs.depth.data[(v * w + u) as usize] as f32 / 1000.0 - cam[2]
+                } else {
+                    f32::NAN
+                };
+                crossings.push(format!(
+                    "x {x:.4} y {yl:.4} z {z:.4} part {} obs-z {obs:+.4}",
+                    hit.part
+                ));
+            }
+        }
     }
-    println!("   {}", tries.join("; "));
+    println!(
+        "   box x {:.4}..{:.4} y {:.4}..{:.4} z {:.4}..{:.4}; {} of 81 rays cross it",
+        b.min[0],
+        b.max[0],
+        b.min[1],
+        b.max[1],
+        b.min[2],
+        b.max[2],
+        crossings.len()
+    );
+    for c in crossings.iter().step_by((crossings.len() / 8).max(1)) {
+        println!("     {c}");
+    }
+
+    // Which face of the box meets the scene: the collision with that face pulled in by 2 mm.
+    let mut tries = Vec::new();
+    let shrunk = |f: &dyn Fn(&mut gasflow_grasp::PandaHand, &mut gasflow_grasp::Grasp)| {
+        let (mut h2, mut g2) = (hand.clone(), g.clone());
+        f(&mut h2, &mut g2);
+        inputs.geometry.scene.hand_collision(&g2, &h2).is_none()
+    };
+    let faces: [(
+        &str,
+        &dyn Fn(&mut gasflow_grasp::PandaHand, &mut gasflow_grasp::Grasp),
+    ); 5] = [
+        ("inner (wider)", &|_, g| g.width += 0.004),
+        ("outer", &|h, _| h.pad_thickness -= 0.002),
+        ("tip", &|h, g| {
+            g.depth -= 0.002;
+            h.pad_length -= 0.002;
+            h.finger_length -= 0.002;
+        }),
+        ("top", &|h, _| h.pad_length -= 0.002),
+        ("sides (height)", &|h, _| h.pad_height -= 0.004),
+    ];
+    for (face, f) in faces {
+        if shrunk(f) {
+            tries.push(face);
+        }
+    }
+    println!("   freed by moving in 2 mm: {:?}", tries);
 }

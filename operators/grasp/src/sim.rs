@@ -11,6 +11,7 @@ use parry3d::math::{Pose, Vector};
 use parry3d::query::{PointQuery, Ray, RayCast, intersection_test};
 use parry3d::shape::{Cuboid, TriMesh, TriMeshFlags};
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
 
 /// Hits within this distance of a jaw's first touch form its contact patch, metres.
 pub const CONTACT_PATCH: f32 = 0.002;
@@ -29,6 +30,8 @@ pub enum SimError {
 /// The scene's meshes, placed in one frame (the grasps' frame), ready for queries.
 pub struct SimScene {
     meshes: Vec<TriMesh>,
+    /// Per object, its closed pieces: the only ones an inside test can trust.
+    solids: Vec<Vec<TriMesh>>,
     parts: Vec<Vec<u32>>,
     names: Vec<String>,
 }
@@ -87,6 +90,7 @@ impl SimScene {
     /// Places every object's mesh by its pose in the scene frame.
     pub fn new(objects: &[MeshObject]) -> Result<SimScene, SimError> {
         let mut meshes = Vec::new();
+        let mut solids = Vec::new();
         let mut parts = Vec::new();
         let mut names = Vec::new();
         for (index, o) in objects.iter().enumerate() {
@@ -121,14 +125,21 @@ impl SimScene {
                     Vector::new(q.x as f32, q.y as f32, q.z as f32)
                 })
                 .collect();
+            let pieces = closed_pieces(&verts, &o.faces)
+                .into_iter()
+                .map(|(v, f)| TriMesh::with_flags(v, f, TriMeshFlags::ORIENTED))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| bad(format!("{e:?}")))?;
             let mesh = TriMesh::with_flags(verts, o.faces.clone(), TriMeshFlags::ORIENTED)
                 .map_err(|e| bad(format!("{e:?}")))?;
             meshes.push(mesh);
+            solids.push(pieces);
             parts.push(o.face_parts.clone());
             names.push(o.name.clone());
         }
         Ok(SimScene {
             meshes,
+            solids,
             parts,
             names,
         })
@@ -180,7 +191,15 @@ impl SimScene {
                 let touching = intersection_test(&pose, &cuboid, &Pose::IDENTITY, mesh)
                     .map(|i| i.intersecting)
                     .unwrap_or(false);
-                if touching || mesh.contains_point(&Pose::IDENTITY, v3(w)) {
+                // A box that touches no surface may still sit inside a solid piece. Open
+                // pieces (a mug's handle tube, its ends buried in the wall) have no inside:
+                // parry's test would call points beside them inside.
+                let inside = || {
+                    self.solids[object]
+                        .iter()
+                        .any(|s| s.contains_point(&Pose::IDENTITY, v3(w)))
+                };
+                if touching || inside() {
                     return Some(format!("{} / {}", b.name, self.names[object]));
                 }
             }
@@ -281,5 +300,96 @@ impl SimScene {
     /// Name of object `i`.
     pub fn name(&self, i: usize) -> &str {
         &self.names[i]
+    }
+}
+
+/// The closed pieces of a mesh (connected by shared vertices, every edge shared by exactly two
+/// faces), each re-indexed.
+fn closed_pieces(verts: &[Vector], faces: &[[u32; 3]]) -> Vec<(Vec<Vector>, Vec<[u32; 3]>)> {
+    fn root(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            parent[i as usize] = parent[parent[i as usize] as usize];
+            i = parent[i as usize];
+        }
+        i
+    }
+    let mut parent: Vec<u32> = (0..verts.len() as u32).collect();
+    for f in faces {
+        for k in 1..3 {
+            let (a, b) = (root(&mut parent, f[0]), root(&mut parent, f[k]));
+            parent[a as usize] = b;
+        }
+    }
+    let mut groups: BTreeMap<u32, Vec<[u32; 3]>> = BTreeMap::new();
+    for f in faces {
+        groups.entry(root(&mut parent, f[0])).or_default().push(*f);
+    }
+    let mut out = Vec::new();
+    for fs in groups.into_values() {
+        let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+        for f in &fs {
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                *edges.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        if edges.values().any(|&n| n != 2) {
+            continue;
+        }
+        let mut index: HashMap<u32, u32> = HashMap::new();
+        let mut vs = Vec::new();
+        let fs = fs
+            .iter()
+            .map(|f| {
+                f.map(|i| {
+                    *index.entry(i).or_insert_with(|| {
+                        vs.push(verts[i as usize]);
+                        vs.len() as u32 - 1
+                    })
+                })
+            })
+            .collect();
+        out.push((vs, fs));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube(o: f32, verts: &mut Vec<Vector>, faces: &mut Vec<[u32; 3]>) {
+        let b = verts.len() as u32;
+        for i in 0..8u32 {
+            let c = |bit: u32| if i & bit != 0 { 1.0 } else { 0.0 };
+            verts.push(Vector::new(o + c(1), c(2), c(4)));
+        }
+        for q in [
+            [0, 1, 3, 2],
+            [4, 6, 7, 5],
+            [0, 4, 5, 1],
+            [2, 3, 7, 6],
+            [0, 2, 6, 4],
+            [1, 5, 7, 3],
+        ] {
+            faces.push([b + q[0], b + q[1], b + q[2]]);
+            faces.push([b + q[0], b + q[2], b + q[3]]);
+        }
+    }
+
+    #[test]
+    fn open_pieces_have_no_inside() {
+        let (mut verts, mut faces) = (Vec::new(), Vec::new());
+        cube(0.0, &mut verts, &mut faces);
+        cube(3.0, &mut verts, &mut faces);
+        // The second cube without two of its sides: open.
+        faces.truncate(22);
+        faces.remove(14);
+        faces.remove(14);
+        let pieces = closed_pieces(&verts, &faces);
+        assert_eq!(pieces.len(), 1);
+        assert_eq!(pieces[0].0.len(), 8);
+        assert_eq!(pieces[0].1.len(), 12);
+        assert!(pieces[0].1.iter().flatten().all(|&i| i < 8));
     }
 }
