@@ -87,8 +87,11 @@ pub struct PlannerConfig {
     pub support_gap: f32,
     /// Soft pads touch every point within this distance of their first touch (the
     /// simulator's contact patch, `sim::CONTACT_PATCH`), metres (0.002): the friction needed is
-    /// the least over pairs of observed patch points whose own normals face the fingers, where
-    /// that is less than the contacts' (0: the two contacts only).
+    /// the least over pairs of observed patch points, where that is less than the contacts'
+    /// (0: the two contacts only). A patch point's normal is its own where that faces the
+    /// finger, else the swept envelope's, as for the contacts: on a flat part's straight edges
+    /// (a fork's grip, whose normals are the top face's) the extremes may lie anywhere along
+    /// the pad, and only pairs across the edge show that it is square.
     pub contact_patch: f32,
     /// A hand point this far behind the observed surface is in unseen space, metres (0.01).
     pub occlusion_margin: f32,
@@ -849,13 +852,14 @@ pub fn plan_on_cloud(
                                     continue;
                                 };
                                 let sign = if side == 0 { -1.0 } else { 1.0 };
-                                if patches[side].len() < MAX_PATCH
-                                    && let Some(n) = normal_of(lp.index as usize)
-                                {
-                                    let nl = to_local(n);
-                                    if sign * nl[1] >= facing_cos {
-                                        patches[side].push((q, [-nl[0], -nl[1], -nl[2]]));
-                                    }
+                                if patches[side].len() < MAX_PATCH {
+                                    // As for the contacts: a point's own normal where it
+                                    // faces the finger, else the swept envelope's.
+                                    let own = normal_of(lp.index as usize)
+                                        .map(to_local)
+                                        .filter(|nl| sign * nl[1] >= facing_cos)
+                                        .map(|nl| [-nl[0], -nl[1], -nl[2]]);
+                                    patches[side].push((q, own.unwrap_or(n_in[side])));
                                 }
                             }
                             for &(a, na) in &patches[0] {

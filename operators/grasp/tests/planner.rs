@@ -458,3 +458,32 @@ fn fingers_within_the_margin_behind_a_surface_rank_by_how_far() {
     // 2 cm behind: refused.
     assert_eq!(hidden(0.52), None);
 }
+
+#[test]
+fn a_flat_parts_straight_edges_are_seen_square() {
+    // The strip's points carry the top face's normal; only the envelope across its edges says
+    // they are square. Pairs of patch points across them must find that, wherever along the
+    // pads the two extremes lie.
+    let scene = flat_strip_scene();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let mask = scene.mask(target);
+    let cfg = PlannerConfig::default();
+    let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the strip is graspable");
+    let mus: Vec<(f32, f32)> = set
+        .grasps
+        .iter()
+        .take(3)
+        .map(|g| {
+            let o = scene.sim.simulate(&g.camera, &target, &cfg.hand);
+            (g.camera.required_friction, o.required_friction)
+        })
+        .collect();
+    // The simulator finds 0.03-0.04 for all three; contact normals alone said up to 0.25.
+    assert!(
+        mus.len() == 3 && mus.iter().all(|&(est, sim)| est < 0.1 && sim < 0.1),
+        "(estimated, simulated) mu of the top 3: {mus:?}"
+    );
+}
