@@ -31,6 +31,13 @@ use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
 use std::time::Instant;
 
+/// The fingertip depth square to the support plane puts the fingers exactly `support_gap`
+/// above it; their lowest point, recomputed through the hand's boxes, may come out a rounding
+/// error lower. It counts as touching only this far below, metres (a tenth of the depth
+/// image's resolution). Without it, most grasps square to the table were refused: on the
+/// custom scenes every fork grip that failed.
+const SUPPORT_TOLERANCE: f32 = 1e-4;
+
 /// Every parameter of the planner. Defaults follow GraspNet (REFERENCE.md §2, §4) where it has
 /// a value: 300 views, 12 angles, depths 0.005..0.04 m, the friction ladder up to 1.2, empty
 /// below 10 points, NMS 3 cm / 30 degrees; the rest are this planner's own choices.
@@ -888,7 +895,7 @@ pub fn plan_on_cloud(
                                     )
                                 })
                                 .fold(f32::INFINITY, f32::min);
-                            if low < support_gap {
+                            if low < support_gap - SUPPORT_TOLERANCE {
                                 counts.count(Rejection::Collision);
                                 continue;
                             }

@@ -487,3 +487,44 @@ fn a_flat_parts_straight_edges_are_seen_square() {
         "(estimated, simulated) mu of the top 3: {mus:?}"
     );
 }
+
+#[test]
+fn a_flat_part_is_pinched_square_to_the_table_from_any_side() {
+    // The fingertips stop exactly `support_gap` above the table; rounding must not put them
+    // into it, whichever way the strip lies and the camera looks.
+    let cfg = PlannerConfig::default();
+    let cameras = [(0.45, 0.45), (0.42, 0.5), (0.32, 0.38)];
+    let mut failures = Vec::new();
+    for (k, yaw) in [0.1f32, 0.5, 0.9, 1.3, 1.7, 2.1, 2.5, 2.9]
+        .iter()
+        .enumerate()
+    {
+        let (back, up) = cameras[k % 3];
+        let scene = render_scene(
+            vec![
+                table_mesh(IDENTITY_POSE),
+                box_mesh("strip", [0.016, 0.11, 0.005], yaw_pose(0.0, 0.0, 0.0, *yaw)),
+            ],
+            [0.0, -back, up],
+            [0.0, 0.0, 0.0],
+            0.5,
+        );
+        let target = TargetPart {
+            object: 1,
+            part: None,
+        };
+        let mask = scene.mask(target);
+        let ok = plan_grasps(&scene.depth, &mask, &scene.k, &cfg)
+            .ok()
+            .is_some_and(|set| {
+                scene
+                    .sim
+                    .simulate(&set.grasps[0].camera, &target, &cfg.hand)
+                    .success_at(0.6)
+            });
+        if !ok {
+            failures.push(*yaw);
+        }
+    }
+    assert!(failures.is_empty(), "no top-1 success at yaw {failures:?}");
+}
