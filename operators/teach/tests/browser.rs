@@ -285,6 +285,93 @@ impl Drop for Browser {
     }
 }
 
+/// The teaching server on a loopback port, with the test frame and a fresh task store.
+struct Page {
+    server: TeachServer,
+    runtime: tokio::runtime::Runtime,
+    site: SocketAddr,
+    store: Arc<TaskStore>,
+    store_dir: std::path::PathBuf,
+    stop: tokio::sync::oneshot::Sender<()>,
+    serving: tokio::task::JoinHandle<std::io::Result<()>>,
+    dir: tempfile::TempDir,
+}
+
+impl Page {
+    fn serve() -> Page {
+        let dir = tempfile::tempdir().unwrap();
+        let store_dir = dir.path().join("tasks");
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let store = Arc::new(TaskStore::open(&store_dir).unwrap());
+        let server = TeachServer::new(
+            TokenSet::from_tokens(&[TOKEN]).unwrap(),
+            store.clone(),
+            SegmenterConfig::default(),
+        );
+        server
+            .set_frame_from(
+                frame(),
+                FrameOrigin {
+                    scene: "scene_0007".into(),
+                    frame_index: 3,
+                },
+            )
+            .unwrap();
+        let listener = runtime
+            .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+            .unwrap();
+        let site = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let serving = runtime.spawn(server.clone().serve(listener, async move {
+            let _ = stopped.await;
+        }));
+        Page {
+            server,
+            runtime,
+            site,
+            store,
+            store_dir,
+            stop,
+            serving,
+            dir,
+        }
+    }
+
+    /// Opens the page (token in the fragment) in the browser's current tab and waits for the
+    /// frame.
+    fn open(&self, browser: &Browser) {
+        browser.call(
+            "POST",
+            "/url",
+            Some(json!({ "url": format!("http://{}/#token={TOKEN}", self.site) })),
+        );
+        browser.wait_for(
+            "the frame",
+            "return document.getElementById('view').dataset.frameId || null",
+        );
+    }
+
+    /// Reloads the browser's current tab and waits for the frame.
+    fn reload(&self, browser: &Browser) {
+        browser.call("POST", "/refresh", Some(json!({})));
+        browser.wait_for(
+            "the frame",
+            "return document.getElementById('view').dataset.frameId || null",
+        );
+    }
+
+    /// Stops the server; the store's directory lives as long as the returned guard.
+    fn stop(self) -> tempfile::TempDir {
+        let _ = self.stop.send(());
+        self.runtime.block_on(self.serving).unwrap().unwrap();
+        self.dir
+    }
+}
+
 /// The canvas pixel (RGBA) over image pixel (x, y).
 const PIXEL_AT: &str = "const v = document.getElementById('view'); const p = imageToClient(arguments[0], arguments[1]); \
     const r = v.getBoundingClientRect(); \
@@ -292,49 +379,16 @@ const PIXEL_AT: &str = "const v = document.getElementById('view'); const p = ima
 
 #[test]
 fn click_accept_and_find_the_demonstration_in_the_store() {
-    let dir = tempfile::tempdir().unwrap();
-    let store_dir = dir.path().join("tasks");
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let store = Arc::new(TaskStore::open(&store_dir).unwrap());
-    let server = TeachServer::new(
-        TokenSet::from_tokens(&[TOKEN]).unwrap(),
-        store.clone(),
-        SegmenterConfig::default(),
+    let page = Page::serve();
+    let (server, store, store_dir) = (
+        page.server.clone(),
+        page.store.clone(),
+        page.store_dir.clone(),
     );
     let image = frame();
-    server
-        .set_frame_from(
-            image.clone(),
-            FrameOrigin {
-                scene: "scene_0007".into(),
-                frame_index: 3,
-            },
-        )
-        .unwrap();
-    let listener = runtime
-        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
-        .unwrap();
-    let site = listener.local_addr().unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let serving = runtime.spawn(server.clone().serve(listener, async move {
-        let _ = stopped.await;
-    }));
-
     let profile = tempfile::tempdir().unwrap();
     let browser = Browser::start(profile.path());
-    browser.call(
-        "POST",
-        "/url",
-        Some(json!({ "url": format!("http://{site}/#token={TOKEN}") })),
-    );
-    browser.wait_for(
-        "the frame",
-        "return document.getElementById('view').dataset.frameId || null",
-    );
+    page.open(&browser);
     // The token went from the fragment to sessionStorage and out of the address bar.
     assert_eq!(browser.script("return location.hash", json!([])), json!(""));
     let empty = browser.wait_for("the empty task picker", "const t = document.getElementById('taskinfo').textContent; return t.includes('create one') ? t : null");
@@ -429,8 +483,7 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
     drop(browser);
 
     // Read back from a freshly opened store, as after a restart.
-    let _ = stop.send(());
-    runtime.block_on(serving).unwrap().unwrap();
+    let _dir = page.stop();
     let reopened = TaskStore::open(&store_dir).unwrap();
     let d = reopened.read(&task, &ids[0]).unwrap();
     assert_eq!(
@@ -446,4 +499,45 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
         (d.clicks[0].x, d.clicks[0].y, d.clicks[0].positive),
         (x, y, true)
     );
+}
+
+#[test]
+fn a_duplicated_tab_gets_its_own_click_session() {
+    // Duplicating a tab copies its sessionStorage, click session id included. The copy must
+    // take a new one, or two people's clicks would land in one session.
+    let page = Page::serve();
+    let profile = tempfile::tempdir().unwrap();
+    let browser = Browser::start(profile.path());
+    page.open(&browser);
+    const ID: &str = "return sessionStorage.getItem('gasflow-session')";
+    let first = browser.script(ID, json!([]));
+    let first_tab = browser.call("GET", "/window", None);
+    // A second tab holding the first one's id, as a duplicate would.
+    let second_tab = browser.call("POST", "/window/new", Some(json!({ "type": "tab" })));
+    browser.call(
+        "POST",
+        "/window",
+        Some(json!({ "handle": second_tab["handle"] })),
+    );
+    page.open(&browser);
+    browser.script(
+        "sessionStorage.setItem('gasflow-session', arguments[0])",
+        json!([first]),
+    );
+    page.reload(&browser);
+    let second = browser.wait_for(
+        "the copy to take a session of its own",
+        "const id = sessionStorage.getItem('gasflow-session'); return id !== arguments[0] ? id : null"
+            .replace("arguments[0]", &format!("'{}'", first.as_str().unwrap()))
+            .as_str(),
+    );
+    assert_ne!(second, first);
+    // The first tab keeps its id, also over a reload (nobody else holds it now).
+    browser.call("POST", "/window", Some(json!({ "handle": first_tab })));
+    assert_eq!(browser.script(ID, json!([])), first);
+    page.reload(&browser);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(browser.script(ID, json!([])), first);
+    drop(browser);
+    page.stop();
 }

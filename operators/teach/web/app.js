@@ -27,11 +27,27 @@ $("token").addEventListener("change", () => { sessionStorage.setItem("gasflow-to
 
 // One click session per tab: a random id (getRandomValues works without HTTPS, unlike
 // randomUUID), kept in sessionStorage so a reload finds its clicks again.
-if (!sessionStorage.getItem("gasflow-session")) {
+function newSession() {
   const bytes = crypto.getRandomValues(new Uint8Array(16));
   sessionStorage.setItem("gasflow-session", Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join(""));
+  return sessionStorage.getItem("gasflow-session");
 }
-const sessionId = sessionStorage.getItem("gasflow-session");
+let sessionId = sessionStorage.getItem("gasflow-session") || newSession();
+// A duplicated tab copies sessionStorage, and with it the click session: a tab that holds the
+// id answers a newcomer that asks for it, and the newcomer takes a fresh one (a reload asks
+// too, and nobody answers).
+const tabs = typeof BroadcastChannel === "function" ? new BroadcastChannel("gasflow-session") : null;
+if (tabs) {
+  tabs.onmessage = (e) => {
+    if (e.data.ask === sessionId) {
+      tabs.postMessage({ taken: sessionId });
+    } else if (e.data.taken === sessionId) {
+      sessionId = newSession();
+      load();
+    }
+  };
+  tabs.postMessage({ ask: sessionId });
+}
 
 function setStatus(text, error) {
   $("status").textContent = text;
