@@ -528,3 +528,42 @@ fn a_flat_part_is_pinched_square_to_the_table_from_any_side() {
     }
     assert!(failures.is_empty(), "no top-1 success at yaw {failures:?}");
 }
+
+#[test]
+fn pads_on_the_contacts_rank_above_contacts_the_sweep_carries_down() {
+    // `swept_penalty`: a contact above the pad counts against the grasp.
+    let scene = box_scene();
+    let target = TargetPart {
+        object: 1,
+        part: None,
+    };
+    let mask = scene.mask(target);
+    let hand = gasflow_grasp::PandaHand::default();
+    // How many of the top grasp's contacts lie above its pads (along the approach).
+    let swept = |cfg: &PlannerConfig| {
+        let set = plan_grasps(&scene.depth, &mask, &scene.k, cfg).expect("graspable");
+        let g = &set.grasps[0].camera;
+        let a = g.axis(0);
+        let tips = g.fingertips();
+        g.contacts
+            .iter()
+            .zip(tips)
+            .filter(|(c, tip)| {
+                let r = [c[0] - tip[0], c[1] - tip[1], c[2] - tip[2]];
+                dot(r, a) < -hand.pad_length
+            })
+            .count()
+    };
+    let without = swept(&PlannerConfig {
+        swept_penalty: 0.0,
+        ..PlannerConfig::default()
+    });
+    let with = swept(&PlannerConfig::default());
+    // The box's walls go straight down, so both rank near equal on friction; the sweep is an
+    // assumption, the pads on the observed contacts are not.
+    assert!(
+        without > 0,
+        "without the penalty the top grasp reaches below both contacts"
+    );
+    assert_eq!(with, 0, "the top grasp's pads lie on its contacts");
+}
