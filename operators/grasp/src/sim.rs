@@ -192,8 +192,9 @@ impl SimScene {
                     .map(|i| i.intersecting)
                     .unwrap_or(false);
                 // A box that touches no surface may still sit inside a solid piece. Open
-                // pieces (a mug's handle tube, its ends buried in the wall) have no inside:
-                // parry's test would call points beside them inside.
+                // pieces (a mug's handle tube, its ends buried in the wall; a scan with holes)
+                // have no inside: parry's test would call points beside them inside. A hand
+                // inside such a piece still crosses its surface with another of its boxes.
                 let inside = || {
                     self.solids[object]
                         .iter()
