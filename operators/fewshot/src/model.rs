@@ -15,6 +15,9 @@ use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfi
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
+use std::collections::BTreeMap;
+
+use crate::weights::{Selection, Weights};
 use burn::tensor::activation::relu;
 use burn::tensor::ops::PadMode;
 
@@ -92,6 +95,44 @@ impl UNetConfig {
             ups,
             outc,
         }
+    }
+
+    /// [`init`](Self::init), with every convolution's weights and biases drawn from `seed`
+    /// alone: uniform in +-1/sqrt(fan_in), burn's (and PyTorch's) default for convolutions,
+    /// fan_in = input channels x kernel area (output channels for a transposed convolution,
+    /// as burn counts it). burn draws from its device's one random state, which any other
+    /// thread drawing or seeding at the same time moves on; this does not depend on it.
+    /// BatchNorm starts at 1 and 0 either way.
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> UNet {
+        use rand::{Rng, SeedableRng};
+        let model = self.init(device);
+        let mut weights = Weights::of(&model, Selection::Parameters);
+        let fan_in: BTreeMap<String, usize> = weights
+            .entries
+            .iter()
+            .filter(|(_, w)| w.shape.len() == 4)
+            .map(|(path, w)| {
+                let layer = path.strip_suffix(".weight").unwrap_or(path).to_string();
+                (layer, w.shape[1] * w.shape[2] * w.shape[3])
+            })
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for (path, w) in weights.entries.iter_mut() {
+            let layer = path
+                .strip_suffix(".weight")
+                .or_else(|| path.strip_suffix(".bias"))
+                .unwrap_or(path);
+            let Some(&fan) = fan_in.get(layer) else {
+                continue; // BatchNorm
+            };
+            let bound = 1.0 / (fan as f32).sqrt();
+            let n: usize = w.shape.iter().product();
+            let values: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..bound)).collect();
+            w.value = Tensor::from_data(TensorData::new(values, [n]), &w.value.device());
+        }
+        weights
+            .apply_to(model, Selection::Parameters)
+            .expect("the weights were read from this model")
     }
 }
 
@@ -253,6 +294,39 @@ mod tests {
                 "base {base} depth {depth}"
             );
         }
+    }
+
+    #[test]
+    fn seeded_weights_ignore_the_devices_random_state() {
+        let device = Device::flex().autodiff();
+        let config = UNetConfig::new().with_base_width(2).with_depth(2);
+        let a = Weights::of(&config.init_seeded(&device, 7), Selection::All);
+        // Another thread seeding and drawing in between (as parallel tests or workers do).
+        device.seed(123);
+        let _ =
+            Tensor::<1>::random([1000], burn::tensor::Distribution::Default, &device).into_data();
+        let b = Weights::of(&config.init_seeded(&device, 7), Selection::All);
+        let c = Weights::of(&config.init_seeded(&device, 8), Selection::All);
+        let values = |w: &Weights| -> Vec<f32> {
+            w.entries
+                .values()
+                .flat_map(|e| e.value.clone().into_data().to_vec::<f32>().unwrap())
+                .collect()
+        };
+        assert_eq!(values(&a), values(&b));
+        assert_ne!(values(&a), values(&c));
+        // Within burn's bounds: +-1/sqrt(fan_in), BatchNorm at 1 and 0.
+        let w = &a.entries["outc.weight"];
+        let bound = 1.0 / (w.shape[1] as f32).sqrt();
+        let v = w.value.clone().into_data().to_vec::<f32>().unwrap();
+        assert!(v.iter().all(|x| x.abs() <= bound) && v.iter().any(|x| *x != 0.0));
+        let gamma = a
+            .entries
+            .iter()
+            .find(|(p, e)| p.starts_with("inc.bn1") && e.shape.len() == 1 && !p.contains("running"))
+            .map(|(_, e)| e.value.clone().into_data().to_vec::<f32>().unwrap())
+            .unwrap();
+        assert!(gamma.iter().all(|&g| g == 1.0 || g == 0.0));
     }
 
     #[test]

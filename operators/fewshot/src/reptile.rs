@@ -290,10 +290,8 @@ impl MetaLearner {
         config.validate()?;
         let device = device.clone().autodiff();
         device.seed(config.reptile.seed);
-        let model = config.model.init(&device);
-        // burn initialises parameters lazily, on first use: read them all now, so that the
-        // weights depend on the seed only (not on what else drew random numbers meanwhile).
-        let _ = Weights::of(&model, Selection::All);
+        // The weights depend on the seed only, not on what else drew random numbers meanwhile.
+        let model = config.model.init_seeded(&device, config.reptile.seed);
         let adam = InnerAdam::new(config.reptile.inner_adam);
         let rng = ChaCha8Rng::seed_from_u64(config.reptile.seed);
         Ok(Self {
