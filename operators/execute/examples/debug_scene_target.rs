@@ -234,6 +234,17 @@ fn locate_collision(
     };
     let k = &inputs.intrinsics;
     let (w, h) = (inputs.depth.width as i64, inputs.depth.height as i64);
+    // The observed depth (metres) at a camera-frame point's pixel; None outside the image.
+    let observed = |p: [f32; 3]| {
+        let u = (k.fx * p[0] / p[2] + k.cx).round() as i64;
+        let v = (k.fy * p[1] / p[2] + k.cy).round() as i64;
+        (u >= 0 && v >= 0 && u < w && v < h)
+            .then(|| inputs.depth.data[(v * w + u) as usize] as f32 / 1000.0)
+    };
+    let r = &g.rotation;
+    let to_cam = |q: [f32; 3]| -> [f32; 3] {
+        std::array::from_fn(|a| g.translation[a] + r[a][0] * q[0] + r[a][1] * q[1] + r[a][2] * q[2])
+    };
     let mut tally: BTreeMap<String, usize> = BTreeMap::new();
     let n = 6;
     for i in 0..n {
@@ -245,25 +256,13 @@ fn locate_collision(
                     f(j, b.min[1], b.max[1]),
                     f(l, b.min[2], b.max[2]),
                 ];
-                let r = &g.rotation;
-                let p: [f32; 3] = std::array::from_fn(|a| {
-                    g.translation[a] + r[a][0] * q[0] + r[a][1] * q[1] + r[a][2] * q[2]
-                });
-                let u = (k.fx * p[0] / p[2] + k.cx).round() as i64;
-                let v = (k.fy * p[1] / p[2] + k.cy).round() as i64;
-                let seen = if u < 0 || v < 0 || u >= w || v >= h {
-                    "outside the image".to_string()
-                } else {
-                    let z = inputs.depth.data[(v * w + u) as usize] as f32 / 1000.0;
-                    if z == 0.0 {
-                        "no depth".into()
-                    } else if p[2] < z {
-                        "seen free".into()
-                    } else if p[2] < z + 0.01 {
-                        "< 1 cm behind".into()
-                    } else {
-                        ">= 1 cm behind".into()
-                    }
+                let p = to_cam(q);
+                let seen = match observed(p) {
+                    None => "outside the image",
+                    Some(z) if z == 0.0 => "no depth",
+                    Some(z) if p[2] < z => "seen free",
+                    Some(z) if p[2] < z + 0.01 => "< 1 cm behind",
+                    Some(_) => ">= 1 cm behind",
                 };
                 let len = dot(p, p).sqrt();
                 let dir = [p[0] / len, p[1] / len, p[2] / len];
@@ -282,10 +281,6 @@ fn locate_collision(
     }
     println!("   {name} sample points: {tally:?}");
     // Where the scene surface crosses the box: rays along the closing axis through it.
-    let r = &g.rotation;
-    let to_cam = |q: [f32; 3]| -> [f32; 3] {
-        std::array::from_fn(|a| g.translation[a] + r[a][0] * q[0] + r[a][1] * q[1] + r[a][2] * q[2])
-    };
     let yaxis = [r[0][1], r[1][1], r[2][1]];
     let span = b.max[1] - b.min[1];
     let mut crossings = Vec::new();
@@ -300,13 +295,7 @@ fn locate_collision(
             {
                 let yl = b.min[1] + hit.distance;
                 let cam = to_cam([x, yl, z]);
-                let u = (k.fx * cam[0] / cam[2] + k.cx).round() as i64;
-                let v = (k.fy * cam[1] / cam[2] + k.cy).round() as i64;
-                let obs = if u >= 0 && v >= 0 && u < w && v < h {
-                    inputs.depth.data[(v * w + u) as usize] as f32 / 1000.0 - cam[2]
-                } else {
-                    f32::NAN
-                };
+                let obs = observed(cam).map_or(f32::NAN, |z| z - cam[2]);
                 crossings.push(format!(
                     "x {x:.4} y {yl:.4} z {z:.4} part {} obs-z {obs:+.4}",
                     hit.part

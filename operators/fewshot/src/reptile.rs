@@ -289,7 +289,6 @@ impl MetaLearner {
     pub fn new(config: TrainConfig, device: &Device) -> Result<Self, FewshotError> {
         config.validate()?;
         let device = device.clone().autodiff();
-        device.seed(config.reptile.seed);
         // The weights depend on the seed only, not on what else drew random numbers meanwhile.
         let model = config.model.init_seeded(&device, config.reptile.seed);
         let adam = InnerAdam::new(config.reptile.inner_adam);

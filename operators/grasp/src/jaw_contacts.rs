@@ -70,6 +70,13 @@ pub struct ClosingParams {
     pub collision_margin: f32,
 }
 
+impl ClosingParams {
+    /// The least free space beside each finger (`min_clearance`, never above `clearance`).
+    fn least_clearance(&self) -> f32 {
+        self.min_clearance.min(self.clearance)
+    }
+}
+
 const X_BINS: usize = 6;
 const Z_BINS: usize = 4;
 
@@ -112,7 +119,7 @@ pub fn close_jaws_at_depths(
     out.clear();
     let hz = 0.5 * hand.pad_height;
     let half_open = 0.5 * hand.max_opening;
-    let widest = hand.max_opening - 2.0 * params.min_clearance.min(params.clearance);
+    let widest = hand.max_opening - 2.0 * params.least_clearance();
     let enough = params.empty_threshold.max(1);
     let mut spans = vec![
         Span {
@@ -192,7 +199,7 @@ fn finish_closing(
     }
     let span = y_max - y_min;
     let clearance = params.clearance.min(0.5 * (hand.max_opening - span));
-    if clearance < params.min_clearance.min(params.clearance) - 1e-7 {
+    if clearance < params.least_clearance() - 1e-7 {
         return Err(Rejection::TooWide);
     }
     let width = span + 2.0 * clearance;

@@ -792,11 +792,15 @@ pub fn plan_on_cloud(
                         // reach the pad there: the pad closes on whatever lies outermost at its
                         // own depth, and when that is not the target it touches the wrong part.
                         let pad_top = d - hand.pad_length;
+                        // How far each contact lies above the pad's top, along the approach.
+                        let lacks: [f32; 2] = std::array::from_fn(|side| {
+                            let q = cloud.points[closing.contacts[side] as usize];
+                            pad_top - dot([q[0] - p[0], q[1] - p[1], q[2] - p[2]], a)
+                        });
                         if let Some(fs) = free_space
                             && (0..2).any(|side| {
                                 let q = cloud.points[closing.contacts[side] as usize];
-                                let r = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                                let lack = pad_top - dot(r, a);
+                                let lack = lacks[side];
                                 let seen_free = lack > 0.0
                                     && fs
                                         .behind([
@@ -831,13 +835,7 @@ pub fn plan_on_cloud(
                             continue;
                         }
                         // Contacts above the pad: reached only by the sweep (ranked lower).
-                        let swept = (0..2)
-                            .filter(|&side| {
-                                let q = cloud.points[closing.contacts[side] as usize];
-                                let r = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                                pad_top - dot(r, a) > 0.0
-                            })
-                            .count() as f32;
+                        let swept = lacks.iter().filter(|&&lack| lack > 0.0).count() as f32;
                         // A contact whose observed surface faces the finger is touched on that
                         // surface: its own normal replaces the envelope's.
                         let mut n_in = closing.envelope_normals;

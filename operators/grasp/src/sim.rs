@@ -358,39 +358,29 @@ fn closed_pieces(verts: &[Vector], faces: &[[u32; 3]]) -> Vec<(Vec<Vector>, Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn cube(o: f32, verts: &mut Vec<Vector>, faces: &mut Vec<[u32; 3]>) {
-        let b = verts.len() as u32;
-        for i in 0..8u32 {
-            let c = |bit: u32| if i & bit != 0 { 1.0 } else { 0.0 };
-            verts.push(Vector::new(o + c(1), c(2), c(4)));
-        }
-        for q in [
-            [0, 1, 3, 2],
-            [4, 6, 7, 5],
-            [0, 4, 5, 1],
-            [2, 3, 7, 6],
-            [0, 2, 6, 4],
-            [1, 5, 7, 3],
-        ] {
-            faces.push([b + q[0], b + q[1], b + q[2]]);
-            faces.push([b + q[0], b + q[2], b + q[3]]);
-        }
-    }
+    use crate::grasp::IDENTITY_POSE;
+    use crate::mesh::box_mesh;
 
     #[test]
     fn open_pieces_have_no_inside() {
-        let (mut verts, mut faces) = (Vec::new(), Vec::new());
-        cube(0.0, &mut verts, &mut faces);
-        cube(3.0, &mut verts, &mut faces);
-        // The second cube without two of its sides: open.
-        faces.truncate(22);
-        faces.remove(14);
-        faces.remove(14);
+        // Two boxes in one mesh; the second loses two of its twelve triangles: open.
+        let (closed, open) = (
+            box_mesh("closed", [1.0, 1.0, 1.0], IDENTITY_POSE),
+            box_mesh("open", [1.0, 1.0, 1.0], IDENTITY_POSE),
+        );
+        let n = closed.vertices.len() as u32;
+        let verts: Vec<Vector> = closed
+            .vertices
+            .iter()
+            .chain(&open.vertices)
+            .map(|&p| v3(p))
+            .collect();
+        let mut faces = closed.faces.clone();
+        faces.extend(open.faces[2..].iter().map(|f| f.map(|i| i + n)));
         let pieces = closed_pieces(&verts, &faces);
         assert_eq!(pieces.len(), 1);
-        assert_eq!(pieces[0].0.len(), 8);
+        assert_eq!(pieces[0].0.len(), closed.vertices.len());
         assert_eq!(pieces[0].1.len(), 12);
-        assert!(pieces[0].1.iter().flatten().all(|&i| i < 8));
+        assert!(pieces[0].1.iter().flatten().all(|&i| i < n));
     }
 }

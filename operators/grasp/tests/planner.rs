@@ -8,6 +8,11 @@ use gasflow_grasp::planner::{PlanError, PlannerConfig, plan_grasps};
 use gasflow_grasp::sim::TargetPart;
 use gasflow_grasp::{DepthImage, Intrinsics, Mask, grasp::IDENTITY_POSE};
 
+/// All of scene object `object` (the table is 0).
+fn whole(object: usize) -> TargetPart {
+    TargetPart { object, part: None }
+}
+
 /// A 4 x 10 x 6 cm box on the table, seen from 0.6 m straight above.
 fn box_scene() -> common::TestScene {
     render_scene(
@@ -24,10 +29,7 @@ fn box_scene() -> common::TestScene {
 #[test]
 fn a_box_between_the_fingers_is_grasped_at_its_width() {
     let scene = box_scene();
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let mask = scene.mask(target);
     let cfg = PlannerConfig::default();
     let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the box is graspable");
@@ -70,10 +72,7 @@ fn fingers_never_go_through_the_table() {
         [0.0, 0.0, 0.0],
         0.5,
     );
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let cfg = PlannerConfig::default();
     let set = plan_grasps(&scene.depth, &scene.mask(target), &scene.k, &cfg).expect("graspable");
     for g in &set.grasps {
@@ -118,10 +117,7 @@ fn every_contact_lies_in_the_mask() {
 #[test]
 fn base_frame_grasps_follow_the_hand_eye_transform() {
     let scene = box_scene();
-    let mask = scene.mask(TargetPart {
-        object: 1,
-        part: None,
-    });
+    let mask = scene.mask(whole(1));
     // The camera 0.5 m above a base frame, looking down (base z up).
     let cfg = PlannerConfig {
         base_from_camera: [
@@ -174,10 +170,7 @@ fn bad_input_is_a_reason_not_a_panic() {
     let scene = box_scene();
     let k = scene.k;
     let cfg = PlannerConfig::default();
-    let mask = scene.mask(TargetPart {
-        object: 1,
-        part: None,
-    });
+    let mask = scene.mask(whole(1));
     let empty = Mask {
         data: vec![0; mask.data.len()],
         ..mask.clone()
@@ -221,10 +214,7 @@ fn bad_input_is_a_reason_not_a_panic() {
     ));
 
     // Only the bare table in the mask: nothing to grasp there.
-    let table = scene.mask(TargetPart {
-        object: 0,
-        part: None,
-    });
+    let table = scene.mask(whole(0));
     let e = plan_grasps(&scene.depth, &table, &k, &cfg).unwrap_err();
     assert!(matches!(e, PlanError::NoValidCandidate(_)), "{e}");
     assert!(e.to_string().starts_with("no valid grasp:"), "{e}");
@@ -264,12 +254,7 @@ fn config_rejects_unknown_fields_and_fills_defaults() {
 #[test]
 fn a_mask_short_of_the_outline_needs_the_tolerance() {
     let scene = box_scene();
-    let mask = scene
-        .mask(TargetPart {
-            object: 1,
-            part: None,
-        })
-        .grown(-3);
+    let mask = scene.mask(whole(1)).grown(-3);
     // The jaws touch the box's outline, which the shrunk mask no longer covers.
     let strict = plan_grasps(&scene.depth, &mask, &scene.k, &PlannerConfig::default());
     assert!(
@@ -309,10 +294,7 @@ fn flat_strip_scene() -> common::TestScene {
 #[test]
 fn a_part_lying_flat_is_pinched_from_straight_above_the_table() {
     let scene = flat_strip_scene();
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let mask = scene.mask(target);
     let cfg = PlannerConfig::default();
     let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the strip is graspable");
@@ -397,10 +379,7 @@ fn a_ball_wider_than_the_opening_needs_less_friction_with_soft_pads_and_tight_fi
         [0.0, 0.0, 0.0],
         0.5,
     );
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let mask = scene.mask(target);
     let best_mu = |cfg: &PlannerConfig| {
         plan_grasps(&scene.depth, &mask, &scene.k, cfg)
@@ -465,10 +444,7 @@ fn a_flat_parts_straight_edges_are_seen_square() {
     // they are square. Pairs of patch points across them must find that, wherever along the
     // pads the two extremes lie.
     let scene = flat_strip_scene();
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let mask = scene.mask(target);
     let cfg = PlannerConfig::default();
     let set = plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("the strip is graspable");
@@ -509,10 +485,7 @@ fn a_flat_part_is_pinched_square_to_the_table_from_any_side() {
             [0.0, 0.0, 0.0],
             0.5,
         );
-        let target = TargetPart {
-            object: 1,
-            part: None,
-        };
+        let target = whole(1);
         let mask = scene.mask(target);
         let ok = plan_grasps(&scene.depth, &mask, &scene.k, &cfg)
             .ok()
@@ -533,10 +506,7 @@ fn a_flat_part_is_pinched_square_to_the_table_from_any_side() {
 fn pads_on_the_contacts_rank_above_contacts_the_sweep_carries_down() {
     // `swept_penalty`: a contact above the pad counts against the grasp.
     let scene = box_scene();
-    let target = TargetPart {
-        object: 1,
-        part: None,
-    };
+    let target = whole(1);
     let mask = scene.mask(target);
     let hand = gasflow_grasp::PandaHand::default();
     // How many of the top grasp's contacts lie above its pads (along the approach).
