@@ -346,6 +346,41 @@ pub fn write_scene(
     progress: &indicatif::ProgressBar,
 ) -> Result<SceneSummary, DatasetError> {
     let mut rng = StdRng::seed_from_u64(mix(cfg.seed, 3, scene as u64));
+    let chosen = choose_models(cfg, models, &mut rng);
+    let placements = place_objects(&chosen, &mut rng);
+    let poses = camera_trajectory(cfg, &mut rng);
+    let cam_dir = write_scene_layout(cfg, root, scene, &placements, &poses)?;
+
+    let t_collision = std::time::Instant::now();
+    if cfg.grasp_labels {
+        write_scene_collisions(cfg, root, models, scene, &placements)?;
+    }
+    let collision_seconds = t_collision.elapsed().as_secs_f64();
+
+    let t_render = std::time::Instant::now();
+    let frames = SceneFrames {
+        cfg,
+        scene,
+        cam_dir,
+        render_scene: scene_to_render(cfg, models, scene, &placements),
+        placements: &placements,
+        k: cfg.intrinsics(),
+        cls_indexes: placements.iter().map(|p| p.model + 1).collect(),
+    };
+    let frames_rendered = frames.write_all(&poses, progress)?;
+    Ok(SceneSummary {
+        scene,
+        placements,
+        camera_poses: poses,
+        collision_seconds,
+        render_seconds: t_render.elapsed().as_secs_f64(),
+        frames_rendered,
+    })
+}
+
+/// Draws a scene's models from the pool: how many (in the configured range, at most the
+/// pool), then which (a partial shuffle of the pool).
+fn choose_models<'a>(cfg: &SynthConfig, models: &'a [Model], rng: &mut impl Rng) -> Vec<&'a Model> {
     let count = rng
         .random_range(cfg.objects_min..=cfg.objects_max.max(cfg.objects_min))
         .min(models.len() as u32) as usize;
@@ -354,9 +389,19 @@ pub fn write_scene(
         let j = rng.random_range(i..ids.len());
         ids.swap(i, j);
     }
-    let chosen: Vec<&Model> = ids[..count].iter().map(|&i| &models[i]).collect();
-    let placements = place_objects(&chosen, &mut rng);
-    let poses = camera_trajectory(cfg, &mut rng);
+    ids[..count].iter().map(|&i| &models[i]).collect()
+}
+
+/// Writes what all frames of a scene share: its folders, `object_id_list.txt`, the
+/// intrinsics, and the camera poses (relative to the first camera, and the first camera in
+/// the table frame). Returns the camera folder.
+fn write_scene_layout(
+    cfg: &SynthConfig,
+    root: &GraspNetRoot,
+    scene: u32,
+    placements: &[Placement],
+    poses: &[Pose],
+) -> Result<PathBuf, DatasetError> {
     let scene_dir = root.scene_dir(scene);
     let cam_dir = scene_dir.join(CAMERA);
     for sub in ["rgb", "depth", "label", "meta", "annotations", PARTS_DIR] {
@@ -366,10 +411,9 @@ pub fn write_scene(
         .iter()
         .map(|p| format!("{}\n", p.model))
         .collect();
-    std::fs::write(scene_dir.join("object_id_list.txt"), ids_text)
-        .map_err(|e| DatasetError::io(scene_dir.join("object_id_list.txt"), e))?;
-    let k = cfg.intrinsics();
-    write_f64_array(&cam_dir.join("camK.npy"), &[3, 3], &k)?;
+    let ids_path = scene_dir.join("object_id_list.txt");
+    std::fs::write(&ids_path, ids_text).map_err(|e| DatasetError::io(&ids_path, e))?;
+    write_f64_array(&cam_dir.join("camK.npy"), &[3, 3], &cfg.intrinsics())?;
     let cam0 = poses[0];
     let rel: Vec<f64> = poses
         .iter()
@@ -385,94 +429,83 @@ pub fn write_scene(
         &[4, 4],
         &pose_to_rows(&cam0),
     )?;
+    Ok(cam_dir)
+}
 
-    // Collision labels: each object's labelled grasps against the table, the other objects
-    // and itself.
-    let t_collision = std::time::Instant::now();
-    if cfg.grasp_labels {
-        let coll_path = root.collision_label_path(scene);
-        if !coll_path.is_file() {
-            mkdir(coll_path.parent().expect("has a parent"))?;
-            let mut samples_rng = StdRng::seed_from_u64(mix(cfg.seed, 4, scene as u64));
-            let world_samples: Vec<Vec<Vec3>> = placements
-                .iter()
-                .map(|pl| {
-                    let m = model_by_id(models, pl.model);
-                    sample_surface(
-                        &m.part_mesh.mesh,
-                        cfg.labels.collision_samples,
-                        &mut samples_rng,
-                    )
-                    .iter()
-                    .map(|s| pl.pose * s.p)
-                    .collect()
-                })
-                .collect();
-            let mut flags = Vec::new();
-            for (i, pl) in placements.iter().enumerate() {
-                let labels = read_generated_labels(root, pl.model)?;
-                let others: Vec<Vec3> = world_samples
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != i)
-                    .flat_map(|(_, s)| s.iter().copied())
-                    .collect();
-                flags.push(scene_collision(
-                    &labels,
-                    &pl.pose,
-                    &others,
-                    &cfg.labels.gripper,
-                ));
-            }
-            write_atomic(&coll_path, |p| write_collision_labels(p, &flags))?;
-        }
+/// Writes the scene's collision labels (unless an earlier run did): each object's labelled
+/// grasps against the table, the other objects and itself.
+fn write_scene_collisions(
+    cfg: &SynthConfig,
+    root: &GraspNetRoot,
+    models: &[Model],
+    scene: u32,
+    placements: &[Placement],
+) -> Result<(), DatasetError> {
+    let coll_path = root.collision_label_path(scene);
+    if coll_path.is_file() {
+        return Ok(());
     }
+    mkdir(coll_path.parent().expect("has a parent"))?;
+    let world_samples = placed_surface_samples(cfg, models, scene, placements);
+    let mut flags = Vec::new();
+    for (i, pl) in placements.iter().enumerate() {
+        let labels = read_generated_labels(root, pl.model)?;
+        let others: Vec<Vec3> = world_samples
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .flat_map(|(_, s)| s.iter().copied())
+            .collect();
+        flags.push(scene_collision(
+            &labels,
+            &pl.pose,
+            &others,
+            &cfg.labels.gripper,
+        ));
+    }
+    write_atomic(&coll_path, |p| write_collision_labels(p, &flags))
+}
 
-    let collision_seconds = t_collision.elapsed().as_secs_f64();
-    let t_render = std::time::Instant::now();
-    // Rendering.
-    let mut look_rng = StdRng::seed_from_u64(mix(cfg.seed, 5, scene as u64));
-    let g = look_rng.random_range(cfg.table_brightness.0..=cfg.table_brightness.1);
-    let tint = random_colour(&mut look_rng);
-    let ambient = look_rng.random_range(cfg.ambient.0..=cfg.ambient.1);
-    let light_el = look_rng.random_range(0.9f32..1.45);
-    let light_az = look_rng.random_range(0.0..std::f32::consts::TAU);
-    let look = SceneLook {
-        table_colour: [0, 1, 2].map(|c| g * 0.8 + 0.2 * tint[c]),
-        floor_colour: [0.2, 0.2, 0.22],
-        light_dir: Vec3::new(
-            light_el.cos() * light_az.cos(),
-            light_el.cos() * light_az.sin(),
-            light_el.sin(),
-        ),
-        ambient,
-        diffuse: (1.0 - ambient) * look_rng.random_range(0.8..1.0),
-        specular: look_rng.random_range(0.0..0.25),
-    };
-    let objects: Vec<(u32, Pose, Appearance)> = placements
+/// Surface samples of every placed object, in the table frame: the obstacles of the
+/// collision labels.
+fn placed_surface_samples(
+    cfg: &SynthConfig,
+    models: &[Model],
+    scene: u32,
+    placements: &[Placement],
+) -> Vec<Vec<Vec3>> {
+    let mut samples_rng = StdRng::seed_from_u64(mix(cfg.seed, 4, scene as u64));
+    placements
         .iter()
         .map(|pl| {
             let m = model_by_id(models, pl.model);
-            let part_colours = m
-                .kind
-                .parts()
-                .iter()
-                .map(|_| random_colour(&mut look_rng))
-                .collect();
-            let striped = look_rng.random_bool(0.4);
-            (
-                pl.model,
-                pl.pose,
-                Appearance {
-                    part_colours,
-                    stripe_period: if striped {
-                        look_rng.random_range(0.01..0.04)
-                    } else {
-                        0.0
-                    },
-                    stripe_contrast: look_rng.random_range(0.2..0.5),
-                },
+            sample_surface(
+                &m.part_mesh.mesh,
+                cfg.labels.collision_samples,
+                &mut samples_rng,
             )
+            .iter()
+            .map(|s| pl.pose * s.p)
+            .collect()
+        })
+        .collect()
+}
+
+/// The placed models with the scene's look and their appearances, all drawn from the scene's
+/// look stream: first the table and light, then each object in placement order.
+fn scene_to_render(
+    cfg: &SynthConfig,
+    models: &[Model],
+    scene: u32,
+    placements: &[Placement],
+) -> RenderScene {
+    let mut look_rng = StdRng::seed_from_u64(mix(cfg.seed, 5, scene as u64));
+    let look = random_look(cfg, &mut look_rng);
+    let objects: Vec<(u32, Pose, Appearance)> = placements
+        .iter()
+        .map(|pl| {
+            let kind = model_by_id(models, pl.model).kind;
+            (pl.model, pl.pose, random_appearance(kind, &mut look_rng))
         })
         .collect();
     let model_refs: Vec<(&Mesh, &[u8])> = placements
@@ -482,106 +515,188 @@ pub fn write_scene(
             (&m.part_mesh.mesh, &m.part_mesh.triangle_parts[..])
         })
         .collect();
-    let rscene = RenderScene::new(&model_refs, objects, look);
-    let kf = [k[0] as f32, k[4] as f32, k[2] as f32, k[5] as f32];
-    let cls_indexes: Vec<u32> = placements.iter().map(|p| p.model + 1).collect();
-    let skipped = std::sync::atomic::AtomicU64::new(0);
-    (0..poses.len())
-        .into_par_iter()
-        .try_for_each(|i| -> Result<(), DatasetError> {
-            let frame = i as u32;
-            let rgb_path = cam_dir.join("rgb").join(format!("{frame:04}.png"));
-            if rgb_path.is_file() {
-                skipped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    RenderScene::new(&model_refs, objects, look)
+}
+
+/// A table colour (a grey level with a tint) and a light from above.
+fn random_look(cfg: &SynthConfig, rng: &mut impl Rng) -> SceneLook {
+    let g = rng.random_range(cfg.table_brightness.0..=cfg.table_brightness.1);
+    let tint = random_colour(rng);
+    let ambient = rng.random_range(cfg.ambient.0..=cfg.ambient.1);
+    let light_el = rng.random_range(0.9f32..1.45);
+    let light_az = rng.random_range(0.0..std::f32::consts::TAU);
+    SceneLook {
+        table_colour: [0, 1, 2].map(|c| g * 0.8 + 0.2 * tint[c]),
+        floor_colour: [0.2, 0.2, 0.22],
+        light_dir: Vec3::new(
+            light_el.cos() * light_az.cos(),
+            light_el.cos() * light_az.sin(),
+            light_el.sin(),
+        ),
+        ambient,
+        diffuse: (1.0 - ambient) * rng.random_range(0.8..1.0),
+        specular: rng.random_range(0.0..0.25),
+    }
+}
+
+/// A colour per part of a `kind`, and stripes on some objects.
+fn random_appearance(kind: ObjectKind, rng: &mut impl Rng) -> Appearance {
+    let part_colours = kind.parts().iter().map(|_| random_colour(rng)).collect();
+    let striped = rng.random_bool(0.4);
+    Appearance {
+        part_colours,
+        stripe_period: if striped {
+            rng.random_range(0.01..0.04)
+        } else {
+            0.0
+        },
+        stripe_contrast: rng.random_range(0.2..0.5),
+    }
+}
+
+/// What the frames of a scene share.
+struct SceneFrames<'a> {
+    cfg: &'a SynthConfig,
+    scene: u32,
+    /// `scenes/scene_XXXX/<camera>`.
+    cam_dir: PathBuf,
+    render_scene: RenderScene,
+    placements: &'a [Placement],
+    /// Row-major 3x3 intrinsics, pixels.
+    k: [f64; 9],
+    /// Per placed object, its id + 1.
+    cls_indexes: Vec<u32>,
+}
+
+impl SceneFrames<'_> {
+    /// Writes the frame of every camera pose, in parallel, and returns how many it rendered:
+    /// a frame whose rgb image exists was written by an earlier run (rgb is written last).
+    fn write_all(
+        &self,
+        poses: &[Pose],
+        progress: &indicatif::ProgressBar,
+    ) -> Result<u64, DatasetError> {
+        let skipped = std::sync::atomic::AtomicU64::new(0);
+        (0..poses.len())
+            .into_par_iter()
+            .try_for_each(|i| -> Result<(), DatasetError> {
+                let rgb_path = self.frame_path("rgb", i as u32, "png");
+                if rgb_path.is_file() {
+                    skipped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                } else {
+                    self.write_frame(i, &poses[i], &rgb_path)?;
+                }
                 progress.inc(1);
-                return Ok(()); // written by an earlier run: rgb is written last
-            }
-            let view = View {
-                width: cfg.width,
-                height: cfg.height,
-                k: kf,
-                pose: poses[i],
-            };
-            let mut frng = StdRng::seed_from_u64(mix(cfg.seed, 6, (scene as u64) << 16 | i as u64));
-            let sensor = Sensor {
-                depth_noise_mm: cfg.depth_noise_mm,
-                missing_fraction: cfg.missing_fraction,
-                grazing_cos: 0.08,
-                rgb_noise: 2.0,
-                exposure: frng.random_range(0.9..1.1),
-            };
-            let f = render(
-                &rscene,
-                &view,
-                &sensor,
-                mix(cfg.seed, 7, (scene as u64) << 16 | i as u64),
-            );
-            let cam_inv = poses[i].inverse();
-            let obj_poses: Vec<[f64; 16]> = placements
-                .iter()
-                .map(|pl| pose_to_rows(&(cam_inv * pl.pose)))
-                .collect();
-            let anns: Vec<ObjectAnnotation> = placements
-                .iter()
-                .zip(&obj_poses)
-                .map(|(pl, m)| ObjectAnnotation {
-                    obj_id: pl.model,
-                    position: [m[3], m[7], m[11]],
-                    orientation: matrix_to_quat(&[
-                        m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10],
-                    ]),
-                })
-                .collect();
-            let (w, h) = (cfg.width, cfg.height);
-            let png_err = |p: &Path, e: image::ImageError| {
-                DatasetError::invalid(p, format!("cannot write PNG: {e}"))
-            };
-            let d = cam_dir.join("depth").join(format!("{frame:04}.png"));
-            image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, f.depth_mm)
-                .expect("size")
-                .save(&d)
-                .map_err(|e| png_err(&d, e))?;
-            let l = cam_dir.join("label").join(format!("{frame:04}.png"));
-            image::GrayImage::from_raw(w, h, f.label)
-                .expect("size")
-                .save(&l)
-                .map_err(|e| png_err(&l, e))?;
-            let pp = cam_dir.join(PARTS_DIR).join(format!("{frame:04}.png"));
-            image::GrayImage::from_raw(w, h, f.parts)
-                .expect("size")
-                .save(&pp)
-                .map_err(|e| png_err(&pp, e))?;
-            write_meta(
-                &cam_dir.join("meta").join(format!("{frame:04}.mat")),
-                &FrameMeta {
-                    poses: obj_poses,
-                    cls_indexes: cls_indexes.clone(),
-                    intrinsic_matrix: k,
-                    factor_depth: 1000.0,
-                },
-            )?;
-            write_annotations(
-                &cam_dir.join("annotations").join(format!("{frame:04}.xml")),
-                &anns,
-            )?;
-            write_atomic(&rgb_path, |p| {
-                image::RgbImage::from_raw(w, h, f.rgb)
-                    .expect("size")
-                    .save_with_format(p, image::ImageFormat::Png)
-                    .map_err(|e| png_err(p, e))
+                Ok(())
             })?;
-            progress.inc(1);
-            Ok(())
-        })?;
-    let frames_rendered = poses.len() as u64 - skipped.into_inner();
-    Ok(SceneSummary {
-        scene,
-        placements,
-        camera_poses: poses,
-        collision_seconds,
-        render_seconds: t_render.elapsed().as_secs_f64(),
-        frames_rendered,
-    })
+        Ok(poses.len() as u64 - skipped.into_inner())
+    }
+
+    /// `<camera>/<folder>/NNNN.<extension>`.
+    fn frame_path(&self, folder: &str, frame: u32, extension: &str) -> PathBuf {
+        self.cam_dir
+            .join(folder)
+            .join(format!("{frame:04}.{extension}"))
+    }
+
+    /// Renders frame `i` from camera pose `pose` and writes its images, meta and annotations;
+    /// rgb last, at `rgb_path`.
+    fn write_frame(&self, i: usize, pose: &Pose, rgb_path: &Path) -> Result<(), DatasetError> {
+        let frame = i as u32;
+        let f = self.render_frame(i, pose);
+        let (obj_poses, anns) = object_annotations(self.placements, pose);
+        let (w, h) = (self.cfg.width, self.cfg.height);
+        let d = self.frame_path("depth", frame, "png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, f.depth_mm)
+            .expect("size")
+            .save(&d)
+            .map_err(|e| png_error(&d, e))?;
+        save_gray_png(&self.frame_path("label", frame, "png"), w, h, f.label)?;
+        save_gray_png(&parts_path(&self.cam_dir, frame), w, h, f.parts)?;
+        write_meta(
+            &self.frame_path("meta", frame, "mat"),
+            &FrameMeta {
+                poses: obj_poses,
+                cls_indexes: self.cls_indexes.clone(),
+                intrinsic_matrix: self.k,
+                factor_depth: 1000.0,
+            },
+        )?;
+        write_annotations(&self.frame_path("annotations", frame, "xml"), &anns)?;
+        write_atomic(rgb_path, |p| {
+            image::RgbImage::from_raw(w, h, f.rgb)
+                .expect("size")
+                .save_with_format(p, image::ImageFormat::Png)
+                .map_err(|e| png_error(p, e))
+        })
+    }
+
+    /// Ray-casts frame `i`, with its own exposure and sensor noise.
+    fn render_frame(&self, i: usize, pose: &Pose) -> render::Frame {
+        let cfg = self.cfg;
+        let k = self.k;
+        let view = View {
+            width: cfg.width,
+            height: cfg.height,
+            k: [k[0] as f32, k[4] as f32, k[2] as f32, k[5] as f32],
+            pose: *pose,
+        };
+        let frame_key = (self.scene as u64) << 16 | i as u64;
+        let mut frng = StdRng::seed_from_u64(mix(cfg.seed, 6, frame_key));
+        let sensor = Sensor {
+            depth_noise_mm: cfg.depth_noise_mm,
+            missing_fraction: cfg.missing_fraction,
+            grazing_cos: 0.08,
+            rgb_noise: 2.0,
+            exposure: frng.random_range(0.9..1.1),
+        };
+        render(
+            &self.render_scene,
+            &view,
+            &sensor,
+            mix(cfg.seed, 7, frame_key),
+        )
+    }
+}
+
+/// Every placed object's pose in the camera at `cam_pose`: as 4x4 row-major matrices (for
+/// the meta file) and as position and quaternion (for the annotations file).
+fn object_annotations(
+    placements: &[Placement],
+    cam_pose: &Pose,
+) -> (Vec<[f64; 16]>, Vec<ObjectAnnotation>) {
+    let cam_inv = cam_pose.inverse();
+    let obj_poses: Vec<[f64; 16]> = placements
+        .iter()
+        .map(|pl| pose_to_rows(&(cam_inv * pl.pose)))
+        .collect();
+    let anns = placements
+        .iter()
+        .zip(&obj_poses)
+        .map(|(pl, m)| ObjectAnnotation {
+            obj_id: pl.model,
+            position: [m[3], m[7], m[11]],
+            orientation: matrix_to_quat(&[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]]),
+        })
+        .collect();
+    (obj_poses, anns)
+}
+
+fn png_error(path: &Path, e: image::ImageError) -> DatasetError {
+    DatasetError::invalid(path, format!("cannot write PNG: {e}"))
+}
+
+/// Saves a `width` x `height` 8-bit grey image, row-major.
+fn save_gray_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    pixels: Vec<u8>,
+) -> Result<(), DatasetError> {
+    image::GrayImage::from_raw(width, height, pixels)
+        .expect("size")
+        .save(path)
+        .map_err(|e| png_error(path, e))
 }
 
 /// Reads a generated model's labels back in full (generated models have few points).

@@ -156,6 +156,31 @@ impl PartMesh {
         }
     }
 
+    /// Adds a box with half extents `hx`, `hy`, `hz`, axis-aligned and centred on `at`.
+    fn add_box(&mut self, hx: f32, hy: f32, hz: f32, at: Vec3, part: u8) {
+        let cuboid = Primitive::Cuboid { hx, hy, hz };
+        self.add(cuboid, Mat3::IDENTITY, at, part, SEGMENTS);
+    }
+
+    /// Adds a box along +x from `x0` to `x0 + len`, centred on the x axis at height `z`, with
+    /// half extents `hy` across and `hz` up.
+    fn add_bar_x(&mut self, x0: f32, len: f32, hy: f32, hz: f32, z: f32, part: u8) {
+        self.add_box(len / 2.0, hy, hz, Vec3::new(x0 + len / 2.0, 0.0, z), part);
+    }
+
+    /// Adds a closed rod along +x from `at`, `len` long: radius `r0` at `at`, `r1` at the end.
+    fn add_rod_x(&mut self, r0: f32, r1: f32, len: f32, at: Vec3, part: u8, seg: usize) {
+        // Long tools lie along +x; a cylinder along x is a z-frustum rotated +90 deg about y.
+        let along_x = Mat3::from_rotation_y(PI / 2.0);
+        self.add(
+            Primitive::Frustum { r0, r1, h: len },
+            along_x,
+            at,
+            part,
+            seg,
+        );
+    }
+
     /// Shifts the mesh so that it rests on z = 0 and is centred in x, y.
     fn settle(&mut self) {
         let (lo, hi) = bounds(&self.mesh);
@@ -392,318 +417,190 @@ impl Primitive {
     }
 }
 
-fn rot_y(a: f32) -> Mat3 {
-    Mat3::from_rotation_y(a)
-}
-fn rot_x(a: f32) -> Mat3 {
-    Mat3::from_rotation_x(a)
-}
+/// Segments around a round primitive.
+const SEGMENTS: usize = 48;
 
 /// Builds one instance of `kind` with random proportions (scale about +-15 %).
 pub fn build_object(kind: ObjectKind, rng: &mut impl Rng) -> PartMesh {
     let s = rng.random_range(0.85f32..1.15);
-    let mut m = PartMesh::default();
-    let id = Mat3::IDENTITY;
-    let seg = 48;
-    // Long tools lie along +x; a cylinder along x is a z-frustum rotated by +90 deg about y.
-    let along_x = rot_y(PI / 2.0);
-    match kind {
-        ObjectKind::Mug => {
-            let r = rng.random_range(0.035..0.048) * s;
-            let h = rng.random_range(0.08..0.105) * s;
-            m.add(
-                Primitive::Cup {
-                    r,
-                    h,
-                    wall: 0.004 * s,
-                },
-                id,
-                Vec3::ZERO,
-                0,
-                seg,
-            );
-            let ra = h * rng.random_range(0.26..0.32);
-            let tube = 0.0075 * s;
-            // Half torus in the xz plane, outside the body.
-            m.add(
-                Primitive::Torus {
-                    a: ra,
-                    b: ra,
-                    r: tube,
-                    a0: -PI / 2.0 - 0.25,
-                    a1: PI / 2.0 + 0.25,
-                },
-                rot_x(PI / 2.0),
-                Vec3::new(r - tube * 0.5, 0.0, h / 2.0),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::Screwdriver => {
-            let rg = rng.random_range(0.011..0.016) * s;
-            let lg = rng.random_range(0.08..0.11) * s;
-            let ls = rng.random_range(0.07..0.12) * s;
-            let rs = 0.0035 * s;
-            m.add(
-                Primitive::Frustum {
-                    r0: rg,
-                    r1: rg * 0.85,
-                    h: lg,
-                },
-                along_x,
-                Vec3::new(0.0, 0.0, rg),
-                0,
-                seg,
-            );
-            m.add(
-                Primitive::Frustum {
-                    r0: rs,
-                    r1: rs * 0.8,
-                    h: ls,
-                },
-                along_x,
-                Vec3::new(lg, 0.0, rg),
-                1,
-                24,
-            );
-        }
-        ObjectKind::Fork => {
-            let lg = rng.random_range(0.09..0.12) * s;
-            let wg = rng.random_range(0.014..0.02) * s;
-            let th = 0.005 * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lg / 2.0,
-                    hy: wg / 2.0,
-                    hz: th / 2.0,
-                },
-                id,
-                Vec3::new(lg / 2.0, 0.0, th / 2.0),
-                0,
-                seg,
-            );
-            let neck = 0.03 * s;
-            let wn = 0.026 * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: neck / 2.0,
-                    hy: wn / 2.0,
-                    hz: th / 2.0,
-                },
-                id,
-                Vec3::new(lg + neck / 2.0, 0.0, th / 2.0),
-                1,
-                seg,
-            );
-            let lt = rng.random_range(0.035..0.05) * s;
-            let tines = 4;
-            for k in 0..tines {
-                let y = -wn / 2.0 + wn * (k as f32 + 0.5) / tines as f32;
-                m.add(
-                    Primitive::Cuboid {
-                        hx: lt / 2.0,
-                        hy: 0.0015 * s,
-                        hz: th / 2.0,
-                    },
-                    id,
-                    Vec3::new(lg + neck + lt / 2.0, y, th / 2.0),
-                    1,
-                    seg,
-                );
-            }
-        }
-        ObjectKind::Drill => {
-            // Lying on its side: the body along x, the grip hanging towards -y.
-            let rb = rng.random_range(0.026..0.032) * s;
-            let lb = rng.random_range(0.14..0.18) * s;
-            m.add(
-                Primitive::Frustum {
-                    r0: rb,
-                    r1: rb,
-                    h: lb,
-                },
-                along_x,
-                Vec3::new(0.0, 0.0, rb),
-                1,
-                seg,
-            );
-            m.add(
-                Primitive::Frustum {
-                    r0: rb * 0.5,
-                    r1: rb * 0.3,
-                    h: 0.03 * s,
-                },
-                along_x,
-                Vec3::new(lb, 0.0, rb),
-                1,
-                24,
-            );
-            let lg = rng.random_range(0.1..0.13) * s;
-            let gw = 0.02 * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: gw,
-                    hy: lg / 2.0,
-                    hz: rb * 0.75,
-                },
-                id,
-                Vec3::new(lb * 0.35, -rb - lg / 2.0 + 0.005, rb),
-                0,
-                seg,
-            );
-            m.add(
-                Primitive::Cuboid {
-                    hx: 0.04 * s,
-                    hy: 0.02 * s,
-                    hz: rb * 0.9,
-                },
-                id,
-                Vec3::new(lb * 0.35, -rb - lg - 0.015 * s, rb),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::TennisRacket => {
-            // A toy-sized racket so that it fits the table among other objects.
-            let k = rng.random_range(0.55..0.7) * s;
-            let rg = 0.014 * k / 0.6;
-            let lg = 0.2 * k;
-            let (a, b) = (0.13 * k, 0.1 * k);
-            let tube = 0.008 * k / 0.6;
-            m.add(
-                Primitive::Frustum {
-                    r0: rg,
-                    r1: rg,
-                    h: lg,
-                },
-                along_x,
-                Vec3::new(0.0, 0.0, rg),
-                0,
-                seg,
-            );
-            m.add(
-                Primitive::Torus {
-                    a,
-                    b,
-                    r: tube,
-                    a0: 0.0,
-                    a1: TAU,
-                },
-                id,
-                Vec3::new(lg + a - tube, 0.0, rg),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::Hammer => {
-            let lg = rng.random_range(0.18..0.24) * s;
-            let wg = 0.024 * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lg / 2.0,
-                    hy: wg / 2.0,
-                    hz: 0.009 * s,
-                },
-                id,
-                Vec3::new(lg / 2.0, 0.0, 0.016 * s),
-                0,
-                seg,
-            );
-            m.add(
-                Primitive::Cuboid {
-                    hx: 0.016 * s,
-                    hy: rng.random_range(0.045..0.06) * s,
-                    hz: 0.016 * s,
-                },
-                id,
-                Vec3::new(lg + 0.016 * s, 0.0, 0.016 * s),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::Knife => {
-            let lg = rng.random_range(0.09..0.12) * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lg / 2.0,
-                    hy: 0.011 * s,
-                    hz: 0.008 * s,
-                },
-                id,
-                Vec3::new(lg / 2.0, 0.0, 0.008 * s),
-                0,
-                seg,
-            );
-            let lb = rng.random_range(0.1..0.14) * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lb / 2.0,
-                    hy: 0.013 * s,
-                    hz: 0.0015 * s,
-                },
-                id,
-                Vec3::new(lg + lb / 2.0, 0.0, 0.008 * s),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::Spatula => {
-            let lg = rng.random_range(0.14..0.18) * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lg / 2.0,
-                    hy: 0.009 * s,
-                    hz: 0.007 * s,
-                },
-                id,
-                Vec3::new(lg / 2.0, 0.0, 0.007 * s),
-                0,
-                seg,
-            );
-            let lb = rng.random_range(0.07..0.09) * s;
-            m.add(
-                Primitive::Cuboid {
-                    hx: lb / 2.0,
-                    hy: rng.random_range(0.03..0.04) * s,
-                    hz: 0.002 * s,
-                },
-                id,
-                Vec3::new(lg + lb / 2.0, 0.0, 0.004 * s),
-                1,
-                seg,
-            );
-        }
-        ObjectKind::BoxDistractor => {
-            let (hx, hy, hz) = (
-                rng.random_range(0.02..0.045) * s,
-                rng.random_range(0.015..0.04) * s,
-                rng.random_range(0.02..0.05) * s,
-            );
-            m.add(
-                Primitive::Cuboid { hx, hy, hz },
-                id,
-                Vec3::new(0.0, 0.0, hz),
-                0,
-                seg,
-            );
-        }
-        ObjectKind::Ball => {
-            let r = rng.random_range(0.025..0.045) * s;
-            m.add(Primitive::Sphere { r }, id, Vec3::new(0.0, 0.0, r), 0, 32);
-        }
-        ObjectKind::Can => {
-            let r = rng.random_range(0.025..0.04) * s;
-            let h = rng.random_range(0.07..0.13) * s;
-            m.add(
-                Primitive::Frustum { r0: r, r1: r, h },
-                id,
-                Vec3::ZERO,
-                0,
-                seg,
-            );
-        }
-    }
+    let mut m = match kind {
+        ObjectKind::Mug => mug(s, rng),
+        ObjectKind::Screwdriver => screwdriver(s, rng),
+        ObjectKind::Fork => fork(s, rng),
+        ObjectKind::Drill => drill(s, rng),
+        ObjectKind::TennisRacket => tennis_racket(s, rng),
+        ObjectKind::Hammer => hammer(s, rng),
+        ObjectKind::Knife => knife(s, rng),
+        ObjectKind::Spatula => spatula(s, rng),
+        ObjectKind::BoxDistractor => box_distractor(s, rng),
+        ObjectKind::Ball => ball(s, rng),
+        ObjectKind::Can => can(s, rng),
+    };
     m.settle();
+    m
+}
+
+// The kinds, each at scale `s`. Parts are numbered as in `ObjectKind::parts`.
+
+/// An open cup (body) with a half-torus handle on its side.
+fn mug(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let r = rng.random_range(0.035..0.048) * s;
+    let h = rng.random_range(0.08..0.105) * s;
+    let cup = Primitive::Cup {
+        r,
+        h,
+        wall: 0.004 * s,
+    };
+    m.add(cup, Mat3::IDENTITY, Vec3::ZERO, 0, SEGMENTS);
+    let ra = h * rng.random_range(0.26..0.32);
+    let tube = 0.0075 * s;
+    // Half torus in the xz plane, outside the body.
+    let handle = Primitive::Torus {
+        a: ra,
+        b: ra,
+        r: tube,
+        a0: -PI / 2.0 - 0.25,
+        a1: PI / 2.0 + 0.25,
+    };
+    let at = Vec3::new(r - tube * 0.5, 0.0, h / 2.0);
+    m.add(handle, Mat3::from_rotation_x(PI / 2.0), at, 1, SEGMENTS);
+    m
+}
+
+/// A tapered round grip and a thin shaft.
+fn screwdriver(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let rg = rng.random_range(0.011..0.016) * s;
+    let lg = rng.random_range(0.08..0.11) * s;
+    let ls = rng.random_range(0.07..0.12) * s;
+    let rs = 0.0035 * s;
+    m.add_rod_x(rg, rg * 0.85, lg, Vec3::new(0.0, 0.0, rg), 0, SEGMENTS);
+    m.add_rod_x(rs, rs * 0.8, ls, Vec3::new(lg, 0.0, rg), 1, 24);
+    m
+}
+
+/// A flat grip, a wider neck and four tines (neck and tines are the `tines` part).
+fn fork(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let lg = rng.random_range(0.09..0.12) * s;
+    let wg = rng.random_range(0.014..0.02) * s;
+    let th = 0.005 * s;
+    m.add_bar_x(0.0, lg, wg / 2.0, th / 2.0, th / 2.0, 0);
+    let neck = 0.03 * s;
+    let wn = 0.026 * s;
+    m.add_bar_x(lg, neck, wn / 2.0, th / 2.0, th / 2.0, 1);
+    let lt = rng.random_range(0.035..0.05) * s;
+    let tines = 4;
+    for k in 0..tines {
+        let y = -wn / 2.0 + wn * (k as f32 + 0.5) / tines as f32;
+        let at = Vec3::new(lg + neck + lt / 2.0, y, th / 2.0);
+        m.add_box(lt / 2.0, 0.0015 * s, th / 2.0, at, 1);
+    }
+    m
+}
+
+/// Lying on its side: the body (barrel, chuck and battery) along x, the grip hanging towards -y.
+fn drill(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let rb = rng.random_range(0.026..0.032) * s;
+    let lb = rng.random_range(0.14..0.18) * s;
+    m.add_rod_x(rb, rb, lb, Vec3::new(0.0, 0.0, rb), 1, SEGMENTS);
+    m.add_rod_x(rb * 0.5, rb * 0.3, 0.03 * s, Vec3::new(lb, 0.0, rb), 1, 24);
+    let lg = rng.random_range(0.1..0.13) * s;
+    let gw = 0.02 * s;
+    let at = Vec3::new(lb * 0.35, -rb - lg / 2.0 + 0.005, rb);
+    m.add_box(gw, lg / 2.0, rb * 0.75, at, 0);
+    let at = Vec3::new(lb * 0.35, -rb - lg - 0.015 * s, rb);
+    m.add_box(0.04 * s, 0.02 * s, rb * 0.9, at, 1);
+    m
+}
+
+/// A toy-sized racket, so that it fits the table among other objects: a round grip and an
+/// elliptic frame.
+fn tennis_racket(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let k = rng.random_range(0.55..0.7) * s;
+    let rg = 0.014 * k / 0.6;
+    let lg = 0.2 * k;
+    let (a, b) = (0.13 * k, 0.1 * k);
+    let tube = 0.008 * k / 0.6;
+    m.add_rod_x(rg, rg, lg, Vec3::new(0.0, 0.0, rg), 0, SEGMENTS);
+    let frame = Primitive::Torus {
+        a,
+        b,
+        r: tube,
+        a0: 0.0,
+        a1: TAU,
+    };
+    let at = Vec3::new(lg + a - tube, 0.0, rg);
+    m.add(frame, Mat3::IDENTITY, at, 1, SEGMENTS);
+    m
+}
+
+/// A flat grip and a block head across its end.
+fn hammer(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let lg = rng.random_range(0.18..0.24) * s;
+    let wg = 0.024 * s;
+    m.add_bar_x(0.0, lg, wg / 2.0, 0.009 * s, 0.016 * s, 0);
+    let head_hy = rng.random_range(0.045..0.06) * s;
+    let at = Vec3::new(lg + 0.016 * s, 0.0, 0.016 * s);
+    m.add_box(0.016 * s, head_hy, 0.016 * s, at, 1);
+    m
+}
+
+/// A thick grip and a thin blade in line with it.
+fn knife(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let lg = rng.random_range(0.09..0.12) * s;
+    m.add_bar_x(0.0, lg, 0.011 * s, 0.008 * s, 0.008 * s, 0);
+    let lb = rng.random_range(0.1..0.14) * s;
+    m.add_bar_x(lg, lb, 0.013 * s, 0.0015 * s, 0.008 * s, 1);
+    m
+}
+
+/// A long grip and a wide, thin blade at its end.
+fn spatula(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let lg = rng.random_range(0.14..0.18) * s;
+    m.add_bar_x(0.0, lg, 0.009 * s, 0.007 * s, 0.007 * s, 0);
+    let lb = rng.random_range(0.07..0.09) * s;
+    let blade_hy = rng.random_range(0.03..0.04) * s;
+    m.add_bar_x(lg, lb, blade_hy, 0.002 * s, 0.004 * s, 1);
+    m
+}
+
+fn box_distractor(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let (hx, hy, hz) = (
+        rng.random_range(0.02..0.045) * s,
+        rng.random_range(0.015..0.04) * s,
+        rng.random_range(0.02..0.05) * s,
+    );
+    m.add_box(hx, hy, hz, Vec3::new(0.0, 0.0, hz), 0);
+    m
+}
+
+fn ball(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let r = rng.random_range(0.025..0.045) * s;
+    m.add(
+        Primitive::Sphere { r },
+        Mat3::IDENTITY,
+        Vec3::new(0.0, 0.0, r),
+        0,
+        32,
+    );
+    m
+}
+
+fn can(s: f32, rng: &mut impl Rng) -> PartMesh {
+    let mut m = PartMesh::default();
+    let r = rng.random_range(0.025..0.04) * s;
+    let h = rng.random_range(0.07..0.13) * s;
+    let body = Primitive::Frustum { r0: r, r1: r, h };
+    m.add(body, Mat3::IDENTITY, Vec3::ZERO, 0, SEGMENTS);
     m
 }
 
