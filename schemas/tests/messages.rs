@@ -234,3 +234,80 @@ fn truncated_flipped_and_random_bytes_never_panic() {
     }
     assert!(tried > 5000);
 }
+
+/// The streams pinned in `tests/wire/`: every sample, plus each optional column in the state
+/// the samples do not have.
+fn pinned_streams() -> Vec<(String, Vec<u8>)> {
+    let mut names: std::collections::HashMap<MessageKind, usize> = Default::default();
+    let mut out: Vec<(String, Vec<u8>)> = samples()
+        .into_iter()
+        .map(|(kind, bytes)| {
+            let n = names.entry(kind).or_default();
+            *n += 1;
+            let name = match *n {
+                1 => kind.to_string(),
+                n => format!("{kind}_{n}"),
+            };
+            (name, bytes)
+        })
+        .collect();
+    let other_options = |name: &str, bytes| (format!("{name}_other_options"), bytes);
+    out.push(other_options(
+        "mask",
+        encode(&Mask {
+            scene: "s".into(),
+            frame_index: 0,
+            task: None,
+            width: 2,
+            height: 1,
+            mask: vec![255, 0],
+            probability: None,
+        }),
+    ));
+    out.push(other_options(
+        "grasp_set",
+        encode(&GraspSet {
+            scene: "s".into(),
+            frame_index: 0,
+            task: Some("cup_handle".into()),
+            grasps: vec![],
+            tcp_in_base: vec![],
+            reason: Some("no grasp area".into()),
+        }),
+    ));
+    out.push(other_options(
+        "execution_result",
+        encode(&ExecutionResult {
+            scene: "s".into(),
+            frame_index: 0,
+            grasp_rank: None,
+            success: false,
+            outcome: "refused".into(),
+            detail: "no grasp".into(),
+        }),
+    ));
+    out
+}
+
+/// The wire format does not move: each message encodes to the bytes recorded in `tests/wire/`
+/// (Arrow IPC streams any Arrow reader opens). After an intended format change, rewrite them
+/// with `GASFLOW_BLESS=1 cargo test -p gasflow-schemas --test messages`.
+#[test]
+fn encoded_bytes_are_the_recorded_streams() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/wire");
+    let bless = std::env::var_os("GASFLOW_BLESS").is_some();
+    for (name, bytes) in pinned_streams() {
+        let path = dir.join(format!("{name}.arrows"));
+        if bless {
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(&path, &bytes).unwrap();
+        }
+        let recorded = std::fs::read(&path)
+            .unwrap_or_else(|e| panic!("{}: {e} (record it with GASFLOW_BLESS=1)", path.display()));
+        assert!(
+            recorded == bytes,
+            "{name}: encoding differs from {}",
+            path.display()
+        );
+    }
+}
