@@ -6,8 +6,8 @@
 use std::sync::Arc;
 
 use anyhow::Context;
-use gasflow_teach::auth::TokenSet;
-use gasflow_teach::web_api::{Demonstration, DemonstrationSink, TeachServer};
+use gasflow_teach::web::auth::TokenSet;
+use gasflow_teach::web::{Demonstration, DemonstrationSink, TeachServer};
 use gasflow_teach::{RgbImage, SegmenterConfig};
 
 struct PrintSink;

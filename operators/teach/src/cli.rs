@@ -7,9 +7,9 @@ use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::click_segmenter::{ImageIndex, SegmenterConfig};
-use crate::noc::{GroundTruth, NocSummary, SampleRun, run_sample, summarise};
-use crate::raster::RgbImage;
+use crate::segmenter::click_segmenter::{ImageIndex, SegmenterConfig};
+use crate::segmenter::noc::{GroundTruth, NocSummary, SampleRun, run_sample, summarise};
+use crate::segmenter::raster::RgbImage;
 
 /// Measure click segmentation with the standard protocol (NoC@85 / NoC@90).
 #[derive(clap::Args, Debug, Clone)]

@@ -1,32 +1,23 @@
-//! gasflow teaching: click segmentation without learned weights ([`ClickSession`]), the standard
-//! click protocol that measures it ([`noc`]), the `gasflow bench clicks` command ([`cli`]), and
-//! the teaching HTTP API with its page ([`web_api`]), the durable task store ([`task_store`]) and
-//! the `teach/web` dataflow operator ([`web_operator`]).
+//! gasflow teaching, in two rooms and two operators:
+//! - [`segmenter`]: click segmentation without learned weights ([`ClickSession`]) and the
+//!   standard click protocol that measures it ([`segmenter::noc`]); plain data, no network.
+//! - [`web`]: the teaching HTTP API with its page ([`web::TeachServer`]), token auth, TLS, the
+//!   per-teacher click sessions and the durable task store ([`TaskStore`]).
+//! - [`web_operator`]: the `teach/web` dataflow operator, serving [`web`] on a dataflow's frames.
+//! - [`simulated_teacher`]: the `teach/simulated` operator, teaching with the click protocol.
+//!
+//! Besides: the `gasflow bench clicks` command ([`cli`]) and the errors ([`error`]).
 
-pub mod auth;
 pub mod cli;
-pub mod click_segmenter;
-pub mod click_session;
-pub mod colour_model;
-pub mod distance_transform;
 pub mod error;
-pub mod lab;
-pub mod max_flow;
-pub mod noc;
-pub mod raster;
-pub mod region_graph;
-pub mod session_table;
+pub mod segmenter;
 pub mod simulated_teacher;
-pub mod slic;
-pub mod task_name;
-pub mod task_store;
-pub mod tls;
-pub mod web_api;
+pub mod web;
 pub mod web_operator;
 
-pub use click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
-pub use click_session::ClickSession;
 pub use error::TeachError;
-pub use raster::{Mask, ProbabilityMap, RgbImage};
-pub use task_store::TaskStore;
+pub use segmenter::click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
+pub use segmenter::click_session::ClickSession;
+pub use segmenter::raster::{Mask, ProbabilityMap, RgbImage};
+pub use web::task_store::TaskStore;
 pub use web_operator::SPEC;

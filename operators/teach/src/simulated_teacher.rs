@@ -13,10 +13,10 @@ use gasflow_node::{
 use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
 use serde::Deserialize;
 
-use crate::click_segmenter::{ImageIndex, SegmenterConfig};
-use crate::noc::{GroundTruth, THRESHOLD, run_sample};
-use crate::raster::RgbImage;
-use crate::task_name::TaskName;
+use crate::segmenter::click_segmenter::{ImageIndex, SegmenterConfig};
+use crate::segmenter::noc::{GroundTruth, THRESHOLD, run_sample};
+use crate::segmenter::raster::RgbImage;
+use crate::web::task_name::TaskName;
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "teach/simulated",

@@ -1,6 +1,6 @@
-//! `teach/web`: serves the teaching page and its API ([`crate::web_api`]) while it receives the
+//! `teach/web`: serves the teaching page and its API ([`crate::web`]) while it receives the
 //! dataflow's camera frames, the task model's predictions and its adaptation status per task; every accepted demonstration is
-//! first written durably to the task store ([`crate::task_store`]), then published on the
+//! first written durably to the task store ([`crate::web::task_store`]), then published on the
 //! `demonstration` output, and only then acknowledged to the browser. When every input is closed
 //! the HTTP server shuts down (gracefully, up to [`SHUTDOWN_GRACE`]) and the operator returns.
 
@@ -17,13 +17,13 @@ use gasflow_schemas::{AdaptationStatus, Frame, Mask, MessageKind};
 use serde::Deserialize;
 use tokio::sync::{mpsc, oneshot};
 
-use crate::auth::TokenSet;
-use crate::click_segmenter::SegmenterConfig;
-use crate::raster::{ProbabilityMap, RgbImage};
-use crate::session_table::SessionLimits;
-use crate::task_store::TaskStore;
-use crate::tls::TlsParams;
-use crate::web_api::{DEFAULT_MAX_BODY_BYTES, FrameOrigin, PublishRequest, TeachServer};
+use crate::segmenter::click_segmenter::SegmenterConfig;
+use crate::segmenter::raster::{ProbabilityMap, RgbImage};
+use crate::web::auth::TokenSet;
+use crate::web::session_table::SessionLimits;
+use crate::web::task_store::TaskStore;
+use crate::web::tls::TlsParams;
+use crate::web::{DEFAULT_MAX_BODY_BYTES, FrameOrigin, PublishRequest, TeachServer};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "teach/web",
@@ -215,7 +215,7 @@ pub async fn run_on(
     params.tokens = Vec::new(); // from here on only the hashes are kept
     let tls = match &params.tls {
         None => None,
-        Some(t) => Some(crate::tls::server_config(t).context("teach/web: params.tls")?),
+        Some(t) => Some(crate::web::tls::server_config(t).context("teach/web: params.tls")?),
     };
     let store = params.store.clone();
     let store = tokio::task::spawn_blocking(move || TaskStore::open(&store))

@@ -12,9 +12,9 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use gasflow_teach::auth::TokenSet;
-use gasflow_teach::task_name::TaskName;
-use gasflow_teach::web_api::{FrameOrigin, TeachServer};
+use gasflow_teach::web::auth::TokenSet;
+use gasflow_teach::web::task_name::TaskName;
+use gasflow_teach::web::{FrameOrigin, TeachServer};
 use gasflow_teach::{RgbImage, SegmenterConfig, TaskStore};
 use serde_json::{Value, json};
 

@@ -1,7 +1,7 @@
 //! The click protocol's placement and NoC arithmetic, on masks small enough to check by hand.
 
 use gasflow_teach::Click;
-use gasflow_teach::noc::{GroundTruth, iou, next_click, run_sample, summarise};
+use gasflow_teach::segmenter::noc::{GroundTruth, iou, next_click, run_sample, summarise};
 
 /// Ground truth of `w x h` with the pixels of `object` set to 255.
 fn truth(w: usize, h: usize, object: impl Fn(usize, usize) -> bool) -> GroundTruth {

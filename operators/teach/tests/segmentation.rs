@@ -247,9 +247,9 @@ fn a_click_at_640x480_answers_within_200_ms_of_one_core() {
             positive: true,
         },
     ] {
-        let start = gasflow_teach::noc::thread_cpu_seconds();
+        let start = gasflow_teach::segmenter::noc::thread_cpu_seconds();
         session.add_click(click).unwrap();
-        let cpu = gasflow_teach::noc::thread_cpu_seconds() - start;
+        let cpu = gasflow_teach::segmenter::noc::thread_cpu_seconds() - start;
         assert!(cpu < 0.2, "click took {cpu:.3} s of CPU");
     }
     assert!(iou(&session.segmentation().mask, &inside) > 0.9);

@@ -9,9 +9,9 @@ use std::sync::Arc;
 
 use gasflow_node::{NodeWiring, declare_node};
 use gasflow_schemas::MessageKind;
-use gasflow_teach::auth::TokenSet;
-use gasflow_teach::tls::{TlsParams, server_config};
-use gasflow_teach::web_api::{Demonstration, DemonstrationSink, TeachServer};
+use gasflow_teach::web::auth::TokenSet;
+use gasflow_teach::web::tls::{TlsParams, server_config};
+use gasflow_teach::web::{Demonstration, DemonstrationSink, TeachServer};
 use gasflow_teach::web_operator::{Params, run_on};
 use gasflow_teach::{RgbImage, SegmenterConfig};
 use rustls::pki_types::{CertificateDer, ServerName};
@@ -43,11 +43,12 @@ fn certificate(dir: &Path) -> (TlsParams, CertificateDer<'static>) {
 fn connector(trusted: CertificateDer<'static>) -> tokio_rustls::TlsConnector {
     let mut roots = rustls::RootCertStore::empty();
     roots.add(trusted).unwrap();
-    let config = rustls::ClientConfig::builder_with_provider(gasflow_teach::tls::crypto_provider())
-        .with_safe_default_protocol_versions()
-        .unwrap()
-        .with_root_certificates(roots)
-        .with_no_client_auth();
+    let config =
+        rustls::ClientConfig::builder_with_provider(gasflow_teach::web::tls::crypto_provider())
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_root_certificates(roots)
+            .with_no_client_auth();
     tokio_rustls::TlsConnector::from(Arc::new(config))
 }
 

@@ -2,8 +2,8 @@
 
 use std::sync::{Arc, Mutex};
 
-use gasflow_teach::auth::TokenSet;
-use gasflow_teach::web_api::{Demonstration, DemonstrationSink, SessionState, TeachServer};
+use gasflow_teach::web::auth::TokenSet;
+use gasflow_teach::web::{Demonstration, DemonstrationSink, SessionState, TeachServer};
 use gasflow_teach::{ProbabilityMap, RgbImage, SegmenterConfig};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -369,8 +369,8 @@ async fn review_mode_starts_from_the_prediction() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn task_picker_over_http_with_the_task_store() {
     use gasflow_teach::TaskStore;
-    use gasflow_teach::task_name::TaskName;
-    use gasflow_teach::web_api::{AdaptationStatus, FrameOrigin, TaskList};
+    use gasflow_teach::web::task_name::TaskName;
+    use gasflow_teach::web::{AdaptationStatus, FrameOrigin, TaskList};
 
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(TaskStore::open(dir.path()).unwrap());
@@ -565,7 +565,7 @@ async fn task_picker_over_http_with_the_task_store() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn predictions_find_their_frame_for_review() {
-    use gasflow_teach::web_api::FrameOrigin;
+    use gasflow_teach::web::FrameOrigin;
 
     let (addr, server, _sink, stop) = start().await;
     let origin = |i| FrameOrigin {
@@ -726,7 +726,7 @@ async fn two_teachers_click_at_once_without_mixing() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sessions_are_bounded_and_expire() {
-    use gasflow_teach::session_table::SessionLimits;
+    use gasflow_teach::web::session_table::SessionLimits;
     let (addr, server, _sink, stop) = start().await;
     let server = server.with_session_limits(SessionLimits {
         max_sessions: 2,

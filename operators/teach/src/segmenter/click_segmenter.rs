@@ -18,13 +18,13 @@ use std::collections::BinaryHeap;
 
 use serde::{Deserialize, Serialize};
 
+use super::colour_model::ColourModel;
+use super::lab::image_to_lab;
+use super::max_flow::FlowGraph;
+use super::raster::{Mask, ProbabilityMap, RgbImage};
+use super::region_graph::{FORWARD, RegionGraph, colour_distance2, contrast_beta};
+use super::slic::slic;
 use crate::TeachError;
-use crate::colour_model::ColourModel;
-use crate::lab::image_to_lab;
-use crate::max_flow::FlowGraph;
-use crate::raster::{Mask, ProbabilityMap, RgbImage};
-use crate::region_graph::{FORWARD, RegionGraph, colour_distance2, contrast_beta};
-use crate::slic::slic;
 
 /// One click: pixel coordinates (x to the right, y down, from the top-left pixel) and its sign.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

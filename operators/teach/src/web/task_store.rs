@@ -28,7 +28,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
-use crate::task_name::{BadTaskName, TaskName};
+use super::task_name::{BadTaskName, TaskName};
 
 const EXTENSION: &str = "parquet";
 const TEMP_PREFIX: &str = ".tmp-";

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 
-use crate::auth::hash_token;
+use super::auth::hash_token;
 
 /// The request header that names a session (the page makes a random id per browser tab).
 pub const SESSION_HEADER: &str = "x-gasflow-session";

@@ -1,7 +1,7 @@
 //! The region adjacency graph of a superpixel image: per-region colour statistics and, per pair
 //! of touching regions, the summed GrabCut contrast weight of the pixel pairs across their boundary.
 
-use crate::slic::Superpixels;
+use super::slic::Superpixels;
 
 /// One neighbour of a region.
 #[derive(Clone, Copy, Debug)]

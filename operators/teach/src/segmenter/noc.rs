@@ -12,8 +12,8 @@
 
 use serde::Serialize;
 
-use crate::click_segmenter::Click;
-use crate::distance_transform::distance_to_outside;
+use super::click_segmenter::Click;
+use super::distance_transform::distance_to_outside;
 
 /// Ground-truth value of the ignored band.
 pub const IGNORE: u8 = 128;

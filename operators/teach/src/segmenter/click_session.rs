@@ -2,9 +2,9 @@
 //! click re-solves from the full click list (so the result never depends on the click history's
 //! timing), and undo / redo restore the exact earlier segmentations.
 
+use super::click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
+use super::raster::{ProbabilityMap, RgbImage};
 use crate::TeachError;
-use crate::click_segmenter::{Click, ImageIndex, Segmentation, SegmenterConfig};
-use crate::raster::{ProbabilityMap, RgbImage};
 
 pub struct ClickSession {
     index: ImageIndex,
