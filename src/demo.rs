@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::cli::dataset::DatasetCommand;
 use anyhow::Context;
 use arrow_buffer::Buffer;
 use clap::Parser;
-use gasflow_datasets::cli::DatasetCommand;
 use gasflow_schemas::{ExecutionResult, GraspSet};
 
 use crate::dataflow;
@@ -54,7 +54,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         "--seed",
         "0",
     ])?;
-    gasflow_datasets::cli::run(synth.command).context("generating the demo scene")?;
+    crate::cli::dataset::run(synth.command).context("generating the demo scene")?;
 
     let recorded = Path::new(OUT).join("recorded");
     if recorded.exists() {

@@ -4,9 +4,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use gasflow::bench::{self, transport as bench_transport};
 use gasflow::dataflow::{self, Dataflow};
 use gasflow::runtime::{self, Ending, RunOptions};
-use gasflow::{bench_transport, graph, registry};
+use gasflow::{graph, registry};
 
 /// Teach a robot where to grasp with a few clicks: few-shot grasp-area segmentation and
 /// grasp planning, as YAML dataflows of operators over Zenoh.
@@ -109,7 +110,7 @@ Example (the shipped checkpoint, about an hour on 2 cores):
 
 Ctrl-C stops after the current iteration with a checkpoint; continue with:
   gasflow train --shards data/gas-train --out runs/gas-small --resume")]
-    Train(gasflow_fewshot::cli::TrainArgs),
+    Train(gasflow::cli::train::TrainArgs),
     /// Adapt a meta-checkpoint to k shots per task and report mIoU per task (and overlays).
     #[command(after_help = "\
 Prints the paper's tables: 1 (one row per --run: loss, augmentation), 2 (per task), 3 (per shot
@@ -124,11 +125,11 @@ Example (the custom set's five tasks, 1 / 5 / 10 shots, against the same U-Net n
 Example (predicted masks for the grasp bench):
   gasflow eval --run models/gas-small --shards data/custom --shots 10 --masks-out out/pred
   gasflow bench grasp --scenes data/custom/graspnet --masks out/pred")]
-    Eval(gasflow_fewshot::cli::EvalArgs),
+    Eval(gasflow::cli::eval::EvalArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
     /// custom test set, and a look inside shards.
     #[command(subcommand)]
-    Dataset(gasflow_datasets::cli::DatasetCommand),
+    Dataset(gasflow::cli::dataset::DatasetCommand),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(Bench),
@@ -142,9 +143,9 @@ Example:
   gasflow bench transport --rounds 200 --json out/bench-transport.json")]
     Transport(bench_transport::TransportArgs),
     /// Click segmentation accuracy with the standard protocol (NoC@85 / NoC@90).
-    Clicks(gasflow_teach::cli::BenchClicksArgs),
+    Clicks(bench::clicks::BenchClicksArgs),
     /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
-    Grasp(gasflow_grasp::cli::BenchGraspArgs),
+    Grasp(bench::grasp::BenchGraspArgs),
     /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px), and
     /// the ratio against the same benchmark in PyTorch.
     #[command(after_help = "\
@@ -158,7 +159,7 @@ Examples:
   gasflow bench fewshot --pytorch .venv-pytorch/bin/python")]
     Fewshot {
         /// `flex` (CPU), `wgpu` or `cuda[:N]` (builds with those features).
-        #[arg(long, default_value = "flex", value_parser = gasflow_fewshot::cli::parse_device)]
+        #[arg(long, default_value = "flex", value_parser = gasflow::cli::parse_device)]
         device: gasflow_fewshot::Device,
         /// A Python interpreter with torch: also run the benchmark in PyTorch, in this run.
         #[arg(long, value_name = "PYTHON")]
@@ -271,27 +272,27 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Train(args) => {
-            gasflow_fewshot::cli::run_train(&args)?;
+            gasflow::cli::train::run_train(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Eval(args) => {
-            gasflow_fewshot::cli::run_eval(&args)?;
+            gasflow::cli::eval::run_eval(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Fewshot { device, pytorch }) => {
-            gasflow_fewshot::cli::run_bench_cli(&device, pytorch.as_deref())?;
+            bench::fewshot::run(&device, pytorch.as_deref())?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(cmd) => {
-            gasflow_datasets::cli::run(cmd)?;
+            gasflow::cli::dataset::run(cmd)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Clicks(args)) => {
-            gasflow_teach::cli::run_bench_clicks(args)?;
+            bench::clicks::run_bench_clicks(args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Grasp(args)) => {
-            gasflow_execute::scene_bench::run_bench_grasp(&args)?;
+            bench::grasp::run(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Transport(args)) => {

@@ -3,14 +3,14 @@
 use gasflow_node::OperatorSpec;
 
 pub const OPERATORS: &[&OperatorSpec] = &[
-    &gasflow_camera::graspnet::SPEC,
-    &gasflow_camera::part_mask::SPEC,
+    &gasflow_camera::graspnet_operator::SPEC,
+    &gasflow_camera::part_mask_operator::SPEC,
     &gasflow_execute::ros2_operator::SPEC,
     &gasflow_execute::sim_operator::SPEC,
     &gasflow_fewshot::segment_operator::SPEC,
     &gasflow_grasp::planner_operator::SPEC,
-    &gasflow_record::files::SPEC,
-    &gasflow_teach::simulated_teacher::SPEC,
+    &gasflow_record::files_operator::SPEC,
+    &gasflow_teach::simulated_operator::SPEC,
     &gasflow_teach::web_operator::SPEC,
 ];
 

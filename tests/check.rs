@@ -195,7 +195,8 @@ const MASK_CONSUMER: OperatorSpec = OperatorSpec {
 
 #[test]
 fn connected_ports_with_different_schemas() {
-    let registry: &[&'static OperatorSpec] = &[&gasflow_camera::graspnet::SPEC, &MASK_CONSUMER];
+    let registry: &[&'static OperatorSpec] =
+        &[&gasflow_camera::graspnet_operator::SPEC, &MASK_CONSUMER];
     let yaml = "name: x\nnodes:\n  - id: camera\n    operator: camera/graspnet\n    params: { scene: s }\n  - id: sink\n    operator: test/mask-consumer\n    inputs: { mask: camera/frame }\n";
     let err = gasflow::dataflow::parse(Path::new("FILE"), yaml, registry).unwrap_err();
     assert_eq!(

@@ -10,7 +10,6 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::DatasetError;
 use crate::gas::shards::{
     MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
     sha256_file, write_manifest,
@@ -20,6 +19,7 @@ use crate::synth::objects::ObjectKind;
 use crate::synth::{
     CAMERA, Model, SynthConfig, build_model, parts_path, write_models, write_scene,
 };
+use crate::{DatasetError, Progress, Silent};
 
 /// The five tasks: name and object kind.
 pub const TASKS: [(&str, ObjectKind); 5] = [
@@ -66,7 +66,7 @@ impl Default for CustomConfig {
 pub fn build(
     out: &Path,
     cfg: &CustomConfig,
-    show_progress: bool,
+    progress: &dyn Progress,
 ) -> Result<Manifest, DatasetError> {
     let src = out.join("graspnet");
     let root = GraspNetRoot::new(&src);
@@ -97,13 +97,8 @@ pub fn build(
     };
     std::fs::create_dir_all(&src).map_err(|e| DatasetError::io(&src, e))?;
     crate::synth::check_settings(&src, &synth)?;
-    let hidden = indicatif::ProgressBar::hidden();
-    let models = write_models(&synth, &root, &hidden)?;
-    let bar = if show_progress {
-        indicatif::ProgressBar::new((TASKS.len() * cfg.scenes_per_task) as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let models = write_models(&synth, &root, &Silent)?;
+    progress.start("scenes", (TASKS.len() * cfg.scenes_per_task) as u64);
     std::fs::create_dir_all(out).map_err(|e| DatasetError::io(out, e))?;
     let shard_name = "custom-00000.parquet".to_string();
     let shard_path = out.join(&shard_name);
@@ -147,8 +142,8 @@ pub fn build(
                 objects_max: chosen.len() as u32,
                 ..synth.clone()
             };
-            let summary = write_scene(&one, &root, &scene_models, scene_no, &hidden)?;
-            bar.inc(1);
+            let summary = write_scene(&one, &root, &scene_models, scene_no, &Silent)?;
+            progress.advance(1);
             if !summary.placements.iter().any(|p| p.model == tool.id) {
                 scene_no += 1;
                 continue;
@@ -212,7 +207,7 @@ pub fn build(
             images,
         })?;
     }
-    bar.finish();
+    progress.finish();
     let (rows, tasks) = (writer.rows, writer.tasks);
     writer.finish()?;
     let manifest = Manifest {

@@ -6,14 +6,14 @@
 //! - [`gas`]: the GAS recipe and its Parquet shards.
 //! - [`custom`]: the paper's five-task custom test set.
 //! - [`inspect`]: statistics and a contact sheet of shards.
-//! - [`cli`]: `gasflow dataset synth|gas|custom|inspect`.
 
-pub mod cli;
 pub mod custom;
 pub mod error;
 pub mod gas;
 pub mod graspnet;
 pub mod inspect;
+pub mod progress;
 pub mod synth;
 
 pub use error::DatasetError;
+pub use progress::{Progress, Silent};

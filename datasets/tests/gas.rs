@@ -4,6 +4,7 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
+use gasflow_datasets::Silent;
 use gasflow_datasets::gas::shards::{
     for_each_task, read_manifest, read_task, sha256_file, shard_counts, task_index,
 };
@@ -142,10 +143,10 @@ fn gas_from_generated_scenes() {
     let dir = tempfile::tempdir().unwrap();
     let src = dir.path().join("graspnet");
     let out = dir.path().join("gas");
-    generate(&synth_config(), &src, false).unwrap();
+    generate(&synth_config(), &src, &Silent).unwrap();
     let root = GraspNetRoot::new(&src);
     let cfg = gas_config();
-    let manifest = build(&src, &out, &cfg, false).unwrap();
+    let manifest = build(&src, &out, &cfg, &Silent).unwrap();
     let splits: Vec<&str> = manifest.shards.iter().map(|s| s.split.as_str()).collect();
     assert_eq!(splits, ["train", "val", "test"]);
 
@@ -236,7 +237,7 @@ fn gas_from_generated_scenes() {
                 .unwrap()
         })
         .collect();
-    let again = build(&src, &out, &cfg, false).unwrap();
+    let again = build(&src, &out, &cfg, &Silent).unwrap();
     assert_eq!(again.shards, manifest.shards);
     let after: Vec<_> = manifest
         .shards
@@ -255,7 +256,7 @@ fn gas_from_generated_scenes() {
         blur: gasflow_datasets::gas::mask::BlurVariant::PaperText,
         ..cfg.clone()
     };
-    let e = build(&src, &out, &other, false).unwrap_err().to_string();
+    let e = build(&src, &out, &other, &Silent).unwrap_err().to_string();
     assert!(
         e.contains("manifest.json") && e.contains("other settings"),
         "{e}"
@@ -266,7 +267,7 @@ fn gas_from_generated_scenes() {
         min_area_fraction: 1.01,
         ..cfg.clone()
     };
-    let m = build(&src, &dir.path().join("strict"), &strict, false).unwrap();
+    let m = build(&src, &dir.path().join("strict"), &strict, &Silent).unwrap();
     assert_eq!(m.shards.iter().map(|s| s.tasks).sum::<u64>(), 0);
 
     // Inspect reads it and draws a sheet.
@@ -324,19 +325,19 @@ fn bad_inputs(src: &Path, tmp: &Path) {
     copy_dir(src, &copy);
     let label = copy.join("scenes/scene_0000/kinect/label/0002.png");
     std::fs::write(&label, b"not a png").unwrap();
-    let e = build(&copy, &tmp.join("out1"), &cfg, false)
+    let e = build(&copy, &tmp.join("out1"), &cfg, &Silent)
         .unwrap_err()
         .to_string();
     assert!(e.contains("0002.png") && e.contains("PNG"), "{e}");
     image::GrayImage::new(10, 10).save(&label).unwrap();
-    let e = build(&copy, &tmp.join("out2"), &cfg, false)
+    let e = build(&copy, &tmp.join("out2"), &cfg, &Silent)
         .unwrap_err()
         .to_string();
     assert!(e.contains("0002.png") && e.contains("10x10"), "{e}");
     std::fs::copy(src.join("scenes/scene_0000/kinect/label/0002.png"), &label).unwrap();
     let ann = copy.join("scenes/scene_0000/kinect/annotations/0001.xml");
     std::fs::write(&ann, "<scene><obj>").unwrap();
-    let e = build(&copy, &tmp.join("out3"), &cfg, false)
+    let e = build(&copy, &tmp.join("out3"), &cfg, &Silent)
         .unwrap_err()
         .to_string();
     assert!(e.contains("0001.xml"), "{e}");
@@ -348,12 +349,12 @@ fn bad_inputs(src: &Path, tmp: &Path) {
     let gl = copy.join("grasp_label/000_labels.npz");
     let bytes = std::fs::read(&gl).unwrap();
     std::fs::write(&gl, &bytes[..bytes.len() / 3]).unwrap();
-    let e = build(&copy, &tmp.join("out4"), &cfg, false)
+    let e = build(&copy, &tmp.join("out4"), &cfg, &Silent)
         .unwrap_err()
         .to_string();
     assert!(e.contains("000_labels.npz"), "{e}");
     std::fs::remove_file(&gl).unwrap();
-    let e = build(&copy, &tmp.join("out5"), &cfg, false)
+    let e = build(&copy, &tmp.join("out5"), &cfg, &Silent)
         .unwrap_err()
         .to_string();
     assert!(e.contains("000_labels.npz") && e.contains("missing"), "{e}");

@@ -1,11 +1,11 @@
-//! The readers on the one real GraspNet-1Billion frame in `shared/benchmarks/graspnet-example/`.
+//! The readers on the one real GraspNet-1Billion frame in `tests/fixtures/graspnet-example/`.
 
 use std::path::PathBuf;
 
 use gasflow_datasets::graspnet::{read_depth_png, read_mat, read_meta, read_rgb_png};
 
 fn example_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/benchmarks/graspnet-example")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/graspnet-example")
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Generator -> reader round trip on a tiny scene: poses, intrinsics, back-projected depth
 //! on the rendered surface, decoded grasp fingertips on the mesh.
 
+use gasflow_datasets::Silent;
 use gasflow_datasets::graspnet::{GraspNetRoot, read_ply};
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::{SynthConfig, generate, pose_to_rows};
@@ -45,7 +46,7 @@ fn rows_to_pose(m: &[f64; 16]) -> Pose {
 fn generated_scene_reads_back() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_config();
-    let summary = generate(&cfg, dir.path(), false).unwrap().scenes;
+    let summary = generate(&cfg, dir.path(), &Silent).unwrap().scenes;
     let root = GraspNetRoot::new(dir.path());
     let s = &summary[0];
     assert_eq!(s.placements.len(), 2, "two objects placed");
@@ -190,7 +191,7 @@ fn generated_scene_reads_back() {
         width: 200,
         ..cfg.clone()
     };
-    let e = generate(&other, dir.path(), false)
+    let e = generate(&other, dir.path(), &Silent)
         .err()
         .expect("refused")
         .to_string();
@@ -203,7 +204,7 @@ fn generated_scene_reads_back() {
         first_scene: 1,
         ..cfg.clone()
     };
-    let g = generate(&more, dir.path(), false).unwrap();
+    let g = generate(&more, dir.path(), &Silent).unwrap();
     assert_eq!(g.scenes[0].scene, 1);
     assert_eq!(root.scenes().unwrap(), vec![0, 1]);
 }

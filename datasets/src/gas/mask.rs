@@ -29,7 +29,7 @@ impl GrayImage {
 }
 
 /// Which Gaussian the recipe uses.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum BlurVariant {
     /// The paper's code: `cv2.GaussianBlur(map, (5, 5), 4)`, sigma 4 (nearly a box filter).

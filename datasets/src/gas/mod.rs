@@ -9,8 +9,8 @@ use std::path::Path;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::DatasetError;
 use crate::graspnet::{Grasp, GraspNetRoot, LabelImage, Scene, decode_object_grasps};
+use crate::{DatasetError, Progress};
 use mask::{BlurVariant, GrayImage, grasp_area, grasp_location_map, object_mask};
 use shards::{
     MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
@@ -18,7 +18,7 @@ use shards::{
 };
 
 /// How scenes are split into train / val / test.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum SplitRule {
     /// GraspNet numbering when any scene is >= 100 (`graspnet`), else `fractions`.
@@ -306,7 +306,7 @@ pub fn build(
     graspnet: &Path,
     out: &Path,
     cfg: &GasConfig,
-    show_progress: bool,
+    progress: &dyn Progress,
 ) -> Result<Manifest, DatasetError> {
     let root = GraspNetRoot::new(graspnet);
     let scenes = root.scenes()?;
@@ -342,27 +342,15 @@ pub fn build(
         }
     }
     let frames_per_scene = (cfg.last_frame / cfg.frame_step.max(1) + 1) as u64;
-    let bar = if show_progress {
-        let b = indicatif::ProgressBar::new(scenes.len() as u64 * frames_per_scene);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "gas [{bar:40}] {pos}/{len} frames {per_sec} eta {eta} {msg}",
-            )
-            .expect("template")
-            .progress_chars("=> "),
-        );
-        b
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    progress.start("gas frames", scenes.len() as u64 * frames_per_scene);
     let mut entries = Vec::new();
     for (name, split, members) in plan {
         let path = out.join(&name);
         if path.is_file()
             && let Ok((rows, tasks)) = shard_counts(&path)
         {
-            bar.inc(members.len() as u64 * frames_per_scene);
-            bar.set_message(format!("kept {name}"));
+            progress.advance(members.len() as u64 * frames_per_scene);
+            progress.note(&format!("kept {name}"));
             entries.push(ShardEntry {
                 name,
                 split: split.into(),
@@ -372,11 +360,11 @@ pub fn build(
             });
             continue;
         }
-        bar.set_message(name.clone());
+        progress.note(&name);
         let mut w = ShardWriter::create(&path)?;
         for s in members {
             let scene = root.open_scene(s, &cfg.camera)?;
-            let tick = || bar.inc(1);
+            let tick = || progress.advance(1);
             for t in scene_tasks(&scene, split, cfg, &tick)? {
                 w.write_task(&t)?;
             }
@@ -391,7 +379,7 @@ pub fn build(
             sha256: sha256_file(&path)?,
         });
     }
-    bar.finish();
+    progress.finish();
     let manifest = Manifest {
         format: MANIFEST_FORMAT.into(),
         source,

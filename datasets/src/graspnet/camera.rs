@@ -7,6 +7,24 @@ use std::path::{Path, PathBuf};
 use super::npy::read_float_array;
 use crate::DatasetError;
 
+/// The two cameras of GraspNet-1Billion; a scene holds a folder per camera.
+#[derive(Clone, Copy, Debug, serde::Deserialize, serde::Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Camera {
+    Kinect,
+    Realsense,
+}
+
+impl Camera {
+    /// The camera's folder in a scene (`kinect`, `realsense`).
+    pub fn dir_name(self) -> &'static str {
+        match self {
+            Camera::Kinect => "kinect",
+            Camera::Realsense => "realsense",
+        }
+    }
+}
+
 /// An 8-bit RGB image, row-major, 3 bytes a pixel.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RgbImage {

@@ -9,7 +9,7 @@ pub mod ply;
 pub mod scene;
 
 pub use annotation::{ObjectAnnotation, read_annotations, write_annotations};
-pub use camera::{DepthImage, RgbImage, SceneCamera, read_depth_png, read_rgb_png};
+pub use camera::{Camera, DepthImage, RgbImage, SceneCamera, read_depth_png, read_rgb_png};
 pub use grasp_label::{Grasp, GraspLabels, decode_object_grasps, for_each_label_point};
 pub use mat::{MatArray, MatClass, MatFile, read_mat, write_mat};
 pub use ply::{Mesh, read_ply, write_ply};

@@ -18,12 +18,12 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::DatasetError;
 use crate::graspnet::annotation::{ObjectAnnotation, matrix_to_quat, write_annotations};
 use crate::graspnet::grasp_label::{GraspLabels, write_collision_labels, write_grasp_labels};
 use crate::graspnet::npy::write_f64_array;
 use crate::graspnet::scene::{FrameMeta, write_meta};
 use crate::graspnet::{GraspNetRoot, Mesh, read_ply, write_ply};
+use crate::{DatasetError, Progress};
 use grasps::{LabelConfig, label_model, sample_surface, scene_collision};
 use objects::{ObjectKind, PartMesh, PartsFile, build_object};
 use render::{Appearance, RenderScene, SceneLook, Sensor, View, render};
@@ -168,7 +168,7 @@ pub fn read_parts(path: &Path) -> Result<PartsFile, DatasetError> {
 pub fn write_models(
     cfg: &SynthConfig,
     root: &GraspNetRoot,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn Progress,
 ) -> Result<Vec<Model>, DatasetError> {
     mkdir(&root.root.join("grasp_label"))?;
     let mut out = Vec::new();
@@ -202,7 +202,7 @@ pub fn write_models(
             );
             write_atomic(&label, |p| write_grasp_labels(p, &g.labels))?;
         }
-        progress.inc(1);
+        progress.advance(1);
         out.push(model);
     }
     Ok(out)
@@ -343,7 +343,7 @@ pub fn write_scene(
     root: &GraspNetRoot,
     models: &[Model],
     scene: u32,
-    progress: &indicatif::ProgressBar,
+    progress: &dyn Progress,
 ) -> Result<SceneSummary, DatasetError> {
     let mut rng = StdRng::seed_from_u64(mix(cfg.seed, 3, scene as u64));
     let chosen = choose_models(cfg, models, &mut rng);
@@ -571,11 +571,7 @@ struct SceneFrames<'a> {
 impl SceneFrames<'_> {
     /// Writes the frame of every camera pose, in parallel, and returns how many it rendered:
     /// a frame whose rgb image exists was written by an earlier run (rgb is written last).
-    fn write_all(
-        &self,
-        poses: &[Pose],
-        progress: &indicatif::ProgressBar,
-    ) -> Result<u64, DatasetError> {
+    fn write_all(&self, poses: &[Pose], progress: &dyn Progress) -> Result<u64, DatasetError> {
         let skipped = std::sync::atomic::AtomicU64::new(0);
         (0..poses.len())
             .into_par_iter()
@@ -586,7 +582,7 @@ impl SceneFrames<'_> {
                 } else {
                     self.write_frame(i, &poses[i], &rgb_path)?;
                 }
-                progress.inc(1);
+                progress.advance(1);
                 Ok(())
             })?;
         Ok(poses.len() as u64 - skipped.into_inner())
@@ -819,7 +815,7 @@ pub struct Generated {
 pub fn generate(
     cfg: &SynthConfig,
     out: &Path,
-    show_progress: bool,
+    progress: &dyn Progress,
 ) -> Result<Generated, DatasetError> {
     if cfg.kinds.is_empty() || cfg.models == 0 {
         return Err(DatasetError::invalid(
@@ -845,34 +841,18 @@ pub fn generate(
     let root = GraspNetRoot::new(out);
     mkdir(out)?;
     check_settings(out, cfg)?;
-    let bar = |n: u64, what: &str| {
-        if show_progress {
-            let b = indicatif::ProgressBar::new(n);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{msg:>8} [{bar:40}] {pos}/{len} {per_sec} eta {eta}",
-                )
-                .expect("template")
-                .progress_chars("=> "),
-            );
-            b.set_message(what.to_string());
-            b
-        } else {
-            indicatif::ProgressBar::hidden()
-        }
-    };
     let t0 = std::time::Instant::now();
-    let pb = bar(cfg.models as u64, "models");
-    let models = write_models(cfg, &root, &pb)?;
-    pb.finish();
+    progress.start("models", cfg.models as u64);
+    let models = write_models(cfg, &root, progress)?;
+    progress.finish();
     let model_seconds = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
-    let pb = bar(cfg.scenes as u64 * cfg.frames as u64, "frames");
+    progress.start("frames", cfg.scenes as u64 * cfg.frames as u64);
     let mut out_scenes = Vec::new();
     for s in cfg.first_scene..cfg.first_scene + cfg.scenes {
-        out_scenes.push(write_scene(cfg, &root, &models, s, &pb)?);
+        out_scenes.push(write_scene(cfg, &root, &models, s, progress)?);
     }
-    pb.finish();
+    progress.finish();
     Ok(Generated {
         scenes: out_scenes,
         model_seconds,

@@ -1,18 +1,20 @@
 //! gasflow's grasp executors.
 //!
 //! - [`sim_operator`]: `execute/sim`, simulated execution on a generated scene's ground truth.
-//! - [`ros2_payloads`]: the bytes `execute/ros2` will publish (ROS 2 CDR through
-//!   `zenoh-bridge-ros2dds`); the operator waits for a raw-publish API in `gasflow-node`.
-//! - [`selection`]: the safety checks both executors apply to a grasp set.
-//! - [`scene_geometry`], [`sim_executor`]: the plain logic behind `execute/sim`.
-//! - [`scene_bench`]: `gasflow bench grasp --scenes DIR`, the planner judged on those scenes.
+//! - [`ros2_operator`]: `execute/ros2`, the best safe grasp of each set sent to a ROS 2 / MoveIt
+//!   stack through `zenoh-bridge-ros2dds`; [`ros2_payloads`] is its network-free core (what it
+//!   sends, and the result it reports), [`ros2`] the ROS 2 messages as CDR bytes.
+//! - [`safety`], [`selection`]: the safety checks both executors apply to a grasp set.
+//! - [`scene_geometry`], [`sim_executor`]: the plain logic behind `execute/sim`: a generated
+//!   scene's true meshes, and each grasp tried on them by `gasflow-sim`.
 //!
 //! Frames: grasps in the camera frame (graspnetAPI's 17 floats), TCP poses in the robot base
 //! frame (`GraspSet.tcp_in_base`), metres.
 
+pub mod ros2;
 pub mod ros2_operator;
 pub mod ros2_payloads;
-pub mod scene_bench;
+pub mod safety;
 pub mod scene_geometry;
 pub mod selection;
 pub mod sim_executor;

@@ -5,13 +5,14 @@
 //! topic (REFERENCE.md §4).
 //! The operator that publishes them is `ros2_operator.rs`.
 
-use gasflow_grasp::grasp::position_quaternion;
-use gasflow_grasp::ros2::{GripperCommand, PoseStamped, Time, zenoh_key_for_topic};
-use gasflow_grasp::safety::SafetyConfig;
+use crate::ros2::{GripperCommand, PoseStamped, Time, zenoh_key_for_topic};
+use crate::safety::SafetyConfig;
+use gasflow_hand::grasp::position_quaternion;
 use gasflow_schemas::{ExecutionResult, GraspSet};
 use serde::Deserialize;
 
-use crate::selection::{NotExecutable, describe_skips, pose4, select};
+use crate::selection::{NotExecutable, describe_skips, select};
+use gasflow_hand::grasp::pose4;
 
 /// The params of `execute/ros2`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]

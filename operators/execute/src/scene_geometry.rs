@@ -12,11 +12,11 @@ use gasflow_datasets::DatasetError;
 use gasflow_datasets::graspnet::{GraspNetRoot, Scene, read_ply};
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::read_parts;
-use gasflow_grasp::grasp::Pose4;
-use gasflow_grasp::mesh::{MeshObject, table_mesh};
-use gasflow_grasp::sim::{SimError, SimScene};
+use gasflow_hand::grasp::Pose4;
+use gasflow_sim::mesh::{MeshObject, table_mesh};
+use gasflow_sim::trial::{SimError, SimScene};
 
-use crate::selection::pose4;
+use gasflow_hand::grasp::pose4;
 
 /// Reading a scene's ground truth failed.
 #[derive(Debug, thiserror::Error)]

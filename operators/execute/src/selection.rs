@@ -1,10 +1,10 @@
 //! Which grasps of a set an executor may execute: both executors refuse grasps that are stale,
-//! outside the workspace or too wide (`gasflow_grasp::safety`), and skip malformed ones (bytes
+//! outside the workspace or too wide ([`crate::safety`]), and skip malformed ones (bytes
 //! from the network are untrusted). What passes is kept in rank order (best first).
 
-use gasflow_grasp::grasp::{Grasp, Pose4, is_rigid};
-use gasflow_grasp::safety::{Refusal, SafetyConfig, check};
-use gasflow_schemas::{ExecutionResult, GRASP_ARRAY_LEN, GraspSet};
+use crate::safety::{Refusal, SafetyConfig, check};
+use gasflow_hand::grasp::{Grasp, is_rigid, pose4};
+use gasflow_schemas::{ExecutionResult, GraspSet};
 
 /// Why one grasp of a set was not executed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -120,8 +120,8 @@ pub fn select(
     let mut skipped = Vec::new();
     for (rank, (array, tcp)) in set.grasps.iter().zip(&set.tcp_in_base).enumerate() {
         let rank = rank as u32;
-        let verdict = grasp_from_array(array)
-            .map_err(Skip::Malformed)
+        let verdict = Grasp::from_graspnet_array(array)
+            .map_err(|e| Skip::Malformed(e.to_string()))
             .and_then(|_| {
                 let tcp = pose4(tcp);
                 if !is_rigid(&tcp) {
@@ -149,61 +149,6 @@ pub fn select(
     Ok(Selection {
         executable,
         skipped,
-    })
-}
-
-/// A row-major 16-array as a 4x4 pose.
-pub fn pose4(m: &[f64; 16]) -> Pose4 {
-    std::array::from_fn(|r| std::array::from_fn(|c| m[r * 4 + c]))
-}
-
-/// A grasp from graspnetAPI's 17 floats (score, width, height, depth, R row-major, t, object
-/// id). The fields the array does not carry are derived: friction = 1.1 - score (GraspNet's
-/// convention), contacts at the grasp point (unknown). Refuses non-finite values, a rotation
-/// that is not one, and a negative width or depth.
-pub fn grasp_from_array(a: &[f32; GRASP_ARRAY_LEN]) -> Result<Grasp, String> {
-    if a.iter().any(|v| !v.is_finite()) {
-        return Err("a value is not finite".into());
-    }
-    let rotation: [[f32; 3]; 3] =
-        std::array::from_fn(|r| std::array::from_fn(|c| a[4 + 3 * r + c]));
-    let mut worst = 0.0f32;
-    for i in 0..3 {
-        for j in 0..3 {
-            let dot: f32 = (0..3).map(|k| rotation[k][i] * rotation[k][j]).sum();
-            worst = worst.max((dot - if i == j { 1.0 } else { 0.0 }).abs());
-        }
-    }
-    let r = &rotation;
-    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
-        + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
-    if worst > 1e-3 || (det - 1.0).abs() > 1e-3 {
-        return Err(format!(
-            "R is not a rotation (orthonormality error {worst:.2e}, determinant {det:.4})"
-        ));
-    }
-    if a[1] < 0.0 || a[3] < 0.0 || a[2] <= 0.0 {
-        return Err(format!(
-            "width {} m, height {} m and depth {} m must not be negative (height > 0)",
-            a[1], a[2], a[3]
-        ));
-    }
-    let friction = 1.1 - a[0];
-    let t = [a[13], a[14], a[15]];
-    Ok(Grasp {
-        score: a[0],
-        friction,
-        required_friction: friction,
-        quality: a[0],
-        width: a[1],
-        contact_width: a[1],
-        height: a[2],
-        depth: a[3],
-        rotation,
-        translation: t,
-        contacts: [t, t],
-        object_id: a[16] as i32,
     })
 }
 
@@ -246,25 +191,6 @@ mod tests {
             tcp_in_base: tcps,
             reason: None,
         }
-    }
-
-    #[test]
-    fn the_array_round_trips_through_a_grasp() {
-        let a = array(0.05);
-        assert_eq!(grasp_from_array(&a).unwrap().to_graspnet_array(), a);
-        let mut bad = a;
-        bad[4] = 2.0;
-        assert!(
-            grasp_from_array(&bad)
-                .unwrap_err()
-                .contains("not a rotation")
-        );
-        bad = a;
-        bad[13] = f32::NAN;
-        assert!(grasp_from_array(&bad).is_err());
-        bad = a;
-        bad[4] = -1.0; // a reflection
-        assert!(grasp_from_array(&bad).is_err());
     }
 
     #[test]

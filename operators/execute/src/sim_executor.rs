@@ -3,15 +3,15 @@
 //! truth (meshes posed by the frame's annotations, the table) until one succeeds or `attempts`
 //! are spent; the result is that grasp's outcome.
 
+use crate::safety::SafetyConfig;
 use gasflow_datasets::synth::objects::ObjectKind;
-use gasflow_grasp::PandaHand;
-use gasflow_grasp::grasp::Grasp;
-use gasflow_grasp::safety::SafetyConfig;
-use gasflow_grasp::sim::TargetPart;
+use gasflow_hand::PandaHand;
+use gasflow_hand::grasp::Grasp;
 use gasflow_schemas::{ExecutionResult, GraspSet};
+use gasflow_sim::trial::TargetPart;
 
 use crate::scene_geometry::{FrameGeometry, SceneGeometry};
-use crate::selection::{describe_skips, grasp_from_array, select};
+use crate::selection::{describe_skips, select};
 
 /// What counts as a success, and how many tries a set gets.
 #[derive(Clone, Debug, PartialEq)]
@@ -118,8 +118,8 @@ impl SimExecutor {
         }
         let mut attempts: Vec<Attempt> = Vec::new();
         for &rank in selection.executable.iter().take(s.attempts.max(1)) {
-            let grasp =
-                grasp_from_array(&set.grasps[rank as usize]).expect("select checked the array");
+            let grasp = Grasp::from_graspnet_array(&set.grasps[rank as usize])
+                .expect("select checked the array");
             let attempt = simulate_grasp(frame, &targets, &grasp, rank, s);
             let done = attempt.success;
             attempts.push(attempt);

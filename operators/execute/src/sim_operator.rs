@@ -2,15 +2,15 @@
 //! generated scene (meshes, poses, part labels), and publishes one execution result per set.
 //! A grasp succeeds when the Panda hand is collision-free with every mesh and the table, both
 //! jaws close on the target part, and the contacts are in force closure at `friction`
-//! (`gasflow_grasp::sim`).
+//! (`gasflow_sim::trial`).
 
 use std::path::PathBuf;
 
+use crate::safety::SafetyConfig;
 use anyhow::Context;
-use gasflow_camera::graspnet::Camera;
+use gasflow_datasets::graspnet::Camera;
 use gasflow_datasets::synth::objects::ObjectKind;
-use gasflow_grasp::PandaHand;
-use gasflow_grasp::safety::SafetyConfig;
+use gasflow_hand::PandaHand;
 use gasflow_node::{
     Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
     parse_params,

@@ -2,8 +2,8 @@
 //! the best safe grasp, in the robot base frame, on the key `zenoh-bridge-ros2dds` maps to the
 //! topic; the gripper command carries the grasp's opening; refusals are reported.
 
+use gasflow_execute::ros2::{GripperCommand, PoseStamped};
 use gasflow_execute::{NotExecutable, Ros2Config, ros2_payloads, ros2_result};
-use gasflow_grasp::ros2::{GripperCommand, PoseStamped};
 use gasflow_schemas::GraspSet;
 
 const NOW: u64 = 1_765_000_000_123_456_789;

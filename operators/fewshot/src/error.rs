@@ -63,6 +63,10 @@ pub enum FewshotError {
         source: serde_json::Error,
     },
 
+    /// GAS shards that cannot be read (the error names the file and what is wrong).
+    #[error(transparent)]
+    Dataset(#[from] gasflow_datasets::DatasetError),
+
     /// File-system errors, with the file.
     #[error("{path}: {source}")]
     Io {

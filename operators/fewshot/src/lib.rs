@@ -10,8 +10,6 @@ pub mod adapt;
 pub mod augment;
 pub mod bench;
 pub mod checkpoint;
-#[cfg(feature = "cli")]
-pub mod cli;
 pub mod error;
 pub mod loss;
 pub mod model;
@@ -19,6 +17,7 @@ pub mod outlier;
 pub mod overlay;
 pub mod reptile;
 pub mod segment_operator;
+pub mod shard_tasks;
 pub mod synthetic;
 pub mod task;
 pub mod weights;

@@ -1,4 +1,4 @@
-//! Plans grasps on the one real GraspNet frame (`shared/benchmarks/graspnet-example`) and
+//! Plans grasps on the one real GraspNet frame (`tests/fixtures/graspnet-example`) and
 //! prints the planning time.
 //!
 //! `cargo run -p gasflow-grasp --example plan_real_frame [-- DIR]`
@@ -11,8 +11,7 @@ fn main() -> anyhow::Result<()> {
         .nth(1)
         .map(PathBuf::from)
         .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("../../../shared/benchmarks/graspnet-example")
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/graspnet-example")
         });
     let depth = DepthImage::read_png(&dir.join("depth.png"))?;
     let mask = Mask::read_png(&dir.join("workspace_mask.png"))?;

@@ -14,7 +14,7 @@
 //!
 //! A pixel with no reading within `hole_px` still counts as free.
 
-use crate::frame::{DepthImage, Intrinsics};
+use gasflow_hand::frame::{DepthImage, Intrinsics};
 
 /// The depth image as metres, holes filled, for occlusion tests.
 pub struct FreeSpace {

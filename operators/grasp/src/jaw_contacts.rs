@@ -8,8 +8,8 @@
 //! the envelope's normal there: its slope against the height axis z (the silhouette as seen
 //! along the approach) and, where the envelope still widens at the fingertip, against x.
 
-use crate::friction::required_friction;
-use crate::panda_hand::PandaHand;
+use gasflow_hand::friction::required_friction;
+use gasflow_hand::panda_hand::PandaHand;
 
 /// A scene point in the gripper frame.
 #[derive(Clone, Copy, Debug)]

@@ -1,7 +1,7 @@
 //! Non-maximum suppression of grasps: a grasp is dropped when a better one lies within both
 //! the translation and the rotation threshold (GraspNet: 3 cm, 30 degrees).
 
-use crate::grasp::Grasp;
+use gasflow_hand::grasp::Grasp;
 
 /// Rotation angle between two grasps, radians, treating the 180-degree turn about the approach
 /// as the same grasp (the jaws are symmetric).
@@ -53,7 +53,7 @@ pub fn non_maximum_suppression(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::candidates::graspnet_rotation;
+    use gasflow_hand::grasp::graspnet_rotation;
 
     fn grasp(t: [f32; 3], angle: f32, quality: f32) -> Grasp {
         Grasp {

@@ -10,20 +10,22 @@
 //!    closure over the friction ladder.
 //! 5. Rank, NMS (3 cm, 30 degrees), keep the top K, express in camera and robot base frames.
 
-use crate::candidates::{approach_basis, approach_directions, dot, fibonacci_views, normalise};
-use crate::frame::{DepthImage, Intrinsics, Mask};
+use crate::candidates::{approach_directions, fibonacci_views};
 use crate::free_space::FreeSpace;
-use crate::friction::{MU_LADDER, ladder_mu, required_friction};
-use crate::grasp::{Grasp, IDENTITY_POSE, PandaPose, Pose4, is_rigid};
 use crate::jaw_contacts::{
     ClosingParams, LocalPoint, Rejection, body_collides, close_jaws_at_depths,
 };
 use crate::nms::non_maximum_suppression;
 use crate::normals::{pca_normal, pca_normal_among};
-use crate::panda_hand::PandaHand;
 use crate::point_cloud::{CloudParams, SceneCloud, build_scene_cloud, downsample};
 use crate::support_plane::{SupportParams, SupportPlane, find_support_plane, lowest_height};
 use crate::voxel_grid::{CellMap, VoxelGrid, cell_key, cell_of};
+use gasflow_hand::frame::{DepthImage, Intrinsics, Mask};
+use gasflow_hand::friction::{MU_LADDER, ladder_mu, required_friction};
+use gasflow_hand::grasp::approach_basis;
+use gasflow_hand::grasp::{Grasp, IDENTITY_POSE, PandaPose, Pose4, is_rigid};
+use gasflow_hand::panda_hand::PandaHand;
+use gasflow_hand::vec3::{dot, normalise};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;

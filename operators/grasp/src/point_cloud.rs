@@ -1,8 +1,8 @@
 //! Depth image to a voxel-downsampled scene cloud in the camera frame (metres), each point
 //! marked as target (from masked pixels) or not.
 
-use crate::frame::{DepthImage, Intrinsics, Mask};
 use crate::voxel_grid::{CellMap, cell_key, cell_of};
+use gasflow_hand::frame::{DepthImage, Intrinsics, Mask};
 
 /// The scene as the planner sees it. Target and non-target pixels never share a voxel, so a
 /// target point comes from masked pixels only.

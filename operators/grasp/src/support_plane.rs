@@ -5,7 +5,7 @@
 //! a finger 2-3 cm to the side of the part already reaches the plane. The part's own normal
 //! is no substitute: its few points (and its visible side faces) give a plane 5-15 degrees off.
 
-use crate::candidates::{cross, dot, normalise};
+use gasflow_hand::vec3::{cross, dot, normalise};
 use rand::{Rng, SeedableRng};
 
 /// A plane `dot(normal, p) = offset` in the camera frame, `normal` unit and facing the camera.

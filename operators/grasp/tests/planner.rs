@@ -3,10 +3,11 @@
 mod common;
 
 use common::{dot, render_scene};
-use gasflow_grasp::mesh::{box_mesh, table_mesh, yaw_pose};
 use gasflow_grasp::planner::{PlanError, PlannerConfig, plan_grasps};
-use gasflow_grasp::sim::TargetPart;
-use gasflow_grasp::{DepthImage, Intrinsics, Mask, grasp::IDENTITY_POSE};
+use gasflow_grasp::{DepthImage, Intrinsics, Mask};
+use gasflow_hand::grasp::IDENTITY_POSE;
+use gasflow_sim::mesh::{box_mesh, table_mesh, yaw_pose};
+use gasflow_sim::trial::TargetPart;
 
 /// All of scene object `object` (the table is 0).
 fn whole(object: usize) -> TargetPart {
@@ -93,7 +94,7 @@ fn fingers_never_go_through_the_table() {
 
 #[test]
 fn every_contact_lies_in_the_mask() {
-    let scene = gasflow_grasp::synthetic_scene::generate_scene(3, &Default::default()).unwrap();
+    let scene = gasflow_sim::synthetic_scene::generate_scene(3, &Default::default()).unwrap();
     let cfg = PlannerConfig::default();
     let mut planned = 0;
     for target in &scene.tasks {
@@ -330,7 +331,7 @@ fn a_part_lying_flat_is_pinched_from_straight_above_the_table() {
 
 /// A UV sphere of `radius` resting on the table at the world origin (faces counter-clockwise
 /// from outside).
-fn ball(radius: f32) -> gasflow_grasp::mesh::MeshObject {
+fn ball(radius: f32) -> gasflow_sim::mesh::MeshObject {
     let (n_lat, n_lon) = (24u32, 48u32);
     let mut vertices = vec![[0.0, 0.0, 2.0 * radius]];
     for i in 1..n_lat {
@@ -358,7 +359,7 @@ fn ball(radius: f32) -> gasflow_grasp::mesh::MeshObject {
             faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
         }
     }
-    gasflow_grasp::mesh::MeshObject {
+    gasflow_sim::mesh::MeshObject {
         name: "ball".into(),
         face_parts: vec![0; faces.len()],
         vertices,

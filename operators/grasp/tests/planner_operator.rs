@@ -4,9 +4,9 @@
 
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_grasp::planner_operator::SPEC;
-use gasflow_grasp::synthetic_scene::{SceneParams, generate_scene};
 use gasflow_node::{NodeWiring, declare_node, now_ns};
 use gasflow_schemas::{Frame, GraspSet, Mask, MessageKind};
+use gasflow_sim::synthetic_scene::{SceneParams, generate_scene};
 
 fn wire(id: &str, inputs: &[(&str, &str, &str)], outputs: &[(&str, MessageKind)]) -> NodeWiring {
     NodeWiring::new("grasp-test", id, inputs, outputs)

@@ -1,12 +1,11 @@
 //! The planner on the one real GraspNet frame (Kinect, 1280 x 720). Alone in its test binary so
 //! that the process CPU time it reads is its own.
 
-use gasflow_grasp::evaluation::process_cpu_seconds;
 use gasflow_grasp::{DepthImage, Intrinsics, Mask, PlannerConfig, plan_grasps};
 use std::path::PathBuf;
 
 fn example_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/benchmarks/graspnet-example")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/graspnet-example")
 }
 
 #[test]
@@ -27,9 +26,7 @@ fn grasps_on_the_real_frame_are_deterministic_and_inside_the_mask() {
     }
     for mask in [&workspace, &left] {
         let warm = plan_grasps(&depth, mask, &k, &cfg).expect("grasps on the real frame");
-        let cpu0 = process_cpu_seconds();
         let set = plan_grasps(&depth, mask, &k, &cfg).expect("grasps on the real frame");
-        let cpu = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
         assert_eq!(
             set.grasps.len(),
             warm.grasps.len(),
@@ -47,12 +44,10 @@ fn grasps_on_the_real_frame_are_deterministic_and_inside_the_mask() {
             }
             assert!(g.camera.width <= 0.08 + 1e-6);
         }
-        let threads = rayon::current_num_threads() as f64;
         eprintln!(
-            "real frame: {} grasps in {:.3} s wall, {:?} s CPU on {threads} threads",
+            "real frame: {} grasps in {:.3} s wall",
             set.grasps.len(),
-            set.timings.total,
-            cpu
+            set.timings.total
         );
         // The 0.3 s target is measured by `gasflow bench grasp`, not asserted here: a shared
         // machine's clock says little, and speed targets live in benchmarks.

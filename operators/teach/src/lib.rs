@@ -4,14 +4,14 @@
 //! - [`web`]: the teaching HTTP API with its page ([`web::TeachServer`]), token auth, TLS, the
 //!   per-teacher click sessions and the durable task store ([`TaskStore`]).
 //! - [`web_operator`]: the `teach/web` dataflow operator, serving [`web`] on a dataflow's frames.
-//! - [`simulated_teacher`]: the `teach/simulated` operator, teaching with the click protocol.
+//! - [`simulated_operator`]: the `teach/simulated` operator, teaching with the click protocol.
 //!
-//! Besides: the `gasflow bench clicks` command ([`cli`]) and the errors ([`error`]).
+//! Besides: the errors ([`error`]). The `gasflow bench clicks` command that measures the
+//! segmenter is in the `gasflow` binary.
 
-pub mod cli;
 pub mod error;
 pub mod segmenter;
-pub mod simulated_teacher;
+pub mod simulated_operator;
 pub mod web;
 pub mod web_operator;
 

@@ -84,7 +84,7 @@ async fn teaches_the_first_matched_frames() {
     )
     .await
     .unwrap();
-    let operator = (gasflow_teach::simulated_teacher::SPEC.build)(
+    let operator = (gasflow_teach::simulated_operator::SPEC.build)(
         &marked_yaml::parse_yaml(0, "task: grip\ndemonstrations: 2\n").unwrap(),
     )
     .unwrap();

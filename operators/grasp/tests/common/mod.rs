@@ -1,10 +1,10 @@
 //! Small scenes built for the tests: a table and a few objects under a camera, rendered.
 #![allow(dead_code)]
 
-use gasflow_grasp::frame::{DepthImage, Intrinsics, Mask};
-use gasflow_grasp::mesh::MeshObject;
-use gasflow_grasp::sim::{SimScene, TargetPart};
-use gasflow_grasp::synthetic_scene::{compose, invert, look_at, render};
+use gasflow_hand::frame::{DepthImage, Intrinsics, Mask};
+use gasflow_sim::mesh::MeshObject;
+use gasflow_sim::synthetic_scene::{compose, invert, look_at, render};
+use gasflow_sim::trial::{SimScene, TargetPart};
 use nalgebra::Vector3;
 
 pub struct TestScene {

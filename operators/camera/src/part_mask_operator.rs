@@ -1,0 +1,156 @@
+//! `camera/part-mask`: the ground-truth grasp area of each frame of a generated scene, from the
+//! part labels the scene generator writes beside the GraspNet layout (`gasflow_parts/`,
+//! `models/NNN/parts.json`). An oracle segmenter: it stands where `fewshot/segment` will, for
+//! evaluating grasping with perfect masks and for demos without a trained model.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use gasflow_datasets::graspnet::scene::read_label_png;
+use gasflow_datasets::synth::objects::ObjectKind;
+use gasflow_datasets::synth::{parts_path, read_parts};
+use gasflow_node::{
+    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+};
+use gasflow_schemas::{Frame, Mask, MessageKind};
+use serde::Deserialize;
+
+use gasflow_datasets::graspnet::Camera;
+
+pub const SPEC: OperatorSpec = OperatorSpec {
+    name: "camera/part-mask",
+    summary: "Ground-truth grasp-area masks of a generated scene's frames, from its part labels (an oracle segmenter).",
+    inputs: Ports::Fixed {
+        ports: &[PortSpec {
+            name: "frame",
+            kind: MessageKind::Frame,
+            doc: "frames of that scene (from camera/graspnet)",
+        }],
+        required: &["frame"],
+    },
+    outputs: &[PortSpec {
+        name: "mask",
+        kind: MessageKind::Mask,
+        doc: "the part's pixels of every object of the kind (255), per frame",
+    }],
+    params_doc: &[
+        "scene (path, required): the generated scene directory, e.g. data/graspnet/scenes/scene_0000",
+        "camera (kinect | realsense, default kinect)",
+        "kind (object kind, required): mug, screwdriver, fork, drill, tennis_racket, hammer, knife, spatula, ...",
+        "part (name, default the kind's grasp part): e.g. handle for a mug, grip for a drill",
+        "task (name, default <kind>_<part>): the task name put on the masks",
+    ],
+    source: false,
+    build,
+};
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    pub scene: PathBuf,
+    #[serde(default = "kinect")]
+    pub camera: Camera,
+    pub kind: ObjectKind,
+    #[serde(default)]
+    pub part: Option<String>,
+    #[serde(default)]
+    pub task: Option<String>,
+}
+
+fn kinect() -> Camera {
+    Camera::Kinect
+}
+
+fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
+    let p: Params = parse_params(params)?;
+    let part = p
+        .kind
+        .part_index(p.part.as_deref())
+        .map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
+    Ok(Box::new(PartMask { params: p, part }))
+}
+
+pub struct PartMask {
+    pub params: Params,
+    pub part: u8,
+}
+
+impl Operator for PartMask {
+    fn run(self: Box<Self>, node: Node) -> OperatorFuture {
+        Box::pin(run(*self, node))
+    }
+}
+
+async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
+    let p = &op.params;
+    let task = p
+        .task
+        .clone()
+        .unwrap_or_else(|| format!("{}_{}", p.kind.name(), p.kind.parts()[op.part as usize]));
+    let root = p
+        .scene
+        .parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let camera_dir = p.scene.join(p.camera.dir_name());
+    // Model id -> whether it is of the kind, read once per model.
+    let mut of_kind: HashMap<u8, bool> = HashMap::new();
+    while let Some(input) = node.recv().await? {
+        let frame: Frame = input.decode()?;
+        let labels = read_label_png(
+            &camera_dir
+                .join("label")
+                .join(format!("{:04}.png", frame.index)),
+        )?;
+        let parts = read_label_png(&parts_path(&camera_dir, frame.index))?;
+        if (labels.width, labels.height) != (frame.width, frame.height)
+            || (parts.width, parts.height) != (frame.width, frame.height)
+        {
+            anyhow::bail!(
+                "scene {}: the label images of frame {} are not {}x{} like the frame",
+                p.scene.display(),
+                frame.index,
+                frame.width,
+                frame.height
+            );
+        }
+        for &label in &labels.data {
+            if label > 0 && !of_kind.contains_key(&label) {
+                let model = label - 1;
+                let path = root
+                    .join("models")
+                    .join(format!("{model:03}"))
+                    .join("parts.json");
+                let parts_file = read_parts(&path)
+                    .with_context(|| format!("object {model} of scene {}", p.scene.display()))?;
+                of_kind.insert(label, parts_file.kind == p.kind);
+            }
+        }
+        let mask: Vec<u8> = labels
+            .data
+            .iter()
+            .zip(&parts.data)
+            .map(|(&l, &part)| {
+                if l > 0 && of_kind[&l] && part == op.part + 1 {
+                    255
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let message = Mask {
+            scene: frame.scene.clone(),
+            frame_index: frame.index,
+            task: Some(task.clone()),
+            width: frame.width,
+            height: frame.height,
+            mask,
+            probability: None,
+        };
+        node.send("mask", &message, input.header.capture_time_ns)
+            .await?;
+    }
+    Ok(())
+}

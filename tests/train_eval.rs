@@ -1,0 +1,208 @@
+//! `gasflow train` / `gasflow eval` end to end on real Parquet shards (written with
+//! `gasflow-datasets`' writer from generated tasks): train 2 + resume 2 iterations, evaluate,
+//! read the JSON and overlays back.
+
+use std::path::Path;
+
+use gasflow::cli::eval::{EvalArgs, run_eval};
+use gasflow::cli::train::{TrainArgs, run_train};
+use gasflow_datasets::gas::shards::{self, Manifest, ShardEntry, ShardWriter, TaskImage};
+use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
+
+fn write_split(dir: &Path, split: &str, seed: u64, n: usize) -> ShardEntry {
+    let name = format!("{split}-00000.parquet");
+    let path = dir.join(&name);
+    let mut writer = ShardWriter::create(&path).unwrap();
+    for (t, task) in generate_tasks(
+        &SyntheticTasks {
+            tasks: n,
+            images_per_task: 9,
+            size: 32,
+        },
+        seed,
+    )
+    .iter()
+    .enumerate()
+    {
+        let images = task
+            .images
+            .iter()
+            .zip(&task.masks)
+            .enumerate()
+            .map(|(i, (im, m))| TaskImage {
+                scene: t as u32,
+                frame: i as u32 * 20,
+                object: 0,
+                camera: "kinect".into(),
+                width: im.width(),
+                height: im.height(),
+                intrinsics: [0.0; 9],
+                camera_pose: [0.0; 16],
+                image_png: shards::encode_rgb_png(im.width(), im.height(), im.as_raw()),
+                mask_png: shards::encode_gray_png(m.width(), m.height(), m.as_raw()),
+                mask_area: m.as_raw().iter().filter(|&&v| v > 0).count() as u32,
+            })
+            .collect();
+        writer
+            .write_task(&shards::Task {
+                task_id: format!("scene_{t:04}/obj_000"),
+                split: split.into(),
+                task_name: "grasp_area".into(),
+                images,
+            })
+            .unwrap();
+    }
+    let (rows, tasks) = (writer.rows, writer.tasks);
+    writer.finish().unwrap();
+    ShardEntry {
+        name,
+        split: split.into(),
+        rows,
+        tasks,
+        sha256: shards::sha256_file(&path).unwrap(),
+    }
+}
+
+#[test]
+fn train_resume_and_eval_on_shards() {
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join("gas");
+    std::fs::create_dir_all(&data).unwrap();
+    let entries = vec![
+        write_split(&data, "train", 1, 4),
+        write_split(&data, "val", 2, 2),
+        write_split(&data, "test", 3, 2),
+    ];
+    shards::write_manifest(
+        &data,
+        &Manifest {
+            format: shards::MANIFEST_FORMAT.into(),
+            source: serde_json::json!({}),
+            shards: entries,
+        },
+    )
+    .unwrap();
+    let config = root.path().join("config.json");
+    let write_config = |iterations: u64| {
+        std::fs::write(
+            &config,
+            format!(
+                r#"{{"model": {{"base_width": 2, "depth": 2, "in_channels": 3}},
+                    "reptile": {{"iterations": {iterations}, "meta_batch": 2, "inner_steps": 2,
+                                 "inner_steps_val": 2, "inner_steps_test": 2, "image_size": 32,
+                                 "test_image_size": 32, "validate_every": 2, "validation_tasks": 1,
+                                 "checkpoint_every": 2}}}}"#
+            ),
+        )
+        .unwrap()
+    };
+    write_config(2);
+    let run = root.path().join("run");
+    let mut args = TrainArgs {
+        shards: data.clone(),
+        out: run.clone(),
+        config: Some(config.clone()),
+        resume: false,
+        until: Some(1),
+        device: gasflow_fewshot::Device::flex(),
+    };
+    // Stop at iteration 1 (checkpointed), as if killed after logging a later iteration ...
+    run_train(&args).unwrap();
+    assert!(run.join("checkpoint.safetensors").exists() && run.join("config.json").exists());
+    let log_path = run.join("train-log.jsonl");
+    let mut log = std::fs::read_to_string(&log_path).unwrap();
+    assert_eq!(log.lines().count(), 1);
+    log.push_str("{\"iteration\":2,\"meta_lr\":1.0,\"loss\":9.0,\"seconds\":1.0}\n");
+    std::fs::write(&log_path, log).unwrap();
+    // ... then resume to the end: the stray line is replaced by the real iteration 2.
+    args.resume = true;
+    args.until = None;
+    run_train(&args).unwrap();
+    args.resume = false;
+    // A second fresh start into the same run is refused; a resume with another config too.
+    assert!(
+        run_train(&args)
+            .unwrap_err()
+            .to_string()
+            .contains("--resume")
+    );
+    args.resume = true;
+    assert!(run_train(&args).is_ok(), "resume at the end is a no-op");
+    write_config(4);
+    assert!(
+        run_train(&args)
+            .unwrap_err()
+            .to_string()
+            .contains("differs")
+    );
+    args.config = None;
+    let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 2);
+    assert!(
+        log.contains("val_miou") && !log.contains("\"loss\":9.0"),
+        "{log}"
+    );
+
+    let eval = EvalArgs {
+        run: vec![run.clone()],
+        shards: data,
+        shots: vec![1, 5],
+        outlier_elim: true,
+        split: Some("test".into()),
+        steps: Some(2),
+        image_size: None,
+        support_first: None,
+        masks_out: None,
+        json: None,
+        quiet: true,
+        device: gasflow_fewshot::Device::flex(),
+    };
+    run_eval(&eval).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval-test.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["tasks"].as_array().unwrap().len(), 4);
+    assert_eq!(report["summary"].as_array().unwrap().len(), 2);
+    let overlays = std::fs::read_dir(run.join("eval-test-overlays"))
+        .unwrap()
+        .count();
+    assert_eq!(overlays, 2 * 2 * 4, "tasks x shots x query images");
+    let too_many = EvalArgs {
+        shots: vec![6],
+        ..eval.clone()
+    };
+    let err = run_eval(&too_many).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("6 shots requested but only 5"),
+        "{err:#}"
+    );
+    // The paper's GAS 8-shot figure: support 0-7, query 8; predicted masks for the grasp bench;
+    // adapted at another input size than the run's (masks still come back at the image's size).
+    let masks = root.path().join("masks");
+    let tables = root.path().join("tables.json");
+    let eight = EvalArgs {
+        shots: vec![8],
+        support_first: Some(8),
+        image_size: Some(24),
+        masks_out: Some(masks.clone()),
+        json: Some(tables.clone()),
+        ..eval
+    };
+    run_eval(&eight).unwrap();
+    let index = std::fs::read_to_string(masks.join("index.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = index
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "2 test tasks x 1 query image");
+    for line in &lines {
+        let mask = image::open(masks.join(line["mask"].as_str().unwrap())).unwrap();
+        assert_eq!((mask.width(), mask.height()), (32, 32));
+        assert!(line["part"].is_null(), "GAS tasks are whole objects");
+        assert!(line["scene"].is_u64() && line["frame"].is_u64() && line["object"].is_u64());
+    }
+    let runs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&tables).unwrap()).unwrap();
+    assert_eq!(runs[0]["summary"][0]["shots"], 8);
+    assert_eq!(runs[0]["adaptation"]["image_size"], 24);
+}
