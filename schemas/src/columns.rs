@@ -1,22 +1,114 @@
-//! Building and reading the one-row record batches that carry messages. Reading checks every
-//! type and length, so that a decoded message is always well formed.
+//! The columns of the one-row record batches that carry messages. A message lists its
+//! columns once, each a name and the part of the message it holds ([`column`]); the Rust
+//! type of that part ([`Column`]) gives the Arrow type, the nullability, the array, and the
+//! checks on reading. Reading checks every type and length, so that a decoded message is
+//! always well formed.
 
 use std::sync::Arc;
 
+use arrow_array::types::{Float32Type, Float64Type, UInt16Type, UInt32Type, UInt64Type};
 use arrow_array::{
-    Array, ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
-    ListArray, RecordBatch, StringArray, UInt16Array, UInt32Array, UInt64Array,
+    Array, ArrayRef, ArrowPrimitiveType, BinaryArray, BooleanArray, FixedSizeListArray,
+    Float64Array, ListArray, PrimitiveArray, RecordBatch, StringArray,
 };
-use arrow_buffer::{Buffer, OffsetBuffer, ScalarBuffer};
+use arrow_buffer::{ArrowNativeType, Buffer, OffsetBuffer, ScalarBuffer};
 use arrow_schema::{DataType, Field, FieldRef};
 
 use crate::DecodeError;
 
-pub fn fixed_list_type(item: DataType, len: i32) -> DataType {
+/// A Rust type that is one column of a message: its Arrow type, how to build the one-row
+/// array of a value, and how to read the value back from that array.
+pub trait Column: Sized {
+    /// The Arrow array the column is read from.
+    type Array: Array + 'static;
+    /// Whether the value may be absent (an `Option`).
+    const NULLABLE: bool = false;
+
+    fn data_type() -> DataType;
+
+    fn to_array(&self) -> ArrayRef;
+
+    /// The value in row 0 of `array` (not null there), for column `name`.
+    fn from_array(array: &Self::Array, name: &str) -> Result<Self, DecodeError>;
+
+    /// Reads column `name` of `row`: present, of this type, not null.
+    fn read(row: &Row<'_>, name: &str) -> Result<Self, DecodeError> {
+        Self::from_array(row.non_null::<Self::Array>(name)?, name)
+    }
+}
+
+/// A column type that can be left empty: `Option<Self>` is a column too.
+pub trait Nullable: Column {
+    /// The one-row array of a value that may be absent.
+    fn optional_array(value: Option<&Self>) -> ArrayRef;
+}
+
+impl<T: Nullable> Column for Option<T> {
+    type Array = T::Array;
+    const NULLABLE: bool = true;
+
+    fn data_type() -> DataType {
+        T::data_type()
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        T::optional_array(self.as_ref())
+    }
+
+    fn from_array(array: &T::Array, name: &str) -> Result<Self, DecodeError> {
+        T::from_array(array, name).map(Some)
+    }
+
+    fn read(row: &Row<'_>, name: &str) -> Result<Self, DecodeError> {
+        let c = row.column::<T::Array>(name)?;
+        if c.is_null(0) {
+            return Ok(None);
+        }
+        Self::from_array(c, name)
+    }
+}
+
+/// The field of column `name` holding a `T`.
+fn field<T: Column>(name: &str) -> Field {
+    Field::new(name, T::data_type(), T::NULLABLE)
+}
+
+/// One column of message `M`: its schema field and how to build its array from a message.
+pub struct MessageColumn<M> {
+    pub field: Field,
+    to_array: Box<dyn Fn(&M) -> ArrayRef>,
+}
+
+impl<M> MessageColumn<M> {
+    pub fn to_array(&self, message: &M) -> ArrayRef {
+        (self.to_array)(message)
+    }
+}
+
+/// Column `name`, holding the field of a message that `get` picks.
+pub fn column<M: 'static, T: Column + 'static>(name: &str, get: fn(&M) -> &T) -> MessageColumn<M> {
+    MessageColumn {
+        field: field::<T>(name),
+        to_array: Box::new(move |m| get(m).to_array()),
+    }
+}
+
+/// Column `name`, holding a value that `value` computes from a message (one part of a field).
+pub fn computed<M: 'static, T: Column>(
+    name: &str,
+    value: impl Fn(&M) -> T + 'static,
+) -> MessageColumn<M> {
+    MessageColumn {
+        field: field::<T>(name),
+        to_array: Box::new(move |m| value(m).to_array()),
+    }
+}
+
+fn fixed_list_type(item: DataType, len: i32) -> DataType {
     DataType::FixedSizeList(Arc::new(Field::new_list_field(item, false)), len)
 }
 
-pub fn list_type(item: DataType) -> DataType {
+fn list_type(item: DataType) -> DataType {
     DataType::List(Arc::new(Field::new_list_field(item, false)))
 }
 
@@ -27,92 +119,306 @@ fn list_field(data_type: &DataType) -> FieldRef {
     }
 }
 
+/// One string value.
 pub fn utf8(value: &str) -> ArrayRef {
     Arc::new(StringArray::from(vec![value]))
 }
 
-pub fn opt_utf8(value: Option<&str>) -> ArrayRef {
-    Arc::new(StringArray::from(vec![value]))
+impl Column for String {
+    type Array = StringArray;
+
+    fn data_type() -> DataType {
+        DataType::Utf8
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        utf8(self)
+    }
+
+    fn from_array(array: &StringArray, _: &str) -> Result<Self, DecodeError> {
+        Ok(array.value(0).to_string())
+    }
 }
 
-pub fn u32(value: u32) -> ArrayRef {
-    Arc::new(UInt32Array::from(vec![value]))
+impl Nullable for String {
+    fn optional_array(value: Option<&Self>) -> ArrayRef {
+        Arc::new(StringArray::from(vec![value.map(String::as_str)]))
+    }
 }
 
-pub fn opt_u32(value: Option<u32>) -> ArrayRef {
-    Arc::new(UInt32Array::from(vec![value]))
+/// A number stored as an Arrow primitive column.
+pub trait Primitive: ArrowNativeType {
+    type Arrow: ArrowPrimitiveType<Native = Self>;
 }
 
-pub fn u64(value: u64) -> ArrayRef {
-    Arc::new(UInt64Array::from(vec![value]))
+impl Primitive for u16 {
+    type Arrow = UInt16Type;
 }
 
-pub fn f32(value: f32) -> ArrayRef {
-    Arc::new(Float32Array::from(vec![value]))
+impl Primitive for u32 {
+    type Arrow = UInt32Type;
 }
 
-pub fn opt_f32(value: Option<f32>) -> ArrayRef {
-    Arc::new(Float32Array::from(vec![value]))
+impl Primitive for u64 {
+    type Arrow = UInt64Type;
 }
 
-pub fn boolean(value: bool) -> ArrayRef {
-    Arc::new(BooleanArray::from(vec![value]))
+impl Primitive for f32 {
+    type Arrow = Float32Type;
+}
+
+impl Primitive for f64 {
+    type Arrow = Float64Type;
+}
+
+impl<T: Primitive> Column for T {
+    type Array = PrimitiveArray<T::Arrow>;
+
+    fn data_type() -> DataType {
+        T::Arrow::DATA_TYPE
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        Arc::new(PrimitiveArray::<T::Arrow>::new(vec![*self].into(), None))
+    }
+
+    fn from_array(array: &Self::Array, _: &str) -> Result<Self, DecodeError> {
+        Ok(array.value(0))
+    }
+}
+
+impl<T: Primitive> Nullable for T {
+    fn optional_array(value: Option<&Self>) -> ArrayRef {
+        Arc::new(PrimitiveArray::<T::Arrow>::from_iter([value.copied()]))
+    }
+}
+
+impl Column for bool {
+    type Array = BooleanArray;
+
+    fn data_type() -> DataType {
+        DataType::Boolean
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        Arc::new(BooleanArray::from(vec![*self]))
+    }
+
+    fn from_array(array: &BooleanArray, _: &str) -> Result<Self, DecodeError> {
+        Ok(array.value(0))
+    }
 }
 
 /// One binary value that shares `bytes` (no copy).
-pub fn binary(bytes: Buffer) -> ArrayRef {
+fn binary(bytes: Buffer) -> ArrayRef {
     let offsets = OffsetBuffer::from_lengths([bytes.len()]);
     Arc::new(BinaryArray::new(offsets, bytes, None))
 }
 
-pub fn opt_binary(bytes: Option<Buffer>) -> ArrayRef {
-    match bytes {
-        Some(b) => binary(b),
-        None => Arc::new(BinaryArray::from(vec![None::<&[u8]>])),
+/// The bytes of row 0, sharing the decoded buffer (no copy).
+fn binary_value(c: &BinaryArray) -> Buffer {
+    let offsets = c.value_offsets();
+    let (start, end) = (offsets[0] as usize, offsets[1] as usize);
+    c.values().slice_with_length(start, end - start)
+}
+
+/// Bytes shared with the message (pixels): no copy either way.
+impl Column for Buffer {
+    type Array = BinaryArray;
+
+    fn data_type() -> DataType {
+        DataType::Binary
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        binary(self.clone())
+    }
+
+    fn from_array(array: &BinaryArray, _: &str) -> Result<Self, DecodeError> {
+        Ok(binary_value(array))
     }
 }
 
-/// One fixed-size list of f64 (a matrix, row-major).
-pub fn f64_fixed(values: &[f64]) -> ArrayRef {
-    let data_type = fixed_list_type(DataType::Float64, values.len() as i32);
-    let values: ArrayRef = Arc::new(Float64Array::from(values.to_vec()));
-    Arc::new(FixedSizeListArray::new(
-        list_field(&data_type),
-        values.len() as i32,
-        values,
-        None,
-    ))
+impl Nullable for Buffer {
+    fn optional_array(value: Option<&Self>) -> ArrayRef {
+        match value {
+            Some(b) => b.to_array(),
+            None => Arc::new(BinaryArray::from(vec![None::<&[u8]>])),
+        }
+    }
+}
+
+/// Bytes the message owns: copied in and out.
+impl Column for Vec<u8> {
+    type Array = BinaryArray;
+
+    fn data_type() -> DataType {
+        DataType::Binary
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        binary(Buffer::from_slice_ref(self))
+    }
+
+    fn from_array(array: &BinaryArray, _: &str) -> Result<Self, DecodeError> {
+        Ok(binary_value(array).to_vec())
+    }
+}
+
+impl Nullable for Vec<u8> {
+    fn optional_array(value: Option<&Self>) -> ArrayRef {
+        Buffer::optional_array(value.map(Buffer::from_slice_ref).as_ref())
+    }
+}
+
+/// `items`, which must be an `A`, seen through `read`.
+fn items_as<A: Array + 'static, R>(
+    items: &ArrayRef,
+    name: &str,
+    read: impl FnOnce(&A) -> R,
+) -> Result<R, DecodeError> {
+    items
+        .as_any()
+        .downcast_ref::<A>()
+        .map(read)
+        .ok_or_else(|| DecodeError::field(name, "has items of the wrong type"))
+}
+
+/// A matrix, row-major: one fixed-size list of `N` values.
+impl<const N: usize> Column for [f64; N] {
+    type Array = FixedSizeListArray;
+
+    fn data_type() -> DataType {
+        fixed_list_type(DataType::Float64, N as i32)
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        let data_type = Self::data_type();
+        let values: ArrayRef = Arc::new(Float64Array::from(self.to_vec()));
+        Arc::new(FixedSizeListArray::new(
+            list_field(&data_type),
+            N as i32,
+            values,
+            None,
+        ))
+    }
+
+    fn from_array(array: &FixedSizeListArray, name: &str) -> Result<Self, DecodeError> {
+        items_as(&array.value(0), name, |values: &Float64Array| {
+            values.values().as_ref().try_into().map_err(|_| {
+                DecodeError::field(name, format!("holds {} values, {N} expected", values.len()))
+            })
+        })?
+    }
 }
 
 /// One list whose items are the given array (which may be a fixed-size list itself).
-pub fn list_of(item_type: DataType, items: ArrayRef) -> ArrayRef {
+fn list_of(item_type: DataType, items: ArrayRef) -> ArrayRef {
     let data_type = list_type(item_type);
     let offsets = OffsetBuffer::from_lengths([items.len()]);
     Arc::new(ListArray::new(list_field(&data_type), offsets, items, None))
 }
 
-pub fn u16_list(values: ScalarBuffer<u16>) -> ArrayRef {
-    list_of(DataType::UInt16, Arc::new(UInt16Array::new(values, None)))
+/// A list of numbers shared with the message (depth pixels): no copy either way.
+impl<T: Primitive> Column for ScalarBuffer<T> {
+    type Array = ListArray;
+
+    fn data_type() -> DataType {
+        list_type(T::Arrow::DATA_TYPE)
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        let items = Arc::new(PrimitiveArray::<T::Arrow>::new(self.clone(), None));
+        list_of(T::Arrow::DATA_TYPE, items)
+    }
+
+    fn from_array(array: &ListArray, name: &str) -> Result<Self, DecodeError> {
+        items_as(&array.value(0), name, |v: &PrimitiveArray<T::Arrow>| {
+            v.values().clone()
+        })
+    }
 }
 
-pub fn u32_list(values: Vec<u32>) -> ArrayRef {
-    list_of(DataType::UInt32, Arc::new(UInt32Array::from(values)))
+/// A list of numbers the message owns (click coordinates).
+impl<T: Primitive> Column for Vec<T> {
+    type Array = ListArray;
+
+    fn data_type() -> DataType {
+        ScalarBuffer::<T>::data_type()
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        ScalarBuffer::from(self.clone()).to_array()
+    }
+
+    fn from_array(array: &ListArray, name: &str) -> Result<Self, DecodeError> {
+        ScalarBuffer::<T>::from_array(array, name).map(|v| v.to_vec())
+    }
 }
 
-pub fn bool_list(values: Vec<bool>) -> ArrayRef {
-    list_of(DataType::Boolean, Arc::new(BooleanArray::from(values)))
+impl Column for Vec<bool> {
+    type Array = ListArray;
+
+    fn data_type() -> DataType {
+        list_type(DataType::Boolean)
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        let items = Arc::new(BooleanArray::from(self.clone()));
+        list_of(DataType::Boolean, items)
+    }
+
+    fn from_array(array: &ListArray, name: &str) -> Result<Self, DecodeError> {
+        items_as(&array.value(0), name, |v: &BooleanArray| {
+            v.iter().map(|b| b.unwrap_or(false)).collect()
+        })
+    }
 }
 
-/// A list of fixed-size lists of `len` values each: `values.len() / len` rows.
-pub fn fixed_rows(item: DataType, len: i32, values: ArrayRef) -> ArrayRef {
-    let row_type = fixed_list_type(item, len);
-    let rows: ArrayRef = Arc::new(FixedSizeListArray::new(
-        list_field(&row_type),
-        len,
-        values,
-        None,
-    ));
-    list_of(row_type, rows)
+/// A list of rows of `N` numbers each (grasps, poses).
+impl<T: Primitive, const N: usize> Column for Vec<[T; N]> {
+    type Array = ListArray;
+
+    fn data_type() -> DataType {
+        list_type(fixed_list_type(T::Arrow::DATA_TYPE, N as i32))
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        let flat: Vec<T> = self.iter().flatten().copied().collect();
+        let values: ArrayRef = Arc::new(PrimitiveArray::<T::Arrow>::new(flat.into(), None));
+        let row_type = fixed_list_type(T::Arrow::DATA_TYPE, N as i32);
+        let rows: ArrayRef = Arc::new(FixedSizeListArray::new(
+            list_field(&row_type),
+            N as i32,
+            values,
+            None,
+        ));
+        list_of(row_type, rows)
+    }
+
+    fn from_array(array: &ListArray, name: &str) -> Result<Self, DecodeError> {
+        items_as(&array.value(0), name, |rows: &FixedSizeListArray| {
+            if rows.value_length() as usize != N {
+                return Err(DecodeError::field(
+                    name,
+                    format!("rows of {} values, {N} expected", rows.value_length()),
+                ));
+            }
+            let wrong = || DecodeError::field(name, "has items of the wrong type");
+            let values = rows
+                .values()
+                .as_any()
+                .downcast_ref::<PrimitiveArray<T::Arrow>>()
+                .ok_or_else(wrong)?;
+            let start = rows.offset() * N;
+            let end = start + rows.len() * N;
+            let slice = values.values().get(start..end).ok_or_else(wrong)?;
+            Ok(slice
+                .chunks_exact(N)
+                .map(|c| c.try_into().expect("chunk of N"))
+                .collect())
+        })?
+    }
 }
 
 /// Typed access to row 0 of a batch whose schema has already been checked.
@@ -121,185 +427,23 @@ pub struct Row<'a> {
 }
 
 impl<'a> Row<'a> {
+    /// The value of column `name`.
+    pub fn get<T: Column>(&self, name: &str) -> Result<T, DecodeError> {
+        T::read(self, name)
+    }
+
     fn column<A: Array + 'static>(&self, name: &str) -> Result<&'a A, DecodeError> {
         self.batch
             .column_by_name(name)
             .and_then(|c| c.as_any().downcast_ref::<A>())
-            .ok_or_else(|| DecodeError::Field {
-                field: name.to_string(),
-                what: "missing or of the wrong type".into(),
-            })
+            .ok_or_else(|| DecodeError::field(name, "missing or of the wrong type"))
     }
 
     fn non_null<A: Array + 'static>(&self, name: &str) -> Result<&'a A, DecodeError> {
         let c = self.column::<A>(name)?;
         if c.is_null(0) {
-            return Err(DecodeError::Field {
-                field: name.to_string(),
-                what: "is null".into(),
-            });
+            return Err(DecodeError::field(name, "is null"));
         }
         Ok(c)
-    }
-
-    pub fn utf8(&self, name: &str) -> Result<String, DecodeError> {
-        Ok(self.non_null::<StringArray>(name)?.value(0).to_string())
-    }
-
-    pub fn opt_utf8(&self, name: &str) -> Result<Option<String>, DecodeError> {
-        let c = self.column::<StringArray>(name)?;
-        Ok((!c.is_null(0)).then(|| c.value(0).to_string()))
-    }
-
-    pub fn u32(&self, name: &str) -> Result<u32, DecodeError> {
-        Ok(self.non_null::<UInt32Array>(name)?.value(0))
-    }
-
-    pub fn opt_u32(&self, name: &str) -> Result<Option<u32>, DecodeError> {
-        let c = self.column::<UInt32Array>(name)?;
-        Ok((!c.is_null(0)).then(|| c.value(0)))
-    }
-
-    pub fn u64(&self, name: &str) -> Result<u64, DecodeError> {
-        Ok(self.non_null::<UInt64Array>(name)?.value(0))
-    }
-
-    pub fn f32(&self, name: &str) -> Result<f32, DecodeError> {
-        Ok(self.non_null::<Float32Array>(name)?.value(0))
-    }
-
-    pub fn opt_f32(&self, name: &str) -> Result<Option<f32>, DecodeError> {
-        let c = self.column::<Float32Array>(name)?;
-        Ok((!c.is_null(0)).then(|| c.value(0)))
-    }
-
-    pub fn boolean(&self, name: &str) -> Result<bool, DecodeError> {
-        Ok(self.non_null::<BooleanArray>(name)?.value(0))
-    }
-
-    /// The bytes of a binary value, sharing the decoded buffer (no copy).
-    pub fn binary(&self, name: &str) -> Result<Buffer, DecodeError> {
-        let c = self.non_null::<BinaryArray>(name)?;
-        Ok(binary_value(c))
-    }
-
-    pub fn opt_binary(&self, name: &str) -> Result<Option<Buffer>, DecodeError> {
-        let c = self.column::<BinaryArray>(name)?;
-        Ok((!c.is_null(0)).then(|| binary_value(c)))
-    }
-
-    pub fn f64_fixed<const N: usize>(&self, name: &str) -> Result<[f64; N], DecodeError> {
-        let c = self.non_null::<FixedSizeListArray>(name)?;
-        let values = c.value(0);
-        let values = values
-            .as_any()
-            .downcast_ref::<Float64Array>()
-            .ok_or_else(|| self.wrong(name))?;
-        values
-            .values()
-            .as_ref()
-            .try_into()
-            .map_err(|_| DecodeError::Field {
-                field: name.to_string(),
-                what: format!("holds {} values, {N} expected", values.len()),
-            })
-    }
-
-    fn list_values(&self, name: &str) -> Result<ArrayRef, DecodeError> {
-        Ok(self.non_null::<ListArray>(name)?.value(0))
-    }
-
-    pub fn u16_list(&self, name: &str) -> Result<ScalarBuffer<u16>, DecodeError> {
-        let values = self.list_values(name)?;
-        let values = values
-            .as_any()
-            .downcast_ref::<UInt16Array>()
-            .ok_or_else(|| self.wrong(name))?;
-        Ok(values.values().clone())
-    }
-
-    pub fn u32_list(&self, name: &str) -> Result<Vec<u32>, DecodeError> {
-        let values = self.list_values(name)?;
-        let values = values
-            .as_any()
-            .downcast_ref::<UInt32Array>()
-            .ok_or_else(|| self.wrong(name))?;
-        Ok(values.values().to_vec())
-    }
-
-    pub fn bool_list(&self, name: &str) -> Result<Vec<bool>, DecodeError> {
-        let values = self.list_values(name)?;
-        let values = values
-            .as_any()
-            .downcast_ref::<BooleanArray>()
-            .ok_or_else(|| self.wrong(name))?;
-        Ok(values.iter().map(|v| v.unwrap_or(false)).collect())
-    }
-
-    /// A list of fixed-size rows of `N` values each (f32 or f64 items, as `A`).
-    pub fn fixed_rows<A, const N: usize>(
-        &self,
-        name: &str,
-    ) -> Result<Vec<[A::Native; N]>, DecodeError>
-    where
-        A: Array + 'static + PrimitiveValues,
-    {
-        let rows = self.list_values(name)?;
-        let rows = rows
-            .as_any()
-            .downcast_ref::<FixedSizeListArray>()
-            .ok_or_else(|| self.wrong(name))?;
-        if rows.value_length() as usize != N {
-            return Err(DecodeError::Field {
-                field: name.to_string(),
-                what: format!("rows of {} values, {N} expected", rows.value_length()),
-            });
-        }
-        let values = rows
-            .values()
-            .as_any()
-            .downcast_ref::<A>()
-            .ok_or_else(|| self.wrong(name))?;
-        let all = values.native_values();
-        let start = rows.offset() * N;
-        let end = start + rows.len() * N;
-        let slice = all.get(start..end).ok_or_else(|| self.wrong(name))?;
-        Ok(slice
-            .chunks_exact(N)
-            .map(|c| c.try_into().expect("chunk of N"))
-            .collect())
-    }
-
-    fn wrong(&self, name: &str) -> DecodeError {
-        DecodeError::Field {
-            field: name.to_string(),
-            what: "has items of the wrong type".into(),
-        }
-    }
-}
-
-fn binary_value(c: &BinaryArray) -> Buffer {
-    let offsets = c.value_offsets();
-    let (start, end) = (offsets[0] as usize, offsets[1] as usize);
-    c.values().slice_with_length(start, end - start)
-}
-
-/// Access to the native values of a primitive array.
-pub trait PrimitiveValues {
-    type Native: Copy;
-    fn native_values(&self) -> &[Self::Native];
-}
-
-impl PrimitiveValues for Float32Array {
-    type Native = f32;
-    fn native_values(&self) -> &[f32] {
-        self.values()
-    }
-}
-
-impl PrimitiveValues for Float64Array {
-    type Native = f64;
-    fn native_values(&self) -> &[f64] {
-        self.values()
     }
 }

@@ -35,6 +35,16 @@ pub enum DecodeError {
     Field { field: String, what: String },
 }
 
+impl DecodeError {
+    /// Column `field` is not what was expected: it `what`.
+    pub(crate) fn field(field: &str, what: impl Into<String>) -> Self {
+        Self::Field {
+            field: field.to_string(),
+            what: what.into(),
+        }
+    }
+}
+
 /// Encodes a record batch as an Arrow IPC stream.
 pub fn encode_batch(batch: &RecordBatch) -> Vec<u8> {
     let size = batch.get_array_memory_size() + 4096;

@@ -4,12 +4,12 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float32Array, Float64Array, RecordBatch};
+use arrow_array::{ArrayRef, RecordBatch, StringArray};
 use arrow_buffer::{Buffer, ScalarBuffer};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
 
 use crate::DecodeError;
-use crate::columns::{self as col, Row, fixed_list_type, list_type};
+use crate::columns::{self as col, Column, MessageColumn, Row, column, computed};
 
 /// The kinds of message, as declared by operator ports and checked by `gasflow check`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -83,9 +83,13 @@ impl std::fmt::Display for MessageKind {
 /// A message type: converts to and from its one-row record batch.
 pub trait Message: Sized {
     const KIND: MessageKind;
-    fn fields() -> Vec<Field>;
-    fn to_columns(&self) -> Vec<ArrayRef>;
+    /// The columns, in schema order, each with the part of the message it holds.
+    fn columns() -> Vec<MessageColumn<Self>>;
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError>;
+
+    fn fields() -> Vec<Field> {
+        Self::columns().into_iter().map(|c| c.field).collect()
+    }
 
     fn schema() -> SchemaRef {
         let metadata = HashMap::from([
@@ -96,7 +100,8 @@ pub trait Message: Sized {
     }
 
     fn to_batch(&self) -> RecordBatch {
-        RecordBatch::try_new(Self::schema(), self.to_columns()).expect("columns match the schema")
+        let arrays = Self::columns().iter().map(|c| c.to_array(self)).collect();
+        RecordBatch::try_new(Self::schema(), arrays).expect("columns match the schema")
     }
 
     fn from_batch(batch: &RecordBatch) -> Result<Self, DecodeError> {
@@ -121,32 +126,37 @@ pub trait Message: Sized {
     }
 }
 
-fn field(name: &str, data_type: DataType) -> Field {
-    Field::new(name, data_type, false)
-}
-
-fn nullable(name: &str, data_type: DataType) -> Field {
-    Field::new(name, data_type, true)
+/// The `width` and `height` columns, pixels.
+fn image_size(row: &Row<'_>) -> Result<(u32, u32), DecodeError> {
+    Ok((row.get("width")?, row.get("height")?))
 }
 
 fn image_len(width: u32, height: u32, channels: usize) -> Result<usize, DecodeError> {
     (width as usize)
         .checked_mul(height as usize)
         .and_then(|n| n.checked_mul(channels))
-        .ok_or_else(|| DecodeError::Field {
-            field: "width".into(),
-            what: format!("{width}x{height} is too large"),
-        })
+        .ok_or_else(|| DecodeError::field("width", format!("{width}x{height} is too large")))
 }
 
 fn check_len(field: &str, found: usize, expected: usize) -> Result<(), DecodeError> {
     if found != expected {
-        return Err(DecodeError::Field {
-            field: field.to_string(),
-            what: format!("holds {found} values, {expected} expected for the image size"),
-        });
+        return Err(DecodeError::field(
+            field,
+            format!("holds {found} values, {expected} expected for the image size"),
+        ));
     }
     Ok(())
+}
+
+/// Checks that image column `field` holds `found` values, `channels` a pixel.
+fn check_image_len(
+    field: &str,
+    found: usize,
+    width: u32,
+    height: u32,
+    channels: usize,
+) -> Result<(), DecodeError> {
+    check_len(field, found, image_len(width, height, channels)?)
 }
 
 /// An RGB-D camera frame. Shares its pixel buffers with the decoded message (no copies).
@@ -174,53 +184,38 @@ pub struct Frame {
 impl Message for Frame {
     const KIND: MessageKind = MessageKind::Frame;
 
-    fn fields() -> Vec<Field> {
+    fn columns() -> Vec<MessageColumn<Self>> {
         vec![
-            field("scene", DataType::Utf8),
-            field("camera", DataType::Utf8),
-            field("index", DataType::UInt32),
-            field("width", DataType::UInt32),
-            field("height", DataType::UInt32),
-            field("rgb", DataType::Binary),
-            field("depth", list_type(DataType::UInt16)),
-            field("depth_scale", DataType::Float32),
-            field("intrinsics", fixed_list_type(DataType::Float64, 9)),
-            field("extrinsics", fixed_list_type(DataType::Float64, 16)),
-        ]
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        vec![
-            col::utf8(&self.scene),
-            col::utf8(&self.camera),
-            col::u32(self.index),
-            col::u32(self.width),
-            col::u32(self.height),
-            col::binary(self.rgb.clone()),
-            col::u16_list(self.depth.clone()),
-            col::f32(self.depth_scale),
-            col::f64_fixed(&self.intrinsics),
-            col::f64_fixed(&self.extrinsics),
+            column("scene", |m| &m.scene),
+            column("camera", |m| &m.camera),
+            column("index", |m| &m.index),
+            column("width", |m| &m.width),
+            column("height", |m| &m.height),
+            column("rgb", |m| &m.rgb),
+            column("depth", |m| &m.depth),
+            column("depth_scale", |m| &m.depth_scale),
+            column("intrinsics", |m| &m.intrinsics),
+            column("extrinsics", |m| &m.extrinsics),
         ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let (width, height) = (row.u32("width")?, row.u32("height")?);
-        let rgb = row.binary("rgb")?;
-        check_len("rgb", rgb.len(), image_len(width, height, 3)?)?;
-        let depth = row.u16_list("depth")?;
-        check_len("depth", depth.len(), image_len(width, height, 1)?)?;
+        let (width, height) = image_size(row)?;
+        let rgb: Buffer = row.get("rgb")?;
+        check_image_len("rgb", rgb.len(), width, height, 3)?;
+        let depth: ScalarBuffer<u16> = row.get("depth")?;
+        check_image_len("depth", depth.len(), width, height, 1)?;
         Ok(Self {
-            scene: row.utf8("scene")?,
-            camera: row.utf8("camera")?,
-            index: row.u32("index")?,
+            scene: row.get("scene")?,
+            camera: row.get("camera")?,
+            index: row.get("index")?,
             width,
             height,
             rgb,
             depth,
-            depth_scale: row.f32("depth_scale")?,
-            intrinsics: row.f64_fixed("intrinsics")?,
-            extrinsics: row.f64_fixed("extrinsics")?,
+            depth_scale: row.get("depth_scale")?,
+            intrinsics: row.get("intrinsics")?,
+            extrinsics: row.get("extrinsics")?,
         })
     }
 }
@@ -244,43 +239,31 @@ pub struct Mask {
 impl Message for Mask {
     const KIND: MessageKind = MessageKind::Mask;
 
-    fn fields() -> Vec<Field> {
+    fn columns() -> Vec<MessageColumn<Self>> {
         vec![
-            field("scene", DataType::Utf8),
-            field("frame_index", DataType::UInt32),
-            nullable("task", DataType::Utf8),
-            field("width", DataType::UInt32),
-            field("height", DataType::UInt32),
-            field("mask", DataType::Binary),
-            nullable("probability", DataType::Binary),
-        ]
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        vec![
-            col::utf8(&self.scene),
-            col::u32(self.frame_index),
-            col::opt_utf8(self.task.as_deref()),
-            col::u32(self.width),
-            col::u32(self.height),
-            col::binary(Buffer::from_slice_ref(&self.mask)),
-            col::opt_binary(self.probability.as_deref().map(Buffer::from_slice_ref)),
+            column("scene", |m| &m.scene),
+            column("frame_index", |m| &m.frame_index),
+            column("task", |m| &m.task),
+            column("width", |m| &m.width),
+            column("height", |m| &m.height),
+            column("mask", |m| &m.mask),
+            column("probability", |m| &m.probability),
         ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let (width, height) = (row.u32("width")?, row.u32("height")?);
+        let (width, height) = image_size(row)?;
         let n = image_len(width, height, 1)?;
-        let mask = row.binary("mask")?.to_vec();
+        let mask: Vec<u8> = row.get("mask")?;
         check_len("mask", mask.len(), n)?;
-        let probability = row.opt_binary("probability")?.map(|b| b.to_vec());
+        let probability: Option<Vec<u8>> = row.get("probability")?;
         if let Some(p) = &probability {
             check_len("probability", p.len(), n)?;
         }
         Ok(Self {
-            scene: row.utf8("scene")?,
-            frame_index: row.u32("frame_index")?,
-            task: row.opt_utf8("task")?,
+            scene: row.get("scene")?,
+            frame_index: row.get("frame_index")?,
+            task: row.get("task")?,
             width,
             height,
             mask,
@@ -299,33 +282,32 @@ pub struct Click {
     pub positive: bool,
 }
 
-fn click_columns(clicks: &[Click]) -> [ArrayRef; 3] {
+/// The three click columns of a message whose clicks `clicks` picks.
+fn click_columns<M: 'static>(clicks: fn(&M) -> &[Click]) -> [MessageColumn<M>; 3] {
     [
-        col::u32_list(clicks.iter().map(|c| c.x).collect()),
-        col::u32_list(clicks.iter().map(|c| c.y).collect()),
-        col::bool_list(clicks.iter().map(|c| c.positive).collect()),
-    ]
-}
-
-fn click_fields() -> [Field; 3] {
-    [
-        field("click_x", list_type(DataType::UInt32)),
-        field("click_y", list_type(DataType::UInt32)),
-        field("click_positive", list_type(DataType::Boolean)),
+        computed("click_x", move |m| {
+            clicks(m).iter().map(|c| c.x).collect::<Vec<u32>>()
+        }),
+        computed("click_y", move |m| {
+            clicks(m).iter().map(|c| c.y).collect::<Vec<u32>>()
+        }),
+        computed("click_positive", move |m| {
+            clicks(m).iter().map(|c| c.positive).collect::<Vec<bool>>()
+        }),
     ]
 }
 
 fn read_clicks(row: &Row<'_>, width: u32, height: u32) -> Result<Vec<Click>, DecodeError> {
-    let (xs, ys, pos) = (
-        row.u32_list("click_x")?,
-        row.u32_list("click_y")?,
-        row.bool_list("click_positive")?,
+    let (xs, ys, pos): (Vec<u32>, Vec<u32>, Vec<bool>) = (
+        row.get("click_x")?,
+        row.get("click_y")?,
+        row.get("click_positive")?,
     );
     if xs.len() != ys.len() || xs.len() != pos.len() {
-        return Err(DecodeError::Field {
-            field: "click_x".into(),
-            what: "click columns differ in length".into(),
-        });
+        return Err(DecodeError::field(
+            "click_x",
+            "click columns differ in length",
+        ));
     }
     let clicks: Vec<Click> = xs
         .into_iter()
@@ -334,13 +316,13 @@ fn read_clicks(row: &Row<'_>, width: u32, height: u32) -> Result<Vec<Click>, Dec
         .map(|((x, y), positive)| Click { x, y, positive })
         .collect();
     if let Some(c) = clicks.iter().find(|c| c.x >= width || c.y >= height) {
-        return Err(DecodeError::Field {
-            field: "click_x".into(),
-            what: format!(
+        return Err(DecodeError::field(
+            "click_x",
+            format!(
                 "click ({}, {}) lies outside the {width}x{height} image",
                 c.x, c.y
             ),
-        });
+        ));
     }
     Ok(clicks)
 }
@@ -359,36 +341,26 @@ pub struct Clicks {
 impl Message for Clicks {
     const KIND: MessageKind = MessageKind::Clicks;
 
-    fn fields() -> Vec<Field> {
-        let mut f = vec![
-            field("task", DataType::Utf8),
-            field("scene", DataType::Utf8),
-            field("frame_index", DataType::UInt32),
-            field("width", DataType::UInt32),
-            field("height", DataType::UInt32),
-        ];
-        f.extend(click_fields());
-        f
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        let mut c = vec![
-            col::utf8(&self.task),
-            col::utf8(&self.scene),
-            col::u32(self.frame_index),
-            col::u32(self.width),
-            col::u32(self.height),
-        ];
-        c.extend(click_columns(&self.clicks));
-        c
+    fn columns() -> Vec<MessageColumn<Self>> {
+        let [click_x, click_y, click_positive] = click_columns(|m: &Self| &m.clicks);
+        vec![
+            column("task", |m| &m.task),
+            column("scene", |m| &m.scene),
+            column("frame_index", |m| &m.frame_index),
+            column("width", |m| &m.width),
+            column("height", |m| &m.height),
+            click_x,
+            click_y,
+            click_positive,
+        ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let (width, height) = (row.u32("width")?, row.u32("height")?);
+        let (width, height) = image_size(row)?;
         Ok(Self {
-            task: row.utf8("task")?,
-            scene: row.utf8("scene")?,
-            frame_index: row.u32("frame_index")?,
+            task: row.get("task")?,
+            scene: row.get("scene")?,
+            frame_index: row.get("frame_index")?,
             width,
             height,
             clicks: read_clicks(row, width, height)?,
@@ -419,55 +391,41 @@ pub struct Demonstration {
 impl Message for Demonstration {
     const KIND: MessageKind = MessageKind::Demonstration;
 
-    fn fields() -> Vec<Field> {
-        let mut f = vec![
-            field("task", DataType::Utf8),
-            field("id", DataType::Utf8),
-            field("scene", DataType::Utf8),
-            field("frame_index", DataType::UInt32),
-            field("width", DataType::UInt32),
-            field("height", DataType::UInt32),
-            field("rgb", DataType::Binary),
-            field("mask", DataType::Binary),
-        ];
-        f.extend(click_fields());
-        f.push(field("accepted_ns", DataType::UInt64));
-        f
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        let mut c = vec![
-            col::utf8(&self.task),
-            col::utf8(&self.id),
-            col::utf8(&self.scene),
-            col::u32(self.frame_index),
-            col::u32(self.width),
-            col::u32(self.height),
-            col::binary(Buffer::from_slice_ref(&self.rgb)),
-            col::binary(Buffer::from_slice_ref(&self.mask)),
-        ];
-        c.extend(click_columns(&self.clicks));
-        c.push(col::u64(self.accepted_ns));
-        c
+    fn columns() -> Vec<MessageColumn<Self>> {
+        let [click_x, click_y, click_positive] = click_columns(|m: &Self| &m.clicks);
+        vec![
+            column("task", |m| &m.task),
+            column("id", |m| &m.id),
+            column("scene", |m| &m.scene),
+            column("frame_index", |m| &m.frame_index),
+            column("width", |m| &m.width),
+            column("height", |m| &m.height),
+            column("rgb", |m| &m.rgb),
+            column("mask", |m| &m.mask),
+            click_x,
+            click_y,
+            click_positive,
+            column("accepted_ns", |m| &m.accepted_ns),
+        ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let (width, height) = (row.u32("width")?, row.u32("height")?);
-        let rgb = row.binary("rgb")?.to_vec();
-        check_len("rgb", rgb.len(), image_len(width, height, 3)?)?;
-        let mask = row.binary("mask")?.to_vec();
-        check_len("mask", mask.len(), image_len(width, height, 1)?)?;
+        let (width, height) = image_size(row)?;
+        let rgb: Vec<u8> = row.get("rgb")?;
+        check_image_len("rgb", rgb.len(), width, height, 3)?;
+        let mask: Vec<u8> = row.get("mask")?;
+        check_image_len("mask", mask.len(), width, height, 1)?;
         Ok(Self {
-            task: row.utf8("task")?,
-            id: row.utf8("id")?,
-            scene: row.utf8("scene")?,
-            frame_index: row.u32("frame_index")?,
+            task: row.get("task")?,
+            id: row.get("id")?,
+            scene: row.get("scene")?,
+            frame_index: row.get("frame_index")?,
             width,
             height,
             rgb,
             mask,
             clicks: read_clicks(row, width, height)?,
-            accepted_ns: row.u64("accepted_ns")?,
+            accepted_ns: row.get("accepted_ns")?,
         })
     }
 }
@@ -493,56 +451,33 @@ pub struct GraspSet {
 impl Message for GraspSet {
     const KIND: MessageKind = MessageKind::GraspSet;
 
-    fn fields() -> Vec<Field> {
+    fn columns() -> Vec<MessageColumn<Self>> {
         vec![
-            field("scene", DataType::Utf8),
-            field("frame_index", DataType::UInt32),
-            nullable("task", DataType::Utf8),
-            field(
-                "grasps",
-                list_type(fixed_list_type(DataType::Float32, GRASP_ARRAY_LEN as i32)),
-            ),
-            field(
-                "tcp_in_base",
-                list_type(fixed_list_type(DataType::Float64, 16)),
-            ),
-            nullable("reason", DataType::Utf8),
-        ]
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        let grasps: Vec<f32> = self.grasps.iter().flatten().copied().collect();
-        let poses: Vec<f64> = self.tcp_in_base.iter().flatten().copied().collect();
-        vec![
-            col::utf8(&self.scene),
-            col::u32(self.frame_index),
-            col::opt_utf8(self.task.as_deref()),
-            col::fixed_rows(
-                DataType::Float32,
-                GRASP_ARRAY_LEN as i32,
-                Arc::new(Float32Array::from(grasps)),
-            ),
-            col::fixed_rows(DataType::Float64, 16, Arc::new(Float64Array::from(poses))),
-            col::opt_utf8(self.reason.as_deref()),
+            column("scene", |m| &m.scene),
+            column("frame_index", |m| &m.frame_index),
+            column("task", |m| &m.task),
+            column("grasps", |m| &m.grasps),
+            column("tcp_in_base", |m| &m.tcp_in_base),
+            column("reason", |m| &m.reason),
         ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let grasps = row.fixed_rows::<Float32Array, GRASP_ARRAY_LEN>("grasps")?;
-        let tcp_in_base = row.fixed_rows::<Float64Array, 16>("tcp_in_base")?;
+        let grasps: Vec<[f32; GRASP_ARRAY_LEN]> = row.get("grasps")?;
+        let tcp_in_base: Vec<[f64; 16]> = row.get("tcp_in_base")?;
         if grasps.len() != tcp_in_base.len() {
-            return Err(DecodeError::Field {
-                field: "tcp_in_base".into(),
-                what: format!("{} poses for {} grasps", tcp_in_base.len(), grasps.len()),
-            });
+            return Err(DecodeError::field(
+                "tcp_in_base",
+                format!("{} poses for {} grasps", tcp_in_base.len(), grasps.len()),
+            ));
         }
         Ok(Self {
-            scene: row.utf8("scene")?,
-            frame_index: row.u32("frame_index")?,
-            task: row.opt_utf8("task")?,
+            scene: row.get("scene")?,
+            frame_index: row.get("frame_index")?,
+            task: row.get("task")?,
             grasps,
             tcp_in_base,
-            reason: row.opt_utf8("reason")?,
+            reason: row.get("reason")?,
         })
     }
 }
@@ -564,36 +499,25 @@ pub struct ExecutionResult {
 impl Message for ExecutionResult {
     const KIND: MessageKind = MessageKind::ExecutionResult;
 
-    fn fields() -> Vec<Field> {
+    fn columns() -> Vec<MessageColumn<Self>> {
         vec![
-            field("scene", DataType::Utf8),
-            field("frame_index", DataType::UInt32),
-            nullable("grasp_rank", DataType::UInt32),
-            field("success", DataType::Boolean),
-            field("outcome", DataType::Utf8),
-            field("detail", DataType::Utf8),
-        ]
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        vec![
-            col::utf8(&self.scene),
-            col::u32(self.frame_index),
-            col::opt_u32(self.grasp_rank),
-            col::boolean(self.success),
-            col::utf8(&self.outcome),
-            col::utf8(&self.detail),
+            column("scene", |m| &m.scene),
+            column("frame_index", |m| &m.frame_index),
+            column("grasp_rank", |m| &m.grasp_rank),
+            column("success", |m| &m.success),
+            column("outcome", |m| &m.outcome),
+            column("detail", |m| &m.detail),
         ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
         Ok(Self {
-            scene: row.utf8("scene")?,
-            frame_index: row.u32("frame_index")?,
-            grasp_rank: row.opt_u32("grasp_rank")?,
-            success: row.boolean("success")?,
-            outcome: row.utf8("outcome")?,
-            detail: row.utf8("detail")?,
+            scene: row.get("scene")?,
+            frame_index: row.get("frame_index")?,
+            grasp_rank: row.get("grasp_rank")?,
+            success: row.get("success")?,
+            outcome: row.get("outcome")?,
+            detail: row.get("detail")?,
         })
     }
 }
@@ -708,50 +632,56 @@ impl AdaptationStatus {
     }
 }
 
+/// The `state` column: the state's name.
+impl Column for AdaptationState {
+    type Array = StringArray;
+
+    fn data_type() -> DataType {
+        DataType::Utf8
+    }
+
+    fn to_array(&self) -> ArrayRef {
+        col::utf8(self.name())
+    }
+
+    fn from_array(array: &StringArray, name: &str) -> Result<Self, DecodeError> {
+        let state = array.value(0);
+        Self::from_name(state).ok_or_else(|| {
+            DecodeError::field(
+                name,
+                format!("`{state}` is not one of adapting, adapted, failed"),
+            )
+        })
+    }
+}
+
 impl Message for AdaptationStatus {
     const KIND: MessageKind = MessageKind::AdaptationStatus;
 
-    fn fields() -> Vec<Field> {
+    fn columns() -> Vec<MessageColumn<Self>> {
         vec![
-            field("task", DataType::Utf8),
-            field("state", DataType::Utf8),
-            field("demonstrations", DataType::UInt32),
-            field("steps", DataType::UInt32),
-            nullable("loss", DataType::Float32),
-            nullable("seconds", DataType::Float32),
-            nullable("message", DataType::Utf8),
-            field("updated_ns", DataType::UInt64),
-        ]
-    }
-
-    fn to_columns(&self) -> Vec<ArrayRef> {
-        vec![
-            col::utf8(&self.task),
-            col::utf8(self.state.name()),
-            col::u32(self.demonstrations),
-            col::u32(self.steps),
-            col::opt_f32(self.loss),
-            col::opt_f32(self.seconds),
-            col::opt_utf8(self.message.as_deref()),
-            col::u64(self.updated_ns),
+            column("task", |m| &m.task),
+            column("state", |m| &m.state),
+            column("demonstrations", |m| &m.demonstrations),
+            column("steps", |m| &m.steps),
+            column("loss", |m| &m.loss),
+            column("seconds", |m| &m.seconds),
+            column("message", |m| &m.message),
+            column("updated_ns", |m| &m.updated_ns),
         ]
     }
 
     fn from_row(row: &Row<'_>) -> Result<Self, DecodeError> {
-        let state = row.utf8("state")?;
-        let state = AdaptationState::from_name(&state).ok_or_else(|| DecodeError::Field {
-            field: "state".into(),
-            what: format!("`{state}` is not one of adapting, adapted, failed"),
-        })?;
+        let state = row.get("state")?;
         Ok(Self {
-            task: row.utf8("task")?,
+            task: row.get("task")?,
             state,
-            demonstrations: row.u32("demonstrations")?,
-            steps: row.u32("steps")?,
-            loss: row.opt_f32("loss")?,
-            seconds: row.opt_f32("seconds")?,
-            message: row.opt_utf8("message")?,
-            updated_ns: row.u64("updated_ns")?,
+            demonstrations: row.get("demonstrations")?,
+            steps: row.get("steps")?,
+            loss: row.get("loss")?,
+            seconds: row.get("seconds")?,
+            message: row.get("message")?,
+            updated_ns: row.get("updated_ns")?,
         })
     }
 }
