@@ -7,6 +7,7 @@
 //! pinhole intrinsics, 4x4 poses. Frames: the camera frame is OpenCV's (x right, y down,
 //! z forward), metres; grasps follow GraspNet's gripper frame (x approach, y closing, z height).
 
+pub mod candidate_search;
 pub mod candidates;
 pub mod free_space;
 pub mod jaw_contacts;

@@ -5,32 +5,24 @@
 //! 2. Sample grasp points on the target, one per `sample_spacing` cube, at most `num_samples`.
 //! 3. At each: PCA normal; approaches = the camera ray, GraspNet views within
 //!    `approach_cone_deg` of it, and the inverted normal; 12 in-plane angles; 5 depths.
-//! 4. Close the jaws on the cloud ([`crate::jaw_contacts`]): empty, too wide, contact off the
-//!    mask, finger collision, hand body / approach corridor collision (coarse cloud), force
-//!    closure over the friction ladder.
+//! 4. Close the jaws on the cloud ([`crate::candidate_search`], [`crate::jaw_contacts`]):
+//!    empty, too wide, contact off the mask, finger collision, hand body / approach corridor
+//!    collision (coarse cloud), force closure over the friction ladder.
 //! 5. Rank, NMS (3 cm, 30 degrees), keep the top K, express in camera and robot base frames.
 
-use crate::candidates::{approach_directions, fibonacci_views};
+use crate::candidate_search::plan_on_cloud;
 use crate::free_space::FreeSpace;
-use crate::jaw_contacts::{
-    ClosingParams, LocalPoint, Rejection, body_collides, close_jaws_at_depths,
-};
+use crate::jaw_contacts::Rejection;
 use crate::nms::non_maximum_suppression;
-use crate::normals::{pca_normal, pca_normal_among};
-use crate::point_cloud::{CloudParams, SceneCloud, build_scene_cloud, downsample};
-use crate::support_plane::{SupportParams, SupportPlane, find_support_plane, lowest_height};
-use crate::voxel_grid::{CellMap, VoxelGrid, cell_key, cell_of};
+use crate::point_cloud::{CloudParams, SceneCloud, build_scene_cloud};
+use crate::support_plane::{SupportParams, SupportPlane, find_support_plane};
+use crate::voxel_grid::{CellMap, cell_key, cell_of};
 use gasflow_hand::frame::{DepthImage, Intrinsics, Mask};
-use gasflow_hand::friction::{MU_LADDER, ladder_mu, required_friction};
-use gasflow_hand::grasp::approach_basis;
 use gasflow_hand::grasp::{Grasp, IDENTITY_POSE, PandaPose, Pose4, is_rigid};
 use gasflow_hand::panda_hand::PandaHand;
-use gasflow_hand::vec3::{dot, normalise};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::OnceLock;
 use std::time::Instant;
 
 /// The fingertip depth square to the support plane puts the fingers exactly `support_gap`
@@ -38,7 +30,7 @@ use std::time::Instant;
 /// error lower. It counts as touching only this far below, metres (a tenth of the depth
 /// image's resolution). Without it, most grasps square to the table were refused: on the
 /// custom scenes every fork grip that failed.
-const SUPPORT_TOLERANCE: f32 = 1e-4;
+pub(crate) const SUPPORT_TOLERANCE: f32 = 1e-4;
 
 /// Every parameter of the planner. Defaults follow GraspNet (REFERENCE.md §2, §4) where it has
 /// a value: 300 views, 12 angles, depths 0.005..0.04 m, the friction ladder up to 1.2, empty
@@ -252,7 +244,7 @@ impl std::fmt::Display for RejectionCounts {
 }
 
 impl RejectionCounts {
-    fn add(&mut self, o: &RejectionCounts) {
+    pub(crate) fn add(&mut self, o: &RejectionCounts) {
         self.samples += o.samples;
         self.no_normal += o.no_normal;
         self.candidates += o.candidates;
@@ -264,7 +256,7 @@ impl RejectionCounts {
         self.occluded += o.occluded;
         self.valid += o.valid;
     }
-    fn count(&mut self, r: Rejection) {
+    pub(crate) fn count(&mut self, r: Rejection) {
         match r {
             Rejection::Empty => self.empty += 1,
             Rejection::TooWide => self.too_wide += 1,
@@ -541,9 +533,6 @@ pub fn support_band(plane: &SupportPlane, cfg: &PlannerConfig) -> f32 {
     (3.0 * plane.noise).min(cfg.voxel_size).max(cfg.support_gap)
 }
 
-/// Most observed points per contact patch the friction looks at.
-const MAX_PATCH: usize = 12;
-
 /// Grasp points: target points, at most one per `sample_spacing` cube, a seeded random choice
 /// of at most `num_samples` of them. A small target that yields fewer than half of
 /// `num_samples` cubes is sampled per voxel instead, so thin parts (a handle) get enough.
@@ -575,490 +564,4 @@ pub fn sample_points_among(
     picks.truncate(cfg.num_samples);
     picks.sort_unstable();
     picks
-}
-
-/// Candidates on a ready cloud (camera frame): every valid candidate (before NMS) and the
-/// rejection counts. With `free_space`, hand points hidden behind observed surfaces are
-/// refused.
-pub fn plan_on_cloud(
-    cloud: &SceneCloud,
-    free_space: Option<&FreeSpace>,
-    cfg: &PlannerConfig,
-) -> (Vec<Grasp>, RejectionCounts) {
-    let hand = &cfg.hand;
-    let grid = VoxelGrid::new(&cloud.points, cfg.normal_radius.max(0.02));
-    let coarse = downsample(&cloud.points, cfg.coarse_voxel_size);
-    let coarse_grid = VoxelGrid::new(&coarse, 0.05);
-    let normals: Vec<OnceLock<Option<[f32; 3]>>> =
-        (0..cloud.len()).map(|_| OnceLock::new()).collect();
-    let normal_of = |i: usize| {
-        *normals[i].get_or_init(|| {
-            // A target point's normal is its own surface's: the target's neighbours only
-            // (all of them where the target is too small for a fit).
-            let own = cloud.is_target[i];
-            pca_normal_among(
-                &cloud.points,
-                &grid,
-                i,
-                cfg.normal_radius,
-                cfg.normal_min_neighbours,
-                |j| cloud.is_target[j as usize] == own,
-            )
-            .or_else(|| {
-                pca_normal(
-                    &cloud.points,
-                    &grid,
-                    i,
-                    cfg.normal_radius,
-                    cfg.normal_min_neighbours,
-                )
-            })
-        })
-    };
-    let views = fibonacci_views(cfg.num_views);
-    let d_max = cfg.depths.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let support = if cfg.support_approach {
-        support_plane_of(cloud, cfg)
-    } else {
-        None
-    };
-    // The plane stands for the points of its band in the finger tests; the fingers stay above.
-    let band_of = |plane: &SupportPlane| support_band(plane, cfg);
-    let on_support: Vec<bool> = match &support {
-        Some(plane) => {
-            let b = band_of(plane);
-            cloud
-                .points
-                .iter()
-                .map(|&q| plane.height(q).abs() < b)
-                .collect()
-        }
-        None => vec![false; cloud.len()],
-    };
-    let support_gap = support.as_ref().map_or(cfg.support_gap, band_of);
-    let graspable: Vec<bool> = cloud
-        .is_target
-        .iter()
-        .zip(&on_support)
-        .map(|(&t, &s)| t && !s)
-        .collect();
-    let samples = sample_points_among(&cloud.points, &graspable, cfg);
-    // Depths above the support plane are shallower than the grid (only used below d_min).
-    let grid_min = cfg.depths.iter().copied().fold(f32::INFINITY, f32::min);
-    let d_min = if support.is_some() {
-        grid_min.min(0.0)
-    } else {
-        grid_min
-    };
-    // Reach of the fingers and of the whole hand from the grasp point.
-    let y_reach = 0.5 * hand.max_opening + cfg.clearance + hand.finger_reach();
-    let x_reach = d_max.abs().max((d_min - hand.finger_length).abs());
-    let fine_radius = (x_reach * x_reach + y_reach * y_reach + hand.finger_half_height().powi(2))
-        .sqrt()
-        + cfg.voxel_size
-        + 2.0 * cfg.collision_margin;
-    let back = (d_min - hand.finger_length - hand.body_length - hand.approach_distance).abs();
-    let body_radius = (back.max(d_max.abs()).powi(2)
-        + 0.25 * hand.body_width.powi(2)
-        + 0.25 * hand.body_height.powi(2))
-    .sqrt()
-        + 2.0 * cfg.coarse_voxel_size;
-    let params = ClosingParams {
-        clearance: cfg.clearance,
-        min_clearance: cfg.min_clearance,
-        empty_threshold: cfg.empty_threshold,
-        collision_margin: cfg.collision_margin,
-    };
-    let cone = cfg.approach_cone_deg.to_radians();
-    let normal_cone = cfg.normal_cone_deg.to_radians();
-    let facing_cos = cfg.contact_facing_deg.to_radians().cos();
-    let hz = hand.finger_half_height();
-    // Half a coarse voxel's diagonal: no fine point inside the body escapes the coarse check.
-    let body_margin = 0.87 * cfg.coarse_voxel_size;
-    let angle_step = std::f32::consts::PI / cfg.num_angles as f32;
-    // Points that can touch a finger lie within this height band.
-    let band = hz + cfg.collision_margin;
-    // ... and within this distance of the approach axis along the closing axis (the widest
-    // opening, the clearance and the fingers' reach, grown by the margin): so within
-    // `y_limit.hypot(band)` of the axis whatever the in-plane angle.
-    let y_limit =
-        0.5 * hand.max_opening + cfg.clearance + hand.finger_reach() + cfg.collision_margin;
-    let axis_radius2 = y_limit * y_limit + band * band;
-    let max_friction = cfg.max_friction.min(*MU_LADDER.last().unwrap_or(&1.2));
-
-    let per_sample: Vec<(Vec<Grasp>, RejectionCounts)> = samples
-        .par_iter()
-        .map(|&si| {
-            let mut counts = RejectionCounts {
-                samples: 1,
-                ..Default::default()
-            };
-            let mut out = Vec::new();
-            let p = cloud.points[si];
-            let Some(normal) = normal_of(si) else {
-                counts.no_normal += 1;
-                return (out, counts);
-            };
-            let mut fine: Vec<([f32; 3], bool, u32)> = Vec::new();
-            grid.for_each_within(&cloud.points, p, fine_radius, |j| {
-                if on_support[j as usize] {
-                    return;
-                }
-                let q = cloud.points[j as usize];
-                fine.push((
-                    [q[0] - p[0], q[1] - p[1], q[2] - p[2]],
-                    cloud.is_target[j as usize],
-                    j,
-                ));
-            });
-            let mut far: Option<Vec<[f32; 3]>> = None;
-            let mut fine_xuv: Vec<([f32; 3], bool, u32)> = Vec::with_capacity(fine.len());
-            let mut far_xuv: Vec<[f32; 3]> = Vec::new();
-            let mut local: Vec<LocalPoint> = Vec::with_capacity(fine.len());
-            let mut far_local: Vec<[f32; 3]> = Vec::new();
-            let mut approaches: Vec<([f32; 3], Option<f32>)> =
-                approach_directions(p, normal, &views, cone, normal_cone)
-                    .into_iter()
-                    .map(|a| (a, None))
-                    .collect();
-            if let Some(plane) = &support {
-                let a = [-plane.normal[0], -plane.normal[1], -plane.normal[2]];
-                if dot(a, normalise(p)) >= normal_cone.cos() {
-                    // The fingertips stop `support_gap` above the plane.
-                    let d = plane.height(p) - support_gap;
-                    approaches.push((a, (d > 0.0 && d < grid_min).then_some(d)));
-                }
-            }
-            let mut patches: [Vec<([f32; 3], [f32; 3])>; 2] = [Vec::new(), Vec::new()];
-            let mut depths: Vec<f32> = Vec::with_capacity(cfg.depths.len() + 1);
-            let mut closings = Vec::with_capacity(cfg.depths.len() + 1);
-            for (a, support_depth) in approaches {
-                depths.clear();
-                depths.extend(support_depth);
-                depths.extend_from_slice(&cfg.depths);
-                let (ay0, az0) = approach_basis(a);
-                let p_height = support.as_ref().map(|plane| plane.height(p));
-                fine_xuv.clear();
-                for &(r, t, j) in &fine {
-                    let x = dot(r, a);
-                    if x > d_min - hand.finger_length - cfg.collision_margin
-                        && x <= d_max + cfg.collision_margin
-                    {
-                        let (u, v) = (dot(r, ay0), dot(r, az0));
-                        if u * u + v * v < axis_radius2 {
-                            fine_xuv.push(([x, u, v], t, j));
-                        }
-                    }
-                }
-                let mut far_xuv_ready = false;
-                for k in 0..cfg.num_angles {
-                    let angle = k as f32 * angle_step;
-                    let (s, c) = angle.sin_cos();
-                    local.clear();
-                    for &(q, t, j) in &fine_xuv {
-                        let z = -s * q[1] + c * q[2];
-                        let y = c * q[1] + s * q[2];
-                        if z.abs() < band && y.abs() < y_limit {
-                            local.push(LocalPoint {
-                                p: [q[0], y, z],
-                                target: t,
-                                index: j,
-                            });
-                        }
-                    }
-                    let y_axis = [
-                        c * ay0[0] + s * az0[0],
-                        c * ay0[1] + s * az0[1],
-                        c * ay0[2] + s * az0[2],
-                    ];
-                    let z_axis = [
-                        -s * ay0[0] + c * az0[0],
-                        -s * ay0[1] + c * az0[1],
-                        -s * ay0[2] + c * az0[2],
-                    ];
-                    let to_local = |v: [f32; 3]| [dot(v, a), dot(v, y_axis), dot(v, z_axis)];
-                    let mut far_ready = false;
-                    close_jaws_at_depths(&local, &depths, hand, &params, &mut closings);
-                    for (&d, closing) in depths.iter().zip(&closings) {
-                        counts.candidates += 1;
-                        let closing = match *closing {
-                            Ok(cl) => cl,
-                            Err(r) => {
-                                counts.count(r);
-                                continue;
-                            }
-                        };
-                        // A contact above the pad reaches it only as the object swept along
-                        // the approach. Where the camera saw that sweep's end (the contact
-                        // carried down to the pad's top) as free space, the object does not
-                        // reach the pad there: the pad closes on whatever lies outermost at its
-                        // own depth, and when that is not the target it touches the wrong part.
-                        let pad_top = d - hand.pad_length;
-                        // How far each contact lies above the pad's top, along the approach.
-                        let lacks: [f32; 2] = std::array::from_fn(|side| {
-                            let q = cloud.points[closing.contacts[side] as usize];
-                            pad_top - dot([q[0] - p[0], q[1] - p[1], q[2] - p[2]], a)
-                        });
-                        if let Some(fs) = free_space
-                            && (0..2).any(|side| {
-                                let q = cloud.points[closing.contacts[side] as usize];
-                                let lack = lacks[side];
-                                let seen_free = lack > 0.0
-                                    && fs
-                                        .behind([
-                                            q[0] + lack * a[0],
-                                            q[1] + lack * a[1],
-                                            q[2] + lack * a[2],
-                                        ])
-                                        .is_some_and(|(b, _)| b < -cfg.occlusion_margin);
-                                if !seen_free {
-                                    return false;
-                                }
-                                // Outermost target and other points at the pad's depth
-                                // (outward positive); within the collision margin of each
-                                // other the other part may be touched first.
-                                let sign = if side == 0 { -1.0 } else { 1.0 };
-                                let mut outer = [f32::NEG_INFINITY; 2];
-                                for lp in &local {
-                                    if lp.p[0] >= pad_top
-                                        && lp.p[0] <= d
-                                        && lp.p[2].abs() < 0.5 * hand.pad_height
-                                        && lp.p[1] >= closing.y_min
-                                        && lp.p[1] <= closing.y_max
-                                    {
-                                        let o = &mut outer[lp.target as usize];
-                                        *o = o.max(sign * lp.p[1]);
-                                    }
-                                }
-                                outer[0] > outer[1] - cfg.collision_margin
-                            })
-                        {
-                            counts.count(Rejection::OffTarget);
-                            continue;
-                        }
-                        // Contacts above the pad: reached only by the sweep (ranked lower).
-                        let swept = lacks.iter().filter(|&&lack| lack > 0.0).count() as f32;
-                        // A contact whose observed surface faces the finger is touched on that
-                        // surface: its own normal replaces the envelope's.
-                        let mut n_in = closing.envelope_normals;
-                        for (side, sign) in [(0usize, -1.0f32), (1, 1.0)] {
-                            if let Some(n) = normal_of(closing.contacts[side] as usize) {
-                                let nl = to_local(n);
-                                if sign * nl[1] >= facing_cos {
-                                    n_in[side] = [-nl[0], -nl[1], -nl[2]];
-                                }
-                            }
-                        }
-                        let [c_lo, c_hi] = closing.local_contacts;
-                        let mut mu = required_friction(c_lo, n_in[0], c_hi, n_in[1]);
-                        if cfg.contact_patch > 0.0 && mu > MU_LADDER[0] {
-                            // Soft pads touch a patch: any pair of it may carry the squeeze.
-                            patches[0].clear();
-                            patches[1].clear();
-                            for lp in &local {
-                                let q = lp.p;
-                                if !lp.target
-                                    || q[2].abs() >= 0.5 * hand.pad_height
-                                    || q[0] <= pad_top
-                                    || q[0] > d
-                                    || q[1] < closing.y_min
-                                    || q[1] > closing.y_max
-                                {
-                                    continue;
-                                }
-                                let side = if q[1] <= closing.y_min + cfg.contact_patch {
-                                    0
-                                } else if q[1] >= closing.y_max - cfg.contact_patch {
-                                    1
-                                } else {
-                                    continue;
-                                };
-                                let sign = if side == 0 { -1.0 } else { 1.0 };
-                                if patches[side].len() < MAX_PATCH {
-                                    // As for the contacts: a point's own normal where it
-                                    // faces the finger, else the swept envelope's.
-                                    let own = normal_of(lp.index as usize)
-                                        .map(to_local)
-                                        .filter(|nl| sign * nl[1] >= facing_cos)
-                                        .map(|nl| [-nl[0], -nl[1], -nl[2]]);
-                                    patches[side].push((q, own.unwrap_or(n_in[side])));
-                                }
-                            }
-                            for &(a, na) in &patches[0] {
-                                for &(b, nb) in &patches[1] {
-                                    mu = mu.min(required_friction(a, na, b, nb));
-                                }
-                            }
-                        }
-                        let Some(rung) = ladder_mu(mu).filter(|&r| r <= max_friction + 1e-6) else {
-                            counts.count(Rejection::NoForceClosure);
-                            continue;
-                        };
-                        let yc = 0.5 * (closing.y_min + closing.y_max);
-                        if let (Some(plane), Some(h0)) = (&support, p_height) {
-                            // The fingers (pads and links) stay `support_gap` above the plane.
-                            let n = plane.normal;
-                            let axis_heights = [dot(n, a), dot(n, y_axis), dot(n, z_axis)];
-                            let low = hand.boxes(closing.width, d, false)[..4]
-                                .iter()
-                                .map(|b| {
-                                    lowest_height(
-                                        h0,
-                                        axis_heights,
-                                        [b.min[0], b.min[1] + yc, b.min[2]],
-                                        [b.max[0], b.max[1] + yc, b.max[2]],
-                                    )
-                                })
-                                .fold(f32::INFINITY, f32::min);
-                            if low < support_gap - SUPPORT_TOLERANCE {
-                                counts.count(Rejection::Collision);
-                                continue;
-                            }
-                        }
-                        if !far_ready {
-                            let far = far.get_or_insert_with(|| {
-                                let mut v = Vec::new();
-                                coarse_grid.for_each_within(&coarse, p, body_radius, |j| {
-                                    let q = coarse[j as usize];
-                                    v.push([q[0] - p[0], q[1] - p[1], q[2] - p[2]]);
-                                });
-                                v
-                            });
-                            if !far_xuv_ready {
-                                far_xuv.clear();
-                                far_xuv.extend(
-                                    far.iter().map(|&r| [dot(r, a), dot(r, ay0), dot(r, az0)]),
-                                );
-                                far_xuv_ready = true;
-                            }
-                            far_local.clear();
-                            far_local.extend(
-                                far_xuv
-                                    .iter()
-                                    .map(|q| [q[0], c * q[1] + s * q[2], -s * q[1] + c * q[2]]),
-                            );
-                            far_ready = true;
-                        }
-                        if body_collides(&far_local, d, yc, hand, body_margin) {
-                            counts.count(Rejection::Collision);
-                            continue;
-                        }
-                        let t = [
-                            p[0] + yc * y_axis[0],
-                            p[1] + yc * y_axis[1],
-                            p[2] + yc * y_axis[2],
-                        ];
-                        let rotation: [[f32; 3]; 3] =
-                            std::array::from_fn(|i| [a[i], y_axis[i], z_axis[i]]);
-                        let hidden = match free_space {
-                            Some(fs) => {
-                                match hand_hidden(fs, &rotation, t, closing.width, d, hand) {
-                                    Some(h) => h,
-                                    None => {
-                                        counts.occluded += 1;
-                                        continue;
-                                    }
-                                }
-                            }
-                            None => 0.0,
-                        };
-                        counts.valid += 1;
-                        out.push(Grasp {
-                            score: 1.1 - rung,
-                            friction: rung,
-                            required_friction: mu,
-                            quality: grasp_quality(mu, d, d_max)
-                                - cfg.hidden_penalty * hidden
-                                - cfg.swept_penalty * swept,
-                            width: closing.width,
-                            contact_width: closing.y_max - closing.y_min,
-                            height: hand.finger_height,
-                            depth: d,
-                            rotation,
-                            translation: t,
-                            contacts: [
-                                cloud.points[closing.contacts[0] as usize],
-                                cloud.points[closing.contacts[1] as usize],
-                            ],
-                            object_id: -1,
-                        });
-                    }
-                }
-            }
-            (out, counts)
-        })
-        .collect();
-    let mut counts = RejectionCounts::default();
-    let mut grasps = Vec::new();
-    for (g, c) in per_sample {
-        counts.add(&c);
-        grasps.extend(g);
-    }
-    (grasps, counts)
-}
-
-/// `None` where sample points of the fingers or the hand body lie in space the camera could
-/// not see (more than the margin behind the observed surface); else how far the fingers reach
-/// behind it, as a fraction of the margin (0: every finger point in front of the surface, 1: at
-/// the margin). A finger that slides within the margin behind a surface may be meeting its
-/// unseen far side, or only the noise of a silhouette.
-pub fn hand_hidden(
-    fs: &FreeSpace,
-    rotation: &[[f32; 3]; 3],
-    t: [f32; 3],
-    width: f32,
-    depth: f32,
-    hand: &PandaHand,
-) -> Option<f32> {
-    let to_cam = |q: [f32; 3]| {
-        let mut w = t;
-        for (i, wi) in w.iter_mut().enumerate() {
-            *wi += rotation[i][0] * q[0] + rotation[i][1] * q[1] + rotation[i][2] * q[2];
-        }
-        w
-    };
-    let mut hidden = 0.0f32;
-    for b in hand.boxes(width, depth, false) {
-        let body = b.name == "hand body";
-        let n = if body { [2usize, 3, 2] } else { [4usize, 2, 2] };
-        let f = |m: usize, n: usize| {
-            if n <= 1 {
-                0.5
-            } else {
-                m as f32 / (n - 1) as f32
-            }
-        };
-        for i in 0..n[0] {
-            for j in 0..n[1] {
-                for k in 0..n[2] {
-                    let q = [
-                        b.min[0] + (b.max[0] - b.min[0]) * f(i, n[0]),
-                        b.min[1] + (b.max[1] - b.min[1]) * f(j, n[1]),
-                        b.min[2] + (b.max[2] - b.min[2]) * f(k, n[2]),
-                    ];
-                    if let Some((behind, margin)) = fs.behind(to_cam(q)) {
-                        if behind > margin {
-                            return None;
-                        }
-                        if !body && margin > 0.0 {
-                            hidden = hidden.max(behind / margin);
-                        }
-                    }
-                }
-            }
-        }
-    }
-    Some(hidden.max(0.0))
-}
-
-/// Ranking: less friction needed is better; among equals, deeper fingers (more of the object
-/// between the pads) win.
-fn grasp_quality(required_friction: f32, depth: f32, d_max: f32) -> f32 {
-    let f = required_friction.min(1.2);
-    let deep = if d_max > 0.0 {
-        (depth / d_max).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    1.2 - f + 0.05 * deep
 }

@@ -410,8 +410,8 @@ fn a_ball_wider_than_the_opening_needs_less_friction_with_soft_pads_and_tight_fi
 
 #[test]
 fn fingers_within_the_margin_behind_a_surface_rank_by_how_far() {
+    use gasflow_grasp::candidate_search::hand_hidden;
     use gasflow_grasp::free_space::FreeSpace;
-    use gasflow_grasp::planner::hand_hidden;
     // A wall at 0.5 m filling the view; the hand approaches along the camera ray.
     let depth = DepthImage {
         width: 200,
