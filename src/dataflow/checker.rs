@@ -246,7 +246,7 @@ impl Reader {
     fn params(&mut self, d: &Declared<'_>) -> Node {
         let params = match d.map.get_node("params") {
             Some(params) => params.clone(),
-            None => Node::Mapping(MarkedMappingNode::new_empty(d.map.span().clone())),
+            None => Node::Mapping(MarkedMappingNode::new_empty(*d.map.span())),
         };
         if let Err(e) = (d.spec.build)(&params) {
             let pos = match (e.line, e.column) {
@@ -312,14 +312,14 @@ impl Reader {
             self.error(source.span(), format!("input `{port}` is wired to `{wire}`, but node `{up}` has no output `{up_out}` (outputs: {have})"));
             return None;
         };
-        if let Some(accepted) = accepts {
-            if accepted != *produced {
-                self.error(
-                    source.span(),
-                    format!("input `{port}` of node `{id}` takes {accepted} messages, but `{wire}` carries {produced} messages"),
-                );
-                return None;
-            }
+        if let Some(accepted) = accepts
+            && accepted != *produced
+        {
+            self.error(
+                source.span(),
+                format!("input `{port}` of node `{id}` takes {accepted} messages, but `{wire}` carries {produced} messages"),
+            );
+            return None;
         }
         if up == id {
             self.error(

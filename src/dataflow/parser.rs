@@ -143,12 +143,9 @@ impl Reader {
         match node {
             Node::Sequence(seq) => seq
                 .iter()
-                .filter_map(|n| {
-                    self.scalar(n, what)
-                        .map(|s| (s.to_string(), n.span().clone()))
-                })
+                .filter_map(|n| self.scalar(n, what).map(|s| (s.to_string(), *n.span())))
                 .collect(),
-            Node::Scalar(s) => vec![(s.as_str().to_string(), s.span().clone())],
+            Node::Scalar(s) => vec![(s.as_str().to_string(), *s.span())],
             Node::Mapping(m) => {
                 self.error(m.span(), format!("{what} must be a list"));
                 Vec::new()
