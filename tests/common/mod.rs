@@ -2,7 +2,8 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
 
 use gasflow_datasets::graspnet::npy::write_f64_array;
 
@@ -65,6 +66,21 @@ pub fn gasflow() -> Command {
     c
 }
 
+/// Waits for `child` to exit and returns what it printed (piped), killing it and failing the
+/// test after `limit`.
+pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > limit {
+            child.kill().unwrap();
+            let out = child.wait_with_output().unwrap();
+            panic!("process did not exit within {limit:?}:\n{}", text(&out));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -81,8 +97,21 @@ pub fn text(out: &Output) -> String {
     )
 }
 
-/// Asserts that every recorded frame in `record_dir/<port>` equals the scene's source images.
+/// Asserts that every recorded frame in `record_dir/<port>` equals the scene's source images,
+/// and that nothing else was recorded.
 pub fn assert_recorded_frames_exact(scene: &Path, record_dir: &Path, port: &str, frames: u32) {
+    assert_frames_exact(scene, record_dir, port, frames);
+    let index = std::fs::read_to_string(record_dir.join("index.jsonl")).unwrap();
+    assert_eq!(
+        index.lines().count(),
+        frames as usize,
+        "index.jsonl: {index}"
+    );
+}
+
+/// Asserts that frames `0..frames` recorded in `record_dir/<port>` (PNG renderings) equal the
+/// scene's source images, RGB and depth.
+pub fn assert_frames_exact(scene: &Path, record_dir: &Path, port: &str, frames: u32) {
     for f in 0..frames {
         let src_rgb = image::open(scene.join(format!("kinect/rgb/{f:04}.png")))
             .unwrap()
@@ -107,10 +136,25 @@ pub fn assert_recorded_frames_exact(scene: &Path, record_dir: &Path, port: &str,
             "depth of frame {f} differs"
         );
     }
-    let index = std::fs::read_to_string(record_dir.join("index.jsonl")).unwrap();
-    assert_eq!(
-        index.lines().count(),
-        frames as usize,
-        "index.jsonl: {index}"
-    );
+}
+
+/// Every message of type `M` that `record/files` wrote for `port` under `record_dir`, in
+/// sequence order (none when the port recorded nothing).
+pub fn recorded_messages<M: gasflow_schemas::Message>(record_dir: &Path, port: &str) -> Vec<M> {
+    let Ok(entries) = std::fs::read_dir(record_dir.join(port)) else {
+        return Vec::new();
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "arrows"))
+        .collect();
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| {
+            let bytes = std::fs::read(p).unwrap();
+            gasflow_schemas::decode(arrow_buffer::Buffer::from_vec(bytes))
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        })
+        .collect()
 }
