@@ -93,9 +93,10 @@ Examples:
         #[arg(long, value_enum, default_value_t = graph::Format::Mermaid)]
         format: graph::Format,
     },
-    /// List the operators a dataflow can use, with their ports and params.
+    /// List the operators a dataflow can use, with their ports, params and defaults.
     Operators {
-        /// Show only this operator (e.g. camera/graspnet).
+        /// Show only this operator (e.g. camera/graspnet), with every field of its large
+        /// mapping defaults.
         name: Option<String>,
     },
     /// Meta-train the U-Net with Reptile on GAS shards (resumable checkpoints).
@@ -266,8 +267,9 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
                     registry::names()
                 );
             }
+            let every_field = name.is_some();
             for s in specs {
-                print_operator(s);
+                print_operator(s, every_field)?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -307,7 +309,9 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn print_operator(s: &gasflow_node::OperatorSpec) {
+/// Prints an operator's ports and params. A mapping default of more than
+/// [`SUMMARY_FIELDS`] fields is listed field by field only with `every_field`.
+fn print_operator(s: &gasflow_node::OperatorSpec, every_field: bool) -> anyhow::Result<()> {
     println!("{}{}", s.name, if s.source { "  (source)" } else { "" });
     println!("  {}", s.summary);
     match s.inputs {
@@ -329,9 +333,89 @@ fn print_operator(s: &gasflow_node::OperatorSpec) {
     for p in s.outputs {
         println!("  output {} ({}): {}", p.name, p.kind, p.doc);
     }
-    println!("  params:");
-    for line in s.params_doc {
-        println!("    {line}");
+    // The defaults come from the params' serde struct, not from the docs, so they cannot drift.
+    let defaults = s
+        .defaults()
+        .with_context(|| format!("the params of {} disagree with their docs", s.name))?;
+    println!(
+        "  params:{}",
+        if s.params.is_empty() { " none" } else { "" }
+    );
+    for p in s.params {
+        let mut block = None;
+        let default = match (p.example, defaults.get(p.name)) {
+            (Some(example), _) => format!("required, e.g. {example}"),
+            (None, None | Some(serde_json::Value::Null)) => "optional".into(),
+            (None, Some(serde_json::Value::Object(fields)))
+                if !every_field && fields.len() > SUMMARY_FIELDS =>
+            {
+                format!(
+                    "default: {} fields, see `gasflow operators {}`",
+                    fields.len(),
+                    s.name
+                )
+            }
+            (None, Some(serde_json::Value::Object(fields))) if !fields.is_empty() => {
+                block = Some(fields);
+                "default below".into()
+            }
+            (None, Some(v)) => format!("default {}", yaml_flow(v)),
+        };
+        println!("    {} ({}, {default}): {}", p.name, p.kind, p.doc);
+        if let Some(fields) = block {
+            print_yaml_block(fields, 6);
+        }
     }
     println!();
+    Ok(())
+}
+
+/// The most fields of a mapping default that the list of every operator shows.
+const SUMMARY_FIELDS: usize = 4;
+
+/// `value` as YAML flow style, as a dataflow would write it: `[0.2, -0.4, 0.0]`, `{ a: 1 }`.
+fn yaml_flow(value: &serde_json::Value) -> String {
+    use serde_json::Value;
+    match value {
+        Value::String(s) if is_plain_yaml(s) => s.clone(),
+        Value::Array(items) => {
+            let items: Vec<_> = items.iter().map(yaml_flow).collect();
+            format!("[{}]", items.join(", "))
+        }
+        Value::Object(fields) if fields.is_empty() => "{}".into(),
+        Value::Object(fields) => {
+            let fields: Vec<_> = fields
+                .iter()
+                .map(|(k, v)| format!("{k}: {}", yaml_flow(v)))
+                .collect();
+            format!("{{ {} }}", fields.join(", "))
+        }
+        // Numbers, booleans, null, and strings YAML would misread: JSON is YAML.
+        other => other.to_string(),
+    }
+}
+
+/// Whether YAML reads `s` unquoted as this same string.
+fn is_plain_yaml(s: &str) -> bool {
+    let looks_like_other = matches!(s, "" | "true" | "false" | "null" | "~" | "yes" | "no")
+        || s.parse::<f64>().is_ok();
+    !looks_like_other
+        && !s.starts_with(|c: char| "-?:,[]{}#&*!|>'\"%@` ".contains(c))
+        && !s.ends_with(' ')
+        && !s.contains(": ")
+        && !s.contains(" #")
+        && !s.contains(|c: char| c.is_control() || "[]{},".contains(c))
+}
+
+/// A mapping as YAML block style, one field a line, nested mappings indented by two.
+fn print_yaml_block(fields: &serde_json::Map<String, serde_json::Value>, indent: usize) {
+    for (k, v) in fields {
+        match v {
+            serde_json::Value::Object(inner) if !inner.is_empty() => {
+                println!("{:indent$}{k}:", "");
+                print_yaml_block(inner, indent + 2);
+            }
+            _ => println!("{:indent$}{k}: {}", "", yaml_flow(v)),
+        }
+    }
 }

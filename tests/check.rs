@@ -176,6 +176,11 @@ fn build_never_run(_: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsErr
     Ok(Box::new(NeverRun))
 }
 
+/// No params: an empty mapping.
+#[derive(serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+struct NoParams {}
+
 const MASK_CONSUMER: OperatorSpec = OperatorSpec {
     name: "test/mask-consumer",
     summary: "takes masks",
@@ -188,7 +193,8 @@ const MASK_CONSUMER: OperatorSpec = OperatorSpec {
         required: &["mask"],
     },
     outputs: &[],
-    params_doc: &[],
+    params: &[],
+    param_defaults: gasflow_node::param_defaults::<NoParams>,
     source: false,
     build: build_never_run,
 };

@@ -9,11 +9,11 @@ use anyhow::Context;
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_datasets::graspnet::{Camera, SceneCamera};
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{Frame, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "camera/graspnet",
@@ -27,19 +27,41 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::Frame,
         doc: "RGB + depth (mm) + intrinsics + camera pose",
     }],
-    params_doc: &[
-        "scene (path, required): the scene directory, e.g. data/scenes/scene_0000 (relative to the working directory)",
-        "camera (kinect | realsense, default kinect): which camera's frames to replay",
-        "rate_hz (number, default 0): frames per second; 0 sends each frame as soon as the last one is sent",
-        "loop (bool, default false): replay forever instead of ending the dataflow after the last frame",
-        "frames (list of frame numbers, default all): replay only these frames, in this order",
+    params: &[
+        ParamDoc::required(
+            "scene",
+            "path",
+            "data/scenes/scene_0000",
+            "the scene directory (relative to the working directory)",
+        ),
+        ParamDoc::optional(
+            "camera",
+            "kinect | realsense",
+            "which camera's frames to replay",
+        ),
+        ParamDoc::optional(
+            "rate_hz",
+            "number",
+            "frames per second; 0 sends each frame as soon as the last one is sent",
+        ),
+        ParamDoc::optional(
+            "loop",
+            "bool",
+            "replay forever instead of ending the dataflow after the last frame",
+        ),
+        ParamDoc::optional(
+            "frames",
+            "list of frame numbers",
+            "replay only these frames, in this order; without it, all of them",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: true,
     build,
 };
 
 /// Params of `camera/graspnet`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,

@@ -11,10 +11,11 @@ use gasflow_datasets::graspnet::scene::read_label_png;
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::{parts_path, read_parts};
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{Frame, Mask, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use gasflow_datasets::graspnet::Camera;
 
@@ -34,18 +35,37 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::Mask,
         doc: "the part's pixels of every object of the kind (255), per frame",
     }],
-    params_doc: &[
-        "scene (path, required): the generated scene directory, e.g. data/graspnet/scenes/scene_0000",
-        "camera (kinect | realsense, default kinect)",
-        "kind (object kind, required): mug, screwdriver, fork, drill, tennis_racket, hammer, knife, spatula, ...",
-        "part (name, default the kind's grasp part): e.g. handle for a mug, grip for a drill",
-        "task (name, default <kind>_<part>): the task name put on the masks",
+    params: &[
+        ParamDoc::required(
+            "scene",
+            "path",
+            "data/graspnet/scenes/scene_0000",
+            "the generated scene directory",
+        ),
+        ParamDoc::optional("camera", "kinect | realsense", "which camera's frames"),
+        ParamDoc::required(
+            "kind",
+            "object kind",
+            "mug",
+            "mug, screwdriver, fork, drill, tennis_racket, hammer, knife, spatula, ...",
+        ),
+        ParamDoc::optional(
+            "part",
+            "name",
+            "e.g. handle for a mug, grip for a drill; without it, the kind's grasp part",
+        ),
+        ParamDoc::optional(
+            "task",
+            "name",
+            "the task name put on the masks; without it, <kind>_<part>",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,

@@ -4,8 +4,8 @@
 //! what it sent or why it refused.
 
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{GraspSet, MessageKind};
 
@@ -27,13 +27,32 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::ExecutionResult,
         doc: "one per set: sent (success = the goal was sent, not that the robot grasped) | refused | no_grasp | error",
     }],
-    params_doc: &[
-        "topic (default /gasflow/grasp_pose): ROS 2 topic of the TCP pose goal; published on the Zenoh key the bridge maps to it",
-        "frame_id (default panda_link0): header.frame_id of the pose (the robot base frame)",
-        "gripper_topic (default /gasflow/gripper): ROS 2 topic of the gripper command (width, epsilon inner/outer, speed, force)",
-        "gripper_speed (m/s, default 0.1), gripper_force (N, default 20), gripper_epsilon (m, default 0.005)",
-        "safety (mapping, default { ttl_s: 2.0, workspace_min: [0.2, -0.4, 0.0], workspace_max: [0.8, 0.4, 0.6], max_width: 0.08 }): refusals",
+    params: &[
+        ParamDoc::optional(
+            "topic",
+            "ROS 2 topic",
+            "the TCP pose goal; published on the Zenoh key the bridge maps to it",
+        ),
+        ParamDoc::optional(
+            "frame_id",
+            "name",
+            "header.frame_id of the pose (the robot base frame)",
+        ),
+        ParamDoc::optional(
+            "gripper_topic",
+            "ROS 2 topic",
+            "the gripper command (width, epsilon inner/outer, speed, force)",
+        ),
+        ParamDoc::optional("gripper_speed", "number (m/s)", "gripper closing speed"),
+        ParamDoc::optional("gripper_force", "number (N)", "gripper grasping force"),
+        ParamDoc::optional(
+            "gripper_epsilon",
+            "number (m)",
+            "tolerated deviation from the commanded width, both ways",
+        ),
+        ParamDoc::optional("safety", "mapping (s, m)", "refusals"),
     ],
+    param_defaults: param_defaults::<Ros2Config>,
     source: false,
     build,
 };

@@ -9,13 +9,13 @@ use crate::ros2::{GripperCommand, PoseStamped, Time, zenoh_key_for_topic};
 use crate::safety::SafetyConfig;
 use gasflow_hand::grasp::position_quaternion;
 use gasflow_schemas::{ExecutionResult, GraspSet};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::selection::{NotExecutable, describe_skips, select};
 use gasflow_hand::grasp::pose4;
 
 /// The params of `execute/ros2`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Ros2Config {
     /// ROS 2 topic of the TCP pose goal (default `/gasflow/grasp_pose`).

@@ -12,11 +12,11 @@ use gasflow_datasets::graspnet::Camera;
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_hand::PandaHand;
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{GraspSet, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::scene_geometry::SceneGeometry;
 use crate::sim_executor::{SimExecutor, SimSettings};
@@ -37,23 +37,58 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::ExecutionResult,
         doc: "one per set: success | collision | no_contact | off_target | no_closure | refused | no_grasp | no_target | error",
     }],
-    params_doc: &[
-        "scene (path, required): the generated scene directory, e.g. out/demo/graspnet/scenes/scene_0000 (dataset root = scene/../..)",
-        "camera (kinect | realsense, default kinect)",
-        "kind (object kind, required): the object to grasp, e.g. drill, mug, screwdriver",
-        "part (name, default the kind's grasp part): the part both jaws must touch, e.g. grip, handle",
-        "friction (number, default 0.6): friction coefficient mu at which the contacts must be in force closure",
-        "attempts (integer, default 1): grasps simulated per set at most, in rank order, until one succeeds",
-        "table (bool, default true): the 1 x 1 x 0.05 m table is an obstacle (needs cam0_wrt_table.npy)",
-        "safety (mapping, default { ttl_s: 2.0, workspace_min: [0.2, -0.4, 0.0], workspace_max: [0.8, 0.4, 0.6], max_width: 0.08 }): refusals; the workspace box bounds the TCP in the robot base frame (tcp_in_base)",
-        "hand (mapping, default the Panda hand): any PandaHand field",
+    params: &[
+        ParamDoc::required(
+            "scene",
+            "path",
+            "out/demo/graspnet/scenes/scene_0000",
+            "the generated scene directory (dataset root = scene/../..)",
+        ),
+        ParamDoc::optional(
+            "camera",
+            "kinect | realsense",
+            "the camera the grasps' frames come from",
+        ),
+        ParamDoc::required(
+            "kind",
+            "object kind",
+            "drill",
+            "the object to grasp, e.g. drill, mug, screwdriver",
+        ),
+        ParamDoc::optional(
+            "part",
+            "name",
+            "the part both jaws must touch, e.g. grip, handle; without it, the kind's grasp part",
+        ),
+        ParamDoc::optional(
+            "friction",
+            "number",
+            "friction coefficient mu at which the contacts must be in force closure",
+        ),
+        ParamDoc::optional(
+            "attempts",
+            "integer",
+            "grasps simulated per set at most, in rank order, until one succeeds",
+        ),
+        ParamDoc::optional(
+            "table",
+            "bool",
+            "the 1 x 1 x 0.05 m table is an obstacle (needs cam0_wrt_table.npy)",
+        ),
+        ParamDoc::optional(
+            "safety",
+            "mapping (s, m)",
+            "refusals; the workspace box bounds the TCP in the robot base frame (tcp_in_base)",
+        ),
+        ParamDoc::optional("hand", "mapping (m)", "any PandaHand field"),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
 /// The params of `execute/sim`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,

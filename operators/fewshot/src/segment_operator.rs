@@ -7,12 +7,12 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, Request, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, Request,
+    now_ns, param_defaults, parse_params,
 };
 use gasflow_schemas::{AdaptationStatus, Demonstration, Frame, Mask, MessageKind};
 use image::{GrayImage, RgbImage};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::adapt::{AdaptConfig, AdaptedModel, adapt};
 use crate::checkpoint::{self, checkpoint_path};
@@ -49,19 +49,45 @@ pub const SPEC: OperatorSpec = OperatorSpec {
             doc: "per task: adapting, adapted (steps, loss, seconds) or failed (why); e.g. for teach/web's task picker",
         },
     ],
-    params_doc: &[
-        "checkpoint (path, required): a meta-checkpoint file or a `gasflow train` run directory",
-        "task (name, default the task of the latest demonstration): which task to predict",
-        "shots (integer, default 10): adapt on at most the newest this many demonstrations",
-        "steps (integer, default the run's test-time inner steps, 60 in the paper)",
-        "image_size (pixels, default the run's test image size, 360 in the paper)",
-        "outlier_elimination (bool, default true): drop components under 50 % of the largest",
+    params: &[
+        ParamDoc::required(
+            "checkpoint",
+            "path",
+            "models/gas-small",
+            "a meta-checkpoint file or a `gasflow train` run directory",
+        ),
+        ParamDoc::optional(
+            "task",
+            "name",
+            "which task to predict; without it, the task of the latest demonstration",
+        ),
+        ParamDoc::optional(
+            "shots",
+            "integer",
+            "adapt on at most the newest this many demonstrations",
+        ),
+        ParamDoc::optional(
+            "steps",
+            "integer",
+            "inner steps of the adaptation; without it, the run's test-time inner steps (60 in the paper)",
+        ),
+        ParamDoc::optional(
+            "image_size",
+            "pixels",
+            "the side frames are resized to; without it, the run's test image size (360 in the paper)",
+        ),
+        ParamDoc::optional(
+            "outlier_elimination",
+            "bool",
+            "drop components under 50 % of the largest",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub checkpoint: PathBuf,

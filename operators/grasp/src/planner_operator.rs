@@ -5,11 +5,11 @@
 use std::collections::{HashMap, VecDeque};
 
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{Frame, GraspSet as GraspSetMessage, Mask as MaskMessage, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{DepthImage, Intrinsics, Mask, PlannerConfig, plan_grasps};
 
@@ -36,16 +36,29 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::GraspSet,
         doc: "grasps best first, camera and robot base frames",
     }],
-    params_doc: &[
-        "planner (mapping, default the planner's defaults): any PlannerConfig field, e.g. { top_k: 10, mask_tolerance_px: 2 }",
-        "base_from_frame_pose (bool, default false): use each frame's camera pose (table frame) as the hand-eye transform instead of planner.base_from_camera",
-        "keep_frames (integer, default 8): how many recent frames to keep for masks that arrive late",
+    params: &[
+        ParamDoc::optional(
+            "planner",
+            "mapping",
+            "any PlannerConfig field, e.g. { top_k: 10, mask_tolerance_px: 2 }",
+        ),
+        ParamDoc::optional(
+            "base_from_frame_pose",
+            "bool",
+            "use each frame's camera pose (table frame) as the hand-eye transform instead of planner.base_from_camera",
+        ),
+        ParamDoc::optional(
+            "keep_frames",
+            "integer",
+            "how many recent frames to keep for masks that arrive late",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     #[serde(default)]

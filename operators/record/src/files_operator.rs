@@ -9,25 +9,36 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use gasflow_node::{
-    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, Ports, now_ns, parse_params,
+    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{Frame, Mask, Message, MessageKind, decode_batch, kind_of};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "record/files",
     summary: "Records every message of any input port to a directory (Arrow IPC, PNG, index.jsonl).",
     inputs: Ports::Any,
     outputs: &[],
-    params_doc: &[
-        "dir (path, required): where to write; created if missing, files already there are kept",
-        "images (bool, default true): also write PNG renderings of frames and masks",
+    params: &[
+        ParamDoc::required(
+            "dir",
+            "path",
+            "out/frames",
+            "where to write; created if missing, files already there are kept",
+        ),
+        ParamDoc::optional(
+            "images",
+            "bool",
+            "also write PNG renderings of frames and masks",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub dir: PathBuf,

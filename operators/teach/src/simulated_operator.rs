@@ -7,11 +7,11 @@
 use std::collections::HashMap;
 
 use gasflow_node::{
-    Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, now_ns,
-    parse_params,
+    Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::segmenter::click_segmenter::{ImageIndex, SegmenterConfig};
 use crate::segmenter::noc::{GroundTruth, THRESHOLD, run_sample};
@@ -41,18 +41,40 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::Demonstration,
         doc: "one per taught frame: the click segmentation's mask and the clicks",
     }],
-    params_doc: &[
-        "task (name, required): the task the demonstrations teach",
-        "demonstrations (integer, default 3): how many frames to teach; later frames are ignored",
-        "target_iou (number, default 0.9): stop clicking at this IoU with the ground truth",
-        "max_clicks (integer, default 20): stop clicking after this many clicks",
-        "segmenter (mapping, default the crate's SegmenterConfig): click segmentation constants",
+    params: &[
+        ParamDoc::required(
+            "task",
+            "name",
+            "mug_handle",
+            "the task the demonstrations teach",
+        ),
+        ParamDoc::optional(
+            "demonstrations",
+            "integer",
+            "how many frames to teach; later frames are ignored",
+        ),
+        ParamDoc::optional(
+            "target_iou",
+            "number",
+            "stop clicking at this IoU with the ground truth",
+        ),
+        ParamDoc::optional(
+            "max_clicks",
+            "integer",
+            "stop clicking after this many clicks",
+        ),
+        ParamDoc::optional(
+            "segmenter",
+            "mapping",
+            "click segmentation constants (SegmenterConfig)",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub task: String,

@@ -11,10 +11,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use gasflow_node::{
-    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamsError, PortSpec, Ports, parse_params,
+    Input, Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports,
+    param_defaults, parse_params,
 };
 use gasflow_schemas::{AdaptationStatus, Frame, Mask, MessageKind};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize, Serializer};
 use tokio::sync::{mpsc, oneshot};
 
 use crate::segmenter::click_segmenter::SegmenterConfig;
@@ -53,16 +54,50 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         kind: MessageKind::Demonstration,
         doc: "each accepted demonstration, published after it is stored",
     }],
-    params_doc: &[
-        "listen (address, default 127.0.0.1:8080): where the page and its API are served; plain HTTP unless `tls` is given, so without `tls` keep it on loopback (or behind a TLS proxy)",
-        "tls (mapping {cert: PATH, key: PATH}, optional): serve HTTPS with this PEM certificate chain (server certificate first) and PEM private key (PKCS#8, RSA or EC); the files are read when the operator starts",
-        "store (path, required): the task store directory (one Parquet file per demonstration); created if missing",
-        "tokens_file (path, optional): access tokens, one per line (blank lines and # comments ignored); kept only hashed",
-        "tokens (list of strings, default []): access tokens given inline (each at least 16 bytes); tokens_file or tokens is required",
-        "max_body_bytes (integer, default 16384): largest request body the API accepts (413 beyond)",
-        "segmenter (mapping, default the crate's SegmenterConfig): click segmentation constants",
-        "sessions (mapping {max_sessions, idle_seconds}, default {max_sessions: 16, idle_seconds: 900}): one click session per browser tab (or per token for clients without the X-Gasflow-Session header); beyond max_sessions a new one gets 503 until one has been unused for idle_seconds",
+    params: &[
+        ParamDoc::optional(
+            "listen",
+            "address",
+            "where the page and its API are served; plain HTTP unless `tls` is given, so without `tls` keep it on loopback (or behind a TLS proxy)",
+        ),
+        ParamDoc::optional(
+            "tls",
+            "mapping {cert: PATH, key: PATH}",
+            "serve HTTPS with this PEM certificate chain (server certificate first) and PEM private key (PKCS#8, RSA or EC); the files are read when the operator starts; without it, plain HTTP",
+        ),
+        ParamDoc::required(
+            "store",
+            "path",
+            "data/tasks",
+            "the task store directory (one Parquet file per demonstration); created if missing",
+        ),
+        ParamDoc::optional(
+            "tokens_file",
+            "path",
+            "access tokens, one per line (blank lines and # comments ignored); kept only hashed",
+        ),
+        ParamDoc::optional(
+            "tokens",
+            "list of strings",
+            "access tokens given inline (each at least 16 bytes); tokens_file or tokens is required",
+        ),
+        ParamDoc::optional(
+            "max_body_bytes",
+            "integer",
+            "largest request body the API accepts (413 beyond)",
+        ),
+        ParamDoc::optional(
+            "segmenter",
+            "mapping",
+            "click segmentation constants (SegmenterConfig)",
+        ),
+        ParamDoc::optional(
+            "sessions",
+            "mapping {max_sessions, idle_seconds}",
+            "one click session per browser tab (or per token for clients without the X-Gasflow-Session header); beyond max_sessions a new one gets 503 until one has been unused for idle_seconds",
+        ),
     ],
+    param_defaults: param_defaults::<Params>,
     source: false,
     build,
 };
@@ -70,7 +105,8 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 /// How long in-flight requests may take to finish once the inputs closed.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
 
-#[derive(Clone, Deserialize)]
+/// Serialised (for `gasflow operators`' defaults) with the inline tokens hidden.
+#[derive(Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
     /// Default `127.0.0.1:8080`: loopback only unless the dataflow says otherwise.
@@ -79,7 +115,7 @@ pub struct Params {
     pub store: PathBuf,
     #[serde(default)]
     pub tokens_file: Option<PathBuf>,
-    #[serde(default)]
+    #[serde(default, serialize_with = "hidden_tokens")]
     pub tokens: Vec<String>,
     /// Default [`DEFAULT_MAX_BODY_BYTES`] (16 KiB): clicks and task names are tiny.
     #[serde(default = "default_max_body_bytes")]
@@ -92,6 +128,11 @@ pub struct Params {
     /// Default 16 sessions, dropped after 900 s unused.
     #[serde(default)]
     pub sessions: SessionLimits,
+}
+
+/// One `hidden` per inline token: neither printed nor serialised.
+fn hidden_tokens<S: Serializer>(tokens: &[String], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(tokens.iter().map(|_| "hidden"))
 }
 
 /// Never prints the inline tokens.
@@ -465,6 +506,15 @@ mod tests {
         assert!(
             !shown.contains("inline-secret") && shown.contains("1 hidden"),
             "{shown}"
+        );
+        let serialised = serde_json::to_string(&Params {
+            tokens: vec!["inline-secret-0123456789".into()],
+            ..p.clone()
+        })
+        .unwrap();
+        assert!(
+            !serialised.contains("inline-secret") && serialised.contains(r#""tokens":["hidden"]"#),
+            "{serialised}"
         );
         assert!(set.accepts("second-token-0123456789"));
         assert!(!set.accepts("third-token-0123456789"));

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::auth::hash_token;
 
@@ -14,7 +14,7 @@ use super::auth::hash_token;
 pub const SESSION_HEADER: &str = "x-gasflow-session";
 
 /// How many sessions may exist and how long an unused one is kept.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SessionLimits {
     /// Default 16: a few teachers with a few tabs each; each session holds one frame's
