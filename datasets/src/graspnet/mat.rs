@@ -119,6 +119,61 @@ impl MatFile {
     }
 }
 
+/// What is wrong with the bytes of a MAT v5 file; positions are byte offsets into the file
+/// (or, inside a compressed element, into its decompressed bytes).
+#[derive(Debug, thiserror::Error)]
+pub enum MatError {
+    #[error("{len} bytes, shorter than the 128-byte header")]
+    ShortHeader { len: usize },
+    #[error(
+        "header does not start with `MATLAB 5.0 MAT-file` (v4 and v7.3/HDF5 files are not supported)"
+    )]
+    NotVersion5,
+    #[error("bad endian indicator {found:?}, expected `IM` or `MI`")]
+    EndianIndicator { found: [u8; 2] },
+    #[error("corrupt zlib stream in a compressed element: {0}")]
+    Zlib(#[source] std::io::Error),
+    #[error("compressed element holds data type {found}, expected a matrix (14)")]
+    CompressedNotMatrix { found: u32 },
+    #[error("top-level element of data type {found}, expected a matrix (14) or compressed (15)")]
+    TopLevelNotMatrix { found: u32 },
+    #[error("truncated at byte {at}")]
+    Truncated { at: usize },
+    #[error("small element at byte {at} claims {size} bytes (at most 4)")]
+    SmallElementTooLong { at: usize, size: u32 },
+    #[error("truncated small element")]
+    TruncatedSmallElement,
+    #[error("element size overflows")]
+    ElementSizeOverflow,
+    #[error("element at byte {at} claims {size} bytes, only {remain} remain")]
+    ElementTruncated {
+        at: usize,
+        size: usize,
+        remain: usize,
+    },
+    #[error("matrix without an array-flags subelement")]
+    NoArrayFlags,
+    #[error("matrix without an int32 dimensions subelement")]
+    NoDimensions,
+    #[error("negative dimension {0}")]
+    NegativeDimension(i32),
+    #[error("matrix without an array-name subelement")]
+    NoArrayName,
+    #[error("dimensions overflow")]
+    DimensionsOverflow,
+    #[error("variable `{name}` has dimensions {dims:?} ({count} values) but holds {held}")]
+    ValueCount {
+        name: String,
+        dims: Vec<usize>,
+        count: usize,
+        held: usize,
+    },
+    #[error("{len} bytes of data type {ty} is not a whole number of values")]
+    PartialValue { len: usize, ty: u32 },
+    #[error("numeric data of unsupported data type {0}")]
+    UnsupportedDataType(u32),
+}
+
 /// Decompressed bytes allowed per compressed element (GraspNet's are a few hundred bytes).
 const MAX_INFLATED: u64 = 256 << 20;
 
@@ -130,24 +185,17 @@ pub fn read_mat(path: &Path) -> Result<MatFile, DatasetError> {
 }
 
 /// Parses MAT v5 bytes; the error says what was wrong.
-pub fn parse_mat(bytes: &[u8]) -> Result<MatFile, String> {
+pub fn parse_mat(bytes: &[u8]) -> Result<MatFile, MatError> {
     if bytes.len() < 128 {
-        return Err(format!(
-            "{} bytes, shorter than the 128-byte header",
-            bytes.len()
-        ));
+        return Err(MatError::ShortHeader { len: bytes.len() });
     }
     if !bytes.starts_with(b"MATLAB 5.0 MAT-file") {
-        return Err("header does not start with `MATLAB 5.0 MAT-file` (v4 and v7.3/HDF5 files are not supported)".into());
+        return Err(MatError::NotVersion5);
     }
-    let big = match &bytes[126..128] {
-        b"IM" => false,
-        b"MI" => true,
-        other => {
-            return Err(format!(
-                "bad endian indicator {other:?}, expected `IM` or `MI`"
-            ));
-        }
+    let big = match [bytes[126], bytes[127]] {
+        [b'I', b'M'] => false,
+        [b'M', b'I'] => true,
+        found => return Err(MatError::EndianIndicator { found }),
     };
     let mut out = MatFile::default();
     let mut cur = Cursor {
@@ -167,7 +215,7 @@ pub fn parse_mat(bytes: &[u8]) -> Result<MatFile, String> {
                 flate2::read::ZlibDecoder::new(data)
                     .take(MAX_INFLATED)
                     .read_to_end(&mut inflated)
-                    .map_err(|e| format!("corrupt zlib stream in a compressed element: {e}"))?;
+                    .map_err(MatError::Zlib)?;
                 let mut inner = Cursor {
                     bytes: &inflated,
                     pos: 0,
@@ -175,18 +223,12 @@ pub fn parse_mat(bytes: &[u8]) -> Result<MatFile, String> {
                 };
                 let (ity, idata) = inner.element()?;
                 if ity != MI_MATRIX {
-                    return Err(format!(
-                        "compressed element holds data type {ity}, expected a matrix (14)"
-                    ));
+                    return Err(MatError::CompressedNotMatrix { found: ity });
                 }
                 read_matrix(idata, big, &mut out)?;
             }
             MI_MATRIX => read_matrix(data, big, &mut out)?,
-            other => {
-                return Err(format!(
-                    "top-level element of data type {other}, expected a matrix (14) or compressed (15)"
-                ));
-            }
+            found => return Err(MatError::TopLevelNotMatrix { found }),
         }
     }
     Ok(out)
@@ -199,11 +241,11 @@ struct Cursor<'a> {
 }
 
 impl<'a> Cursor<'a> {
-    fn u32_at(&self, at: usize) -> Result<u32, String> {
+    fn u32_at(&self, at: usize) -> Result<u32, MatError> {
         let b: [u8; 4] = self
             .bytes
             .get(at..at + 4)
-            .ok_or_else(|| format!("truncated at byte {at}"))?
+            .ok_or(MatError::Truncated { at })?
             .try_into()
             .expect("4 bytes");
         Ok(if self.big {
@@ -215,37 +257,40 @@ impl<'a> Cursor<'a> {
 
     /// Reads one data element tag and its payload, advancing past the 8-byte padding
     /// (compressed elements are not padded).
-    fn element(&mut self) -> Result<(u32, &'a [u8]), String> {
+    fn element(&mut self) -> Result<(u32, &'a [u8]), MatError> {
         let word = self.u32_at(self.pos)?;
         // Small data element: size in the upper 16 bits, data in the next 4 bytes.
         // Both byte orders put the size in the upper half of the word as read.
         let (small_size, small_ty) = (word >> 16, word & 0xffff);
         if small_size != 0 {
             if small_size > 4 {
-                return Err(format!(
-                    "small element at byte {} claims {small_size} bytes (at most 4)",
-                    self.pos
-                ));
+                return Err(MatError::SmallElementTooLong {
+                    at: self.pos,
+                    size: small_size,
+                });
             }
             let start = self.pos + 4;
             let data = self
                 .bytes
                 .get(start..start + small_size as usize)
-                .ok_or("truncated small element")?;
+                .ok_or(MatError::TruncatedSmallElement)?;
             self.pos += 8;
             return Ok((small_ty, data));
         }
         let ty = word;
         let size = self.u32_at(self.pos + 4)? as usize;
         let start = self.pos + 8;
-        let end = start.checked_add(size).ok_or("element size overflows")?;
-        let data = self.bytes.get(start..end).ok_or_else(|| {
-            format!(
-                "element at byte {} claims {size} bytes, only {} remain",
-                self.pos,
-                self.bytes.len().saturating_sub(start)
-            )
-        })?;
+        let end = start
+            .checked_add(size)
+            .ok_or(MatError::ElementSizeOverflow)?;
+        let data = self
+            .bytes
+            .get(start..end)
+            .ok_or_else(|| MatError::ElementTruncated {
+                at: self.pos,
+                size,
+                remain: self.bytes.len().saturating_sub(start),
+            })?;
         self.pos = if ty == MI_COMPRESSED {
             end
         } else {
@@ -255,7 +300,7 @@ impl<'a> Cursor<'a> {
     }
 }
 
-fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> {
+fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), MatError> {
     if data.is_empty() {
         return Ok(()); // an empty matrix element is legal
     }
@@ -266,7 +311,7 @@ fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> 
     };
     let (fty, flags) = cur.element()?;
     if fty != MI_UINT32 || flags.len() < 8 {
-        return Err("matrix without an array-flags subelement".into());
+        return Err(MatError::NoArrayFlags);
     }
     let flag_word = if big {
         u32::from_be_bytes(flags[0..4].try_into().expect("4"))
@@ -277,7 +322,7 @@ fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> 
     let complex = flag_word & 0x0800 != 0;
     let (dty, dims_raw) = cur.element()?;
     if dty != MI_INT32 || dims_raw.len() % 4 != 0 || dims_raw.is_empty() {
-        return Err("matrix without an int32 dimensions subelement".into());
+        return Err(MatError::NoDimensions);
     }
     let mut dims = Vec::new();
     for c in dims_raw.chunks_exact(4) {
@@ -287,13 +332,13 @@ fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> 
             i32::from_le_bytes(c.try_into().expect("4"))
         };
         if v < 0 {
-            return Err(format!("negative dimension {v}"));
+            return Err(MatError::NegativeDimension(v));
         }
         dims.push(v as usize);
     }
     let (nty, name_raw) = cur.element()?;
     if nty != MI_INT8 && nty != MI_UTF8 {
-        return Err("matrix without an array-name subelement".into());
+        return Err(MatError::NoArrayName);
     }
     let name = String::from_utf8_lossy(name_raw).into_owned();
     let Some(class) = MatClass::from_code(class_code) else {
@@ -307,14 +352,16 @@ fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> 
     let count = dims
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .ok_or("dimensions overflow")?;
+        .ok_or(MatError::DimensionsOverflow)?;
     let (rty, real) = cur.element()?;
     let values = numbers(rty, real, big)?;
     if values.len() != count {
-        return Err(format!(
-            "variable `{name}` has dimensions {dims:?} ({count} values) but holds {}",
-            values.len()
-        ));
+        return Err(MatError::ValueCount {
+            name,
+            dims,
+            count,
+            held: values.len(),
+        });
     }
     out.arrays.push(MatArray {
         name,
@@ -325,14 +372,11 @@ fn read_matrix(data: &[u8], big: bool, out: &mut MatFile) -> Result<(), String> 
     Ok(())
 }
 
-fn numbers(ty: u32, raw: &[u8], big: bool) -> Result<Vec<f64>, String> {
+fn numbers(ty: u32, raw: &[u8], big: bool) -> Result<Vec<f64>, MatError> {
     macro_rules! conv {
         ($t:ty, $n:expr) => {{
             if raw.len() % $n != 0 {
-                return Err(format!(
-                    "{} bytes of data type {ty} is not a whole number of values",
-                    raw.len()
-                ));
+                return Err(MatError::PartialValue { len: raw.len(), ty });
             }
             raw.chunks_exact($n)
                 .map(|c| {
@@ -357,7 +401,7 @@ fn numbers(ty: u32, raw: &[u8], big: bool) -> Result<Vec<f64>, String> {
         MI_DOUBLE => conv!(f64, 8),
         MI_INT64 => conv!(i64, 8),
         MI_UINT64 => conv!(u64, 8),
-        other => return Err(format!("numeric data of unsupported data type {other}")),
+        other => return Err(MatError::UnsupportedDataType(other)),
     })
 }
 
@@ -517,6 +561,10 @@ mod tests {
         assert_eq!(m.arrays, arrays);
         assert_eq!(m.get("poses").unwrap().at(&[1, 0, 1]), Some(13.0 * 0.5));
         let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(
+            parse_mat(&bytes[..10]).unwrap_err().to_string(),
+            "10 bytes, shorter than the 128-byte header"
+        );
         for cut in [10, 127, 140, bytes.len() - 3] {
             assert!(parse_mat(&bytes[..cut]).is_err(), "cut at {cut}");
         }

@@ -10,6 +10,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::graspnet::Mesh;
 
+/// A part that an object kind does not have ([`ObjectKind::part_index`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum PartError {
+    #[error("a {} has no part `{part}` (parts: {})", kind.name(), kind.parts().join(", "))]
+    NoSuchPart { kind: ObjectKind, part: String },
+    #[error("a {} has no grasp part: name one with `part`", kind.name())]
+    NoGraspPart { kind: ObjectKind },
+}
+
 /// The kinds of object the generator makes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -57,28 +66,25 @@ impl ObjectKind {
         }
     }
 
-    /// The part a person would grasp for the kind's task (the paper's custom tasks), if any.
     /// The index of part `name` among this kind's parts, or of its grasp part when `None`.
-    pub fn part_index(self, name: Option<&str>) -> Result<u8, String> {
-        let parts = self.parts();
+    pub fn part_index(self, name: Option<&str>) -> Result<u8, PartError> {
         match name {
-            Some(name) => parts
+            Some(name) => self
+                .parts()
                 .iter()
                 .position(|p| *p == name)
                 .map(|i| i as u8)
-                .ok_or_else(|| {
-                    format!(
-                        "a {} has no part `{name}` (parts: {})",
-                        self.name(),
-                        parts.join(", ")
-                    )
+                .ok_or_else(|| PartError::NoSuchPart {
+                    kind: self,
+                    part: name.to_string(),
                 }),
-            None => self.grasp_part().ok_or_else(|| {
-                format!("a {} has no grasp part: name one with `part`", self.name())
-            }),
+            None => self
+                .grasp_part()
+                .ok_or(PartError::NoGraspPart { kind: self }),
         }
     }
 
+    /// The part a person would grasp for the kind's task (the paper's custom tasks), if any.
     pub fn grasp_part(self) -> Option<u8> {
         match self {
             Self::Mug => Some(1),
@@ -608,6 +614,23 @@ fn can(s: f32, rng: &mut impl Rng) -> PartMesh {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn part_index_names_the_kind_and_its_parts() {
+        assert_eq!(ObjectKind::Mug.part_index(None), Ok(1));
+        assert_eq!(ObjectKind::Drill.part_index(Some("body")), Ok(1));
+        assert_eq!(
+            ObjectKind::Mug
+                .part_index(Some("grip"))
+                .unwrap_err()
+                .to_string(),
+            "a mug has no part `grip` (parts: body, handle)"
+        );
+        assert_eq!(
+            ObjectKind::Ball.part_index(None).unwrap_err().to_string(),
+            "a ball has no grasp part: name one with `part`"
+        );
+    }
 
     #[test]
     fn every_kind_builds_outward_meshes_with_parts() {

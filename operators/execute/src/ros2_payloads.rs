@@ -7,6 +7,7 @@
 
 use crate::ros2::{GripperCommand, PoseStamped, Time, zenoh_key_for_topic};
 use crate::safety::SafetyConfig;
+use crate::sim_operator::{SafetyLimitsError, check_safety};
 use gasflow_hand::grasp::position_quaternion;
 use gasflow_schemas::{ExecutionResult, GraspSet};
 use serde::{Deserialize, Serialize};
@@ -47,9 +48,35 @@ impl Default for Ros2Config {
     }
 }
 
+/// A param that is not a ROS 2 topic name with a plain bridged Zenoh key.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{field} `{topic}` is not a ROS 2 topic name such as /gasflow/grasp_pose")]
+pub struct TopicError {
+    /// The param, e.g. `gripper_topic`.
+    pub field: String,
+    pub topic: String,
+}
+
+/// What [`Ros2Config::validate`] refuses.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Ros2ConfigError {
+    #[error(transparent)]
+    Topic(#[from] TopicError),
+    #[error("topic and gripper_topic must differ, both are `{0}`")]
+    SameTopic(String),
+    #[error("frame_id must not be empty")]
+    EmptyFrameId,
+    #[error("{field} must be positive, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("gripper_epsilon must be >= 0, got {0}")]
+    NegativeEpsilon(f64),
+    #[error(transparent)]
+    Safety(#[from] SafetyLimitsError),
+}
+
 /// Whether `topic` is a ROS 2 topic name whose bridged Zenoh key is a plain key (no
-/// wildcards, no empty chunks).
-pub fn check_topic(field: &str, topic: &str) -> Result<(), String> {
+/// wildcards, no empty chunks); `field` names the param in the error.
+pub fn check_topic(field: &str, topic: &str) -> Result<(), TopicError> {
     let key = zenoh_key_for_topic(topic);
     let ok = !key.is_empty()
         && key.split('/').all(|c| !c.is_empty())
@@ -59,41 +86,36 @@ pub fn check_topic(field: &str, topic: &str) -> Result<(), String> {
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "{field} `{topic}` is not a ROS 2 topic name such as /gasflow/grasp_pose"
-        ))
+        Err(TopicError {
+            field: field.to_string(),
+            topic: topic.to_string(),
+        })
     }
 }
 
 impl Ros2Config {
     /// Checks topics, frame id, gripper settings and safety limits.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Ros2ConfigError> {
         check_topic("topic", &self.topic)?;
         check_topic("gripper_topic", &self.gripper_topic)?;
         if zenoh_key_for_topic(&self.topic) == zenoh_key_for_topic(&self.gripper_topic) {
-            return Err(format!(
-                "topic and gripper_topic must differ, both are `{}`",
-                self.topic
-            ));
+            return Err(Ros2ConfigError::SameTopic(self.topic.clone()));
         }
         if self.frame_id.is_empty() {
-            return Err("frame_id must not be empty".into());
+            return Err(Ros2ConfigError::EmptyFrameId);
         }
-        for (name, v) in [
+        for (field, value) in [
             ("gripper_speed", self.gripper_speed),
             ("gripper_force", self.gripper_force),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be positive, got {v}"));
+            if !(value.is_finite() && value > 0.0) {
+                return Err(Ros2ConfigError::NotPositive { field, value });
             }
         }
         if !(self.gripper_epsilon.is_finite() && self.gripper_epsilon >= 0.0) {
-            return Err(format!(
-                "gripper_epsilon must be >= 0, got {}",
-                self.gripper_epsilon
-            ));
+            return Err(Ros2ConfigError::NegativeEpsilon(self.gripper_epsilon));
         }
-        crate::sim_operator::check_safety(&self.safety)
+        Ok(check_safety(&self.safety)?)
     }
 }
 

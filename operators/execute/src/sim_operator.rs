@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use crate::safety::SafetyConfig;
 use anyhow::Context;
 use gasflow_datasets::graspnet::Camera;
-use gasflow_datasets::synth::objects::ObjectKind;
+use gasflow_datasets::synth::objects::{ObjectKind, PartError};
 use gasflow_hand::PandaHand;
 use gasflow_node::{
     Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
@@ -124,45 +124,61 @@ fn yes() -> bool {
     true
 }
 
+/// Safety limits that make no sense (`safety:` in the params of both executors).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SafetyLimitsError {
+    #[error("safety.ttl_s must be a positive number of seconds, got {0}")]
+    TimeToLive(f64),
+    #[error("safety.max_width must be positive (metres), got {0}")]
+    MaxWidth(f64),
+    #[error("safety.workspace_min {min:?} must be <= workspace_max {max:?}")]
+    Workspace { min: [f64; 3], max: [f64; 3] },
+}
+
+/// Params of `execute/sim` that make no sense.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SimParamsError {
+    /// `part` is not one of `kind`'s parts, or `kind` has no grasp part to default to.
+    #[error(transparent)]
+    Part(#[from] PartError),
+    #[error("friction must be a positive number, got {0}")]
+    Friction(f32),
+    #[error("attempts must be at least 1")]
+    NoAttempts,
+    #[error(transparent)]
+    Safety(#[from] SafetyLimitsError),
+}
+
 /// Checks that the safety limits make sense: a positive time-to-live and maximum width, a
 /// non-empty workspace box.
-pub fn check_safety(s: &SafetyConfig) -> Result<(), String> {
+pub fn check_safety(s: &SafetyConfig) -> Result<(), SafetyLimitsError> {
     if !(s.ttl_s.is_finite() && s.ttl_s > 0.0) {
-        return Err(format!(
-            "safety.ttl_s must be a positive number of seconds, got {}",
-            s.ttl_s
-        ));
+        return Err(SafetyLimitsError::TimeToLive(s.ttl_s));
     }
     if !(s.max_width.is_finite() && s.max_width > 0.0) {
-        return Err(format!(
-            "safety.max_width must be positive (metres), got {}",
-            s.max_width
-        ));
+        return Err(SafetyLimitsError::MaxWidth(s.max_width));
     }
     if (0..3).any(|i| {
         s.workspace_min[i].is_nan()
             || s.workspace_max[i].is_nan()
             || s.workspace_min[i] > s.workspace_max[i]
     }) {
-        return Err(format!(
-            "safety.workspace_min {:?} must be <= workspace_max {:?}",
-            s.workspace_min, s.workspace_max
-        ));
+        return Err(SafetyLimitsError::Workspace {
+            min: s.workspace_min,
+            max: s.workspace_max,
+        });
     }
     Ok(())
 }
 
 /// The checked settings of these params (no file is touched).
-pub fn settings(p: &Params) -> Result<SimSettings, String> {
+pub fn settings(p: &Params) -> Result<SimSettings, SimParamsError> {
     let part = u32::from(p.kind.part_index(p.part.as_deref())?);
     if !(p.friction.is_finite() && p.friction > 0.0) {
-        return Err(format!(
-            "friction must be a positive number, got {}",
-            p.friction
-        ));
+        return Err(SimParamsError::Friction(p.friction));
     }
     if p.attempts == 0 {
-        return Err("attempts must be at least 1".into());
+        return Err(SimParamsError::NoAttempts);
     }
     check_safety(&p.safety)?;
     Ok(SimSettings {

@@ -3,6 +3,7 @@
 //! topic; the gripper command carries the grasp's opening; refusals are reported.
 
 use gasflow_execute::ros2::{GripperCommand, PoseStamped};
+use gasflow_execute::ros2_payloads::{Ros2ConfigError, TopicError};
 use gasflow_execute::{NotExecutable, Ros2Config, ros2_payloads, ros2_result};
 use gasflow_schemas::GraspSet;
 
@@ -185,18 +186,31 @@ fn bad_topics_and_settings_are_rejected() {
             topic: topic.into(),
             ..Ros2Config::default()
         };
-        assert!(cfg.validate().unwrap_err().contains("topic"), "{topic:?}");
+        assert_eq!(
+            cfg.validate(),
+            Err(Ros2ConfigError::Topic(TopicError {
+                field: "topic".into(),
+                topic: topic.into()
+            })),
+            "{topic:?}"
+        );
     }
     let same = Ros2Config {
         gripper_topic: "gasflow/grasp_pose".into(),
         ..Ros2Config::default()
     };
-    assert!(same.validate().unwrap_err().contains("differ"));
+    assert_eq!(
+        same.validate().unwrap_err().to_string(),
+        "topic and gripper_topic must differ, both are `/gasflow/grasp_pose`"
+    );
     let slow = Ros2Config {
         gripper_speed: 0.0,
         ..Ros2Config::default()
     };
-    assert!(slow.validate().unwrap_err().contains("gripper_speed"));
+    assert_eq!(
+        slow.validate().unwrap_err().to_string(),
+        "gripper_speed must be positive, got 0"
+    );
 }
 
 /// The `execute/ros2` operator over a real Zenoh session: a grasp set in, the pose CDR on the

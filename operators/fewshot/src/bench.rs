@@ -2,8 +2,8 @@
 //! adaptation, at the size (base width 16, 128 x 128 px, batch 5), and the same in
 //! PyTorch in the same run when a Python with torch is given ([`run_pytorch`]).
 
-use std::path::Path;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus};
 use std::time::Instant;
 
 use burn::prelude::*;
@@ -126,16 +126,52 @@ impl std::fmt::Display for BenchReport {
     }
 }
 
+/// Why the PyTorch side of the benchmark gave no report: the script could not be written, the
+/// interpreter not started, the script failed, or its output was not a report.
+#[derive(Debug, thiserror::Error)]
+pub enum PytorchError {
+    #[error("writing {}: {source}", script.display())]
+    WriteScript {
+        script: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("could not run `{}`: {source}", python.display())]
+    Start {
+        python: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// `stderr_tail`: its last lines of stderr, joined by ` | `.
+    #[error("the PyTorch baseline failed under `{}` ({status}): {stderr_tail}", python.display())]
+    Failed {
+        python: PathBuf,
+        status: ExitStatus,
+        stderr_tail: String,
+    },
+    #[error(
+        "the PyTorch baseline under `{}` printed no report ({source}): {last_line:?}",
+        python.display()
+    )]
+    NoReport {
+        python: PathBuf,
+        last_line: String,
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
 /// Runs the PyTorch side of the benchmark with `python` (an interpreter that can import torch)
 /// at `config`'s size. The error says what failed: the interpreter, the script (its last lines
 /// of stderr, e.g. `No module named 'torch'`), or its output.
-pub fn run_pytorch(config: &BenchConfig, python: &Path) -> Result<PytorchReport, String> {
+pub fn run_pytorch(config: &BenchConfig, python: &Path) -> Result<PytorchReport, PytorchError> {
     let script = std::env::temp_dir().join(format!(
         "gasflow-pytorch-baseline-{}.py",
         std::process::id()
     ));
-    std::fs::write(&script, PYTORCH_SCRIPT)
-        .map_err(|e| format!("writing {}: {e}", script.display()))?;
+    if let Err(source) = std::fs::write(&script, PYTORCH_SCRIPT) {
+        return Err(PytorchError::WriteScript { script, source });
+    }
     let output = Command::new(python)
         .arg(&script)
         .args(["--base-width", &config.base_width.to_string()])
@@ -145,24 +181,25 @@ pub fn run_pytorch(config: &BenchConfig, python: &Path) -> Result<PytorchReport,
         .args(["--adaptations", &config.adaptations.to_string()])
         .output();
     let _ = std::fs::remove_file(&script);
-    let output = output.map_err(|e| format!("could not run `{}`: {e}", python.display()))?;
+    let output = output.map_err(|source| PytorchError::Start {
+        python: python.to_path_buf(),
+        source,
+    })?;
     if !output.status.success() {
         let stderr = String::from_utf8_lossy(&output.stderr);
         let lines: Vec<&str> = stderr.lines().collect();
-        return Err(format!(
-            "the PyTorch baseline failed under `{}` ({}): {}",
-            python.display(),
-            output.status,
-            lines[lines.len().saturating_sub(3)..].join(" | ")
-        ));
+        return Err(PytorchError::Failed {
+            python: python.to_path_buf(),
+            status: output.status,
+            stderr_tail: lines[lines.len().saturating_sub(3)..].join(" | "),
+        });
     }
     let stdout = String::from_utf8_lossy(&output.stdout);
     let last = stdout.lines().last().unwrap_or_default();
-    serde_json::from_str(last).map_err(|e| {
-        format!(
-            "the PyTorch baseline under `{}` printed no report ({e}): {last:?}",
-            python.display()
-        )
+    serde_json::from_str(last).map_err(|source| PytorchError::NoReport {
+        python: python.to_path_buf(),
+        last_line: last.to_string(),
+        source,
     })
 }
 
@@ -292,7 +329,9 @@ mod tests {
     fn pytorch_failures_say_what_failed() {
         let dir = tempfile::tempdir().unwrap();
         let config = BenchConfig::default();
-        let missing = run_pytorch(&config, &dir.path().join("no-such-python")).unwrap_err();
+        let missing = run_pytorch(&config, &dir.path().join("no-such-python"))
+            .unwrap_err()
+            .to_string();
         assert!(
             missing.contains("could not run") && missing.contains("no-such-python"),
             "{missing}"
@@ -302,9 +341,15 @@ mod tests {
             "echo \"ModuleNotFoundError: No module named 'torch'\" >&2; exit 1",
         );
         let failed = run_pytorch(&config, &python).unwrap_err();
-        assert!(failed.contains("No module named 'torch'"), "{failed}");
+        assert!(
+            matches!(&failed, PytorchError::Failed { stderr_tail, .. } if stderr_tail.contains("No module named 'torch'")),
+            "{failed}"
+        );
         let python = fake_python(dir.path(), "echo not json");
         let garbled = run_pytorch(&config, &python).unwrap_err();
-        assert!(garbled.contains("printed no report"), "{garbled}");
+        assert!(
+            garbled.to_string().contains("printed no report"),
+            "{garbled}"
+        );
     }
 }

@@ -267,7 +267,7 @@ pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<Loaded, LoadError> {
     }
     let model = weights
         .apply_to(model, Selection::All)
-        .map_err(Incompatible)?;
+        .map_err(|e| Incompatible(e.to_string()))?;
 
     let params = Weights::of(&model, Selection::Parameters);
     let mut adam = InnerAdam::new(config.reptile.inner_adam);

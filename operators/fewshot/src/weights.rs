@@ -26,6 +26,43 @@ impl Selection {
     }
 }
 
+/// A tensor of a model that [`Weights::apply_to`] could not fill.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WeightProblem {
+    #[error("no tensor `{path}`")]
+    Missing { path: String },
+    #[error("`{path}` has shape {has:?}, the model wants {wants:?}")]
+    Shape {
+        path: String,
+        has: Vec<usize>,
+        wants: Vec<usize>,
+    },
+}
+
+/// Weights that do not fit a model: every selected tensor of the model without an entry of its
+/// shape, in the model's order. Shows the first few.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{}", first_few(problems))]
+pub struct WeightsMismatch {
+    pub problems: Vec<WeightProblem>,
+}
+
+/// Problems shown by [`WeightsMismatch`]'s message; the rest are counted.
+const SHOWN_PROBLEMS: usize = 4;
+
+fn first_few(problems: &[WeightProblem]) -> String {
+    let mut message = problems
+        .iter()
+        .take(SHOWN_PROBLEMS)
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("; ");
+    if problems.len() > SHOWN_PROBLEMS {
+        message.push_str(&format!("; and {} more", problems.len() - SHOWN_PROBLEMS));
+    }
+    message
+}
+
 /// One tensor, flattened, on the device without autodiff, with its shape.
 #[derive(Debug, Clone)]
 pub struct Weight {
@@ -85,8 +122,12 @@ impl Weights {
     }
 
     /// Write these weights into `model`, path by path. Every selected tensor of the model must
-    /// have an entry of its shape; the error lists the first few that do not.
-    pub fn apply_to<M: Module>(&self, model: M, selection: Selection) -> Result<M, String> {
+    /// have an entry of its shape; the error lists those that do not.
+    pub fn apply_to<M: Module>(
+        &self,
+        model: M,
+        selection: Selection,
+    ) -> Result<M, WeightsMismatch> {
         let mut writer = Writer {
             path: Vec::new(),
             selection,
@@ -97,17 +138,9 @@ impl Weights {
         if writer.problems.is_empty() {
             Ok(model)
         } else {
-            let n = writer.problems.len();
-            let mut message = writer
-                .problems
-                .into_iter()
-                .take(4)
-                .collect::<Vec<_>>()
-                .join("; ");
-            if n > 4 {
-                message.push_str(&format!("; and {} more", n - 4));
-            }
-            Err(message)
+            Err(WeightsMismatch {
+                problems: writer.problems,
+            })
         }
     }
 
@@ -168,7 +201,7 @@ struct Writer<'a> {
     path: Vec<String>,
     selection: Selection,
     weights: &'a Weights,
-    problems: Vec<String>,
+    problems: Vec<WeightProblem>,
 }
 
 impl ModuleMapper for Writer<'_> {
@@ -186,14 +219,15 @@ impl ModuleMapper for Writer<'_> {
         let (id, old, mapper) = param.consume();
         let dims = old.dims();
         let Some(weight) = self.weights.entries.get(&path) else {
-            self.problems.push(format!("no tensor `{path}`"));
+            self.problems.push(WeightProblem::Missing { path });
             return Param::from_mapped_value(id, old, mapper);
         };
         if weight.shape != dims {
-            self.problems.push(format!(
-                "`{path}` has shape {:?}, the model wants {:?}",
-                weight.shape, dims
-            ));
+            self.problems.push(WeightProblem::Shape {
+                path,
+                has: weight.shape.clone(),
+                wants: dims.to_vec(),
+            });
             return Param::from_mapped_value(id, old, mapper);
         }
         let value = restore_like(&old, weight.value.clone().reshape(dims));
@@ -276,6 +310,11 @@ mod tests {
         let err = Weights::of(&small, Selection::All)
             .apply_to(other, Selection::All)
             .unwrap_err();
-        assert!(err.contains("has shape"), "{err}");
+        assert!(
+            matches!(&err.problems[0], WeightProblem::Shape { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("has shape"), "{err}");
+        assert!(err.to_string().ends_with(" more"), "{err}");
     }
 }
