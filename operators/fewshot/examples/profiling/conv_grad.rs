@@ -1,6 +1,6 @@
 //! Timing of a 3x3 convolution's gradients on flex: burn's default (x: transposed conv; weight:
 //! a convolution with the output gradient as kernel) against conv2d with the flipped kernel and
-//! unfold + matmul. `cargo run -p gasflow-fewshot --example conv_grad`
+//! unfold + matmul. A profiling aid: `cargo run -p gasflow-fewshot --example conv_grad`
 use std::time::Instant;
 
 use burn::prelude::*;

@@ -1,4 +1,4 @@
-//! Where a training step's time goes (forward, backward, Adam), batch 5.
+//! Where a training step's time goes (forward, backward, Adam), batch 5. A profiling aid:
 //! `cargo run -p gasflow-fewshot --example profile_step [BASE [SIZE [DEPTH]]]` (16, 128, 4).
 
 use std::time::Instant;
