@@ -1,6 +1,7 @@
 //! The teaching page on its own, serving one PNG as the camera frame and printing accepted
-//! demonstrations (no task store, no dataflow):
-//! `GASFLOW_TOKEN=some-long-secret-token cargo run -p gasflow-teach --example teach_web -- ../shared/benchmarks/grabcut/images/banana1.png`
+//! demonstrations (no task store, no dataflow). From the repository root, with the real
+//! GraspNet frame of the test fixtures:
+//! `GASFLOW_TOKEN=some-long-secret-token cargo run -p gasflow-teach --example teach_web -- tests/fixtures/graspnet-example/color.png`
 //! then open http://127.0.0.1:8080 and enter the token.
 
 use std::sync::Arc;
