@@ -87,7 +87,7 @@ async fn main() -> anyhow::Result<()> {
     .await
     .map_err(|e| anyhow::anyhow!("declaring the camera: {e}"))?;
 
-    let params = marked_yaml::parse_yaml(0, &format!("dir: {:?}\n", dir.display().to_string()))?;
+    let params = marked_yaml::parse_yaml(0, format!("dir: {:?}\n", dir.display().to_string()))?;
     let operator = (SPEC.build)(&params).map_err(|e| anyhow::anyhow!("record/files: {e}"))?;
     let recording = tokio::spawn(operator.run(recorder));
 
