@@ -7,10 +7,12 @@ use std::path::{Path, PathBuf};
 use super::npy::read_float_array;
 use crate::DatasetError;
 
-/// The two cameras of GraspNet-1Billion; a scene holds a folder per camera.
-#[derive(Clone, Copy, Debug, serde::Deserialize, serde::Serialize, PartialEq, Eq)]
+/// The two cameras of GraspNet-1Billion; a scene holds a folder per camera. The Kinect is the
+/// default: GAS and the custom set use it only.
+#[derive(Clone, Copy, Debug, Default, serde::Deserialize, serde::Serialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Camera {
+    #[default]
     Kinect,
     Realsense,
 }

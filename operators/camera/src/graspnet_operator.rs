@@ -65,7 +65,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,
-    #[serde(default = "default_camera")]
+    #[serde(default)]
     pub camera: Camera,
     #[serde(default)]
     pub rate_hz: f64,
@@ -73,10 +73,6 @@ pub struct Params {
     pub looping: bool,
     #[serde(default)]
     pub frames: Option<Vec<u32>>,
-}
-
-fn default_camera() -> Camera {
-    Camera::Kinect
 }
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {

@@ -69,17 +69,13 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,
-    #[serde(default = "kinect")]
+    #[serde(default)]
     pub camera: Camera,
     pub kind: ObjectKind,
     #[serde(default)]
     pub part: Option<String>,
     #[serde(default)]
     pub task: Option<String>,
-}
-
-fn kinect() -> Camera {
-    Camera::Kinect
 }
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {

@@ -92,7 +92,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[serde(deny_unknown_fields)]
 pub struct Params {
     pub scene: PathBuf,
-    #[serde(default = "kinect")]
+    #[serde(default)]
     pub camera: Camera,
     pub kind: ObjectKind,
     #[serde(default)]
@@ -111,9 +111,6 @@ pub struct Params {
     pub hand: PandaHand,
 }
 
-fn kinect() -> Camera {
-    Camera::Kinect
-}
 fn default_friction() -> f32 {
     0.6
 }

@@ -1,5 +1,5 @@
-//! The standard click protocol (f-BRS / RITM) and its NoC metrics; see
-//! `../shared/benchmarks/grabcut/README.md` from the repository root.
+//! The standard click protocol (f-BRS / RITM) and its NoC metrics, as the click-segmentation
+//! literature reports them on the GrabCut set (`operators/teach/README.md` has the figures).
 //!
 //! Ground truth: 255 object, 0 background, 128 ignored (neither in IoU nor chosen for a click).
 //! The first click is positive at the point deepest inside the object; every next click is at the
