@@ -147,28 +147,27 @@ Example:
     Clicks(bench::clicks::BenchClicksArgs),
     /// Grasp planning inside a mask: success rates, in-area rate, AP and time per scene.
     Grasp(bench::grasp::BenchGraspArgs),
-    /// Seconds per U-Net training step, meta-iteration and adaptation (base 16, 128 px), and
-    /// the ratio against the same benchmark in PyTorch.
-    #[command(after_help = "\
-The PyTorch figures are measured in the same run when --pytorch names a Python that imports
-torch (operators/fewshot/bench/install-pytorch.sh makes one: a venv with torch 2.15 from PyPI,
-about 5.4 GB); without it the ratio is against figures recorded once on the project's machine.
+    /// U-Net training speed and memory (steps at 64, 128, 182 px, a meta-iteration, an
+    /// adaptation, a frame's prediction) against PyTorch in the same run.
+    Fewshot(bench::fewshot::BenchFewshotArgs),
+}
 
-Examples:
-  gasflow bench fewshot
-  operators/fewshot/bench/install-pytorch.sh .venv-pytorch
-  gasflow bench fewshot --pytorch .venv-pytorch/bin/python")]
-    Fewshot {
-        /// `flex` (CPU), `wgpu` or `cuda[:N]` (builds with those features).
-        #[arg(long, default_value = "flex", value_parser = gasflow::cli::parse_device)]
-        device: gasflow_fewshot::Device,
-        /// A Python interpreter with torch: also run the benchmark in PyTorch, in this run.
-        #[arg(long, value_name = "PYTHON")]
-        pytorch: Option<std::path::PathBuf>,
-    },
+/// glibc hands large freed blocks back to the kernel at once, and a U-Net training step
+/// allocates and frees activations of several MB each, so every step would fault its memory in
+/// again (a quarter of a forward pass at 128 px). Freed memory is kept for reuse instead: the
+/// process holds on to its peak heap.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    // SAFETY: mallopt only changes allocator thresholds; called before any other thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
 }
 
 fn main() -> ExitCode {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    keep_freed_memory();
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -281,8 +280,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             gasflow::cli::eval::run_eval(&args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench(Bench::Fewshot { device, pytorch }) => {
-            bench::fewshot::run(&device, pytorch.as_deref())?;
+        Command::Bench(Bench::Fewshot(args)) => {
+            bench::fewshot::run(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Dataset(cmd) => {

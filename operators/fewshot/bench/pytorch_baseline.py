@@ -8,8 +8,8 @@ training mode throughout (BatchNorm on batch statistics, as the paper's code). L
 with logits + Dice. Inner optimiser: Adam (lr 3e-4, betas (0, 0.999), weight decay 1e-7),
 carried across tasks. Data: random images and masks (timing only).
 
-Usage: python pytorch_baseline.py [--base-width 16] [--size 128] [--steps 5]
-       [--meta-iterations 1] [--adaptations 1] [--threads N]
+Usage: python pytorch_baseline.py [--base-width 16] [--sizes 64,128,182] [--steps 5]
+       [--size 128] [--predict-size 360] [--threads N]
 """
 
 import argparse
@@ -78,34 +78,65 @@ def inner_loop(model, opt, images, masks, steps, batch, gen):
     return loss.item()
 
 
+def peak_growth(f):
+    """Runs f; returns (its result, how far the resident set grew above its size before f, MiB),
+    the same measure as gasflow's side (Linux: VmHWM after resetting it through clear_refs)."""
+
+    def status_kib(key):
+        with open("/proc/self/status") as status:
+            line = next(l for l in status if l.startswith(key))
+        return float(line.split()[1])
+
+    try:
+        with open("/proc/self/clear_refs", "w") as clear:
+            clear.write("5")
+        before = status_kib("VmRSS:")
+    except OSError:
+        return f(), None
+    out = f()
+    return out, max(status_kib("VmHWM:") - before, 0.0) / 1024.0
+
+
+def random_task(s, n=12):
+    return torch.rand(n, 3, s, s), (torch.rand(n, 1, s, s) > 0.5).float()
+
+
+def new_model_and_opt(base):
+    model = UNet(base)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-4, betas=(0.0, 0.999), weight_decay=1e-7)
+    return model, opt
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--base-width", type=int, default=16)
-    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--sizes", default="64,128,182", help="training-step rows, comma-separated")
     ap.add_argument("--steps", type=int, default=5)
-    ap.add_argument("--meta-iterations", type=int, default=1)
-    ap.add_argument("--adaptations", type=int, default=1)
+    ap.add_argument("--size", type=int, default=128, help="meta-iteration and adaptation size")
+    ap.add_argument("--predict-size", type=int, default=360)
     ap.add_argument("--threads", type=int, default=0, help="0: PyTorch's default")
     args = ap.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
+
+    steps = []
+    for s in (int(v) for v in args.sizes.split(",")):
+        model, opt = new_model_and_opt(args.base_width)
+        images, masks = random_task(s, 10)
+        _, peak = peak_growth(lambda: inner_loop(model, opt, images, masks, 1, 5, gen))
+        t = time.perf_counter()
+        inner_loop(model, opt, images, masks, args.steps, 5, gen)
+        steps.append(
+            {"size": s, "step_s": (time.perf_counter() - t) / max(args.steps, 1), "peak_mib": peak}
+        )
+
     s = args.size
-    tasks = [
-        (torch.rand(12, 3, s, s), (torch.rand(12, 1, s, s) > 0.5).float()) for _ in range(5)
-    ]
-    model = UNet(args.base_width)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-4, betas=(0.0, 0.999), weight_decay=1e-7)
-    images, masks = tasks[0][0][:10], tasks[0][1][:10]
+    tasks = [random_task(s) for _ in range(5)]
+    model, opt = new_model_and_opt(args.base_width)
 
-    inner_loop(model, opt, images, masks, 1, 5, gen)  # warm-up
-    t = time.perf_counter()
-    inner_loop(model, opt, images, masks, args.steps, 5, gen)
-    step_s = (time.perf_counter() - t) / max(args.steps, 1)
-
-    t = time.perf_counter()
-    for _ in range(args.meta_iterations):
+    def meta_iteration():
         theta = {k: v.detach().clone() for k, v in model.state_dict().items()}
         delta = {k: torch.zeros_like(v) for k, v in theta.items() if v.is_floating_point()}
         for images_t, masks_t in tasks:
@@ -117,25 +148,36 @@ def main():
         model.load_state_dict(
             {k: (v + delta[k] / len(tasks)) if k in delta else v for k, v in theta.items()}
         )
-    meta_iteration_s = (time.perf_counter() - t) / max(args.meta_iterations, 1)
 
+    meta_iteration()  # warm-up
     t = time.perf_counter()
-    theta = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    for _ in range(args.adaptations):
-        model.load_state_dict(theta)
-        inner_loop(model, opt, images, masks, 60, 5, gen)
-        with torch.no_grad():
-            (torch.sigmoid(model(tasks[0][0][10:12])) > 0.5).float().sum().item()
-    adaptation_s = (time.perf_counter() - t) / max(args.adaptations, 1)
+    meta_iteration()
+    meta_iteration_s = time.perf_counter() - t
+
+    images, masks = tasks[0][0][:10], tasks[0][1][:10]
+    t = time.perf_counter()
+    inner_loop(model, opt, images, masks, 60, 5, gen)
+    with torch.no_grad():
+        (torch.sigmoid(model(tasks[0][0][10:12])) > 0.5).float().sum().item()
+    adaptation_s = time.perf_counter() - t
+
+    # One frame, resized to the test size as gasflow does, in training mode (batch statistics).
+    frame = torch.rand(1, 3, args.predict_size, args.predict_size)
+    with torch.no_grad():
+        model(frame)  # warm-up
+        t = time.perf_counter()
+        (torch.sigmoid(model(frame)) > 0.5).float().sum().item()
+        predict_s = time.perf_counter() - t
 
     print(
         json.dumps(
             {
                 "torch": torch.__version__,
                 "threads": torch.get_num_threads(),
-                "step_s": step_s,
+                "steps": steps,
                 "meta_iteration_s": meta_iteration_s,
                 "adaptation_s": adaptation_s,
+                "predict_s": predict_s,
             }
         )
     )

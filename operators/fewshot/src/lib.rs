@@ -8,7 +8,6 @@
 pub mod adam;
 pub mod adapt;
 pub mod augment;
-pub mod bench;
 pub mod checkpoint;
 pub mod error;
 pub mod loss;

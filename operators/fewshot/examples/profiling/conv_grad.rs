@@ -1,106 +1,88 @@
-//! Timing of a 3x3 convolution's gradients on flex: burn's default (x: transposed conv; weight:
-//! a convolution with the output gradient as kernel) against conv2d with the flipped kernel and
-//! unfold + matmul. A profiling aid: `cargo run -p gasflow-fewshot --example conv_grad`
+//! Seconds and GFLOP/s of the U-Net's 3x3 convolutions, forward and each gradient, at batch 5,
+//! on the fork's paths and (with `BURN_FLEX_UPSTREAM=1`) upstream's. A profiling aid:
+//! `cargo run -p gasflow-fewshot --example conv_grad [BASE [SIZE]]` (16, 128).
 use std::time::Instant;
 
 use burn::prelude::*;
-use burn::tensor::module::{conv_transpose2d, conv2d, unfold4d};
-use burn::tensor::ops::{ConvOptions, ConvTransposeOptions, UnfoldOptions};
+use burn::tensor::Distribution;
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
 
-fn time<F: FnMut() -> Tensor<4>>(mut f: F) -> (f64, Tensor<4>) {
-    let mut out = f();
-    let _ = out.clone().into_data();
-    let t = Instant::now();
-    let n = 3;
-    for _ in 0..n {
-        out = f();
-        let _ = out.clone().into_data();
-    }
-    (t.elapsed().as_secs_f64() / n as f64, out)
+/// Median seconds of `f` over 5 runs after a warm-up.
+fn time(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..5)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[2]
 }
 
 fn main() {
-    let device = Device::flex();
-    for &(n, cin, cout, s) in &[
-        (5usize, 16usize, 16usize, 128usize),
-        (5, 32, 32, 64),
-        (5, 64, 64, 32),
-        (5, 128, 128, 16),
-        (5, 3, 16, 128),
-    ] {
-        let x = Tensor::<4>::random([n, cin, s, s], burn::tensor::Distribution::Default, &device);
-        let w = Tensor::<4>::random(
-            [cout, cin, 3, 3],
-            burn::tensor::Distribution::Default,
-            &device,
-        );
-        let gy = Tensor::<4>::random(
-            [n, cout, s, s],
-            burn::tensor::Distribution::Default,
-            &device,
-        );
-        let (t_fwd, _) = time(|| {
-            conv2d(
-                x.clone(),
-                w.clone(),
-                None,
-                ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
-            )
+    let arg = |i: usize, default: usize| {
+        std::env::args()
+            .nth(i)
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(default)
+    };
+    let (base, size) = (arg(1, 16), arg(2, 128));
+    let device = Device::flex().autodiff();
+    let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    let mut totals = [0.0; 3];
+    println!(
+        "{:>4} {:>4} {:>4}  {:>16} {:>16} {:>16}",
+        "cin", "cout", "px", "forward", "x-grad", "w-grad"
+    );
+    let mut layers = vec![(3, base, size), (base, base, size)];
+    for i in 1..=4 {
+        let s = size >> i;
+        layers.push((base << (i - 1), base << i, s));
+        layers.push((base << i, base << i, s));
+    }
+    for i in (0..4).rev() {
+        let s = size >> i;
+        layers.push((base << (i + 1), base << i, s));
+        layers.push((base << i, base << i, s));
+    }
+    for (cin, cout, s) in layers {
+        let x = Tensor::<4>::random([5, cin, s, s], Distribution::Default, &device);
+        let w =
+            Tensor::<4>::random([cout, cin, 3, 3], Distribution::Default, &device).require_grad();
+        let gflop = 2.0 * 5.0 * (cin * cout * 9 * s * s) as f64 / 1e9;
+        let fwd = time(|| {
+            let _ = conv2d(x.clone(), w.clone(), None, options.clone()).into_data();
         });
-        // Default x-grad: transposed convolution.
-        let (t_dx0, dx0) = time(|| {
-            conv_transpose2d(
-                gy.clone(),
-                w.clone(),
-                None,
-                ConvTransposeOptions::new([1, 1], [1, 1], [0, 0], [1, 1], 1),
-            )
-        });
-        // conv2d with the kernel flipped and in/out swapped.
-        let wt = w.clone().swap_dims(0, 1).flip([2, 3]);
-        let (t_dx1, dx1) = time(|| {
-            conv2d(
-                gy.clone(),
-                wt.clone(),
-                None,
-                ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
-            )
-        });
-        // Default weight-grad: swap batch and channels, gy as the kernel.
-        let (t_dw0, dw0) = time(|| {
-            conv2d(
-                x.clone().swap_dims(0, 1),
-                gy.clone().swap_dims(0, 1),
-                None,
-                ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
-            )
-            .swap_dims(0, 1)
-        });
-        // unfold + one matmul per image, summed.
-        let (t_dw1, dw1) = time(|| {
-            let cols = unfold4d(
-                x.clone(),
-                [3, 3],
-                UnfoldOptions::new([1, 1], [1, 1], [1, 1]),
-            ); // [n, cin*9, s*s]
-            let g = gy.clone().reshape([n, cout, s * s]);
-            g.matmul(cols.swap_dims(1, 2))
-                .sum_dim(0)
-                .reshape([cout, cin, 3, 3])
-        });
-        let err = |a: Tensor<4>, b: Tensor<4>| {
-            let d = (a.clone() - b).abs().max().into_scalar::<f32>();
-            d / a.abs().max().into_scalar::<f32>()
-        };
+        let w_only = time(|| {
+            let grads = conv2d(x.clone(), w.clone(), None, options.clone())
+                .sum()
+                .backward();
+            let _ = w.grad(&grads).unwrap().into_data();
+        }) - fwd;
+        let xr = x.clone().require_grad();
+        let both = time(|| {
+            let grads = conv2d(xr.clone(), w.clone(), None, options.clone())
+                .sum()
+                .backward();
+            let _ = xr.grad(&grads).unwrap().into_data();
+        }) - fwd;
+        let cells = [fwd, both - w_only, w_only];
+        for (t, c) in totals.iter_mut().zip(cells) {
+            *t += c;
+        }
+        let cell = |t: f64| format!("{:.4}s {:5.1}GF/s", t, gflop / t);
         println!(
-            "n {n} cin {cin} cout {cout} {s}x{s}: fwd {:.1} ms | dx transposed {:.1} ms, flipped conv {:.1} ms (rel err {:.1e}) | dw default {:.1} ms, unfold+matmul {:.1} ms (rel err {:.1e})",
-            t_fwd * 1e3,
-            t_dx0 * 1e3,
-            t_dx1 * 1e3,
-            err(dx0, dx1),
-            t_dw0 * 1e3,
-            t_dw1 * 1e3,
-            err(dw0, dw1)
+            "{cin:>4} {cout:>4} {s:>4}  {:>16} {:>16} {:>16}",
+            cell(cells[0]),
+            cell(cells[1]),
+            cell(cells[2])
         );
     }
+    println!(
+        "total: forward {:.3} s, x-grad {:.3} s, w-grad {:.3} s",
+        totals[0], totals[1], totals[2]
+    );
 }

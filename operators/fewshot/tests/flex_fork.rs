@@ -1,0 +1,193 @@
+//! Numerics of the burn-flex fork (vendor/burn-flex/FORK.md): each operation it replaces gives
+//! what burn-backend's default path gives, within 1e-4 relative, forward and every gradient,
+//! and a short meta-training run follows the default path's loss curve.
+//!
+//! The fork's switch back to the default paths is process-wide, so every test holds `SWITCH`.
+
+use std::sync::Mutex;
+
+use burn::prelude::*;
+use burn::tensor::module::{batch_norm_train, conv_transpose2d, conv2d};
+use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+use burn::tensor::{Distribution, FloatDType};
+use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
+use gasflow_fewshot::{MetaLearner, TrainConfig, UNetConfig};
+
+static SWITCH: Mutex<()> = Mutex::new(());
+
+/// Runs `f` on the fork's paths, then on upstream's, and returns both results.
+fn both<T>(f: impl Fn() -> T) -> (T, T) {
+    let _guard = SWITCH.lock().unwrap_or_else(|e| e.into_inner());
+    burn_flex::set_upstream_paths(false);
+    let fork = f();
+    burn_flex::set_upstream_paths(true);
+    let upstream = f();
+    burn_flex::set_upstream_paths(false);
+    (fork, upstream)
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().to_vec::<f32>().unwrap()
+}
+
+/// `max |a - b| / max |b|`.
+fn relative_error(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b
+        .iter()
+        .fold(0f32, |m, v| m.max(v.abs()))
+        .max(f32::MIN_POSITIVE);
+    let diff = a.iter().zip(b).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    diff / scale
+}
+
+fn assert_close(what: &str, fork: &[Vec<f32>], upstream: &[Vec<f32>]) {
+    for (i, (a, b)) in fork.iter().zip(upstream).enumerate() {
+        let err = relative_error(a, b);
+        assert!(
+            err <= 1e-4,
+            "{what}: output {i} differs from upstream's by {err:.2e} (relative)"
+        );
+    }
+}
+
+fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
+    device.seed(seed);
+    Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
+}
+
+/// Output, and the gradients of `sum(out * r)` for the input, weight and bias.
+fn conv_case(
+    x: [usize; 4],
+    w: [usize; 4],
+    stride: usize,
+    padding: usize,
+    transposed: bool,
+    dtype: FloatDType,
+) -> Vec<Vec<f32>> {
+    let device = Device::flex().autodiff();
+    let xt = random(x, 1, &device).cast(dtype).require_grad();
+    let wt = random(w, 2, &device).cast(dtype).require_grad();
+    let bias_len = if transposed { w[1] } else { w[0] };
+    let bt = random([bias_len], 3, &device).cast(dtype).require_grad();
+    let out = if transposed {
+        let options = ConvTransposeOptions::new([stride; 2], [padding; 2], [0; 2], [1; 2], 1);
+        conv_transpose2d(xt.clone(), wt.clone(), Some(bt.clone()), options)
+    } else {
+        let options = ConvOptions::new([stride; 2], [padding; 2], [1; 2], 1);
+        conv2d(xt.clone(), wt.clone(), Some(bt.clone()), options)
+    };
+    let r = random(out.dims(), 4, &device).cast(dtype);
+    let grads = (out.clone() * r).sum().backward();
+    vec![
+        values(out),
+        values(xt.grad(&grads).unwrap()),
+        values(wt.grad(&grads).unwrap()),
+        values(bt.grad(&grads).unwrap()),
+    ]
+}
+
+#[test]
+fn convolution_and_its_gradients_equal_upstreams() {
+    // (input, weight, stride, padding): the U-Net's 3x3 and 1x1 convolutions at batch 1, 4 and
+    // 5, odd sizes, 3 to 256 channels; a stride-2 one (the transposed convolution's gradient).
+    let cases: [([usize; 4], [usize; 4], usize, usize); 8] = [
+        ([1, 3, 13, 11], [16, 3, 3, 3], 1, 1),
+        ([4, 16, 9, 7], [32, 16, 3, 3], 1, 1),
+        ([5, 32, 17, 15], [16, 32, 3, 3], 1, 1),
+        ([5, 256, 5, 3], [256, 256, 3, 3], 1, 1),
+        ([4, 64, 7, 9], [128, 64, 3, 3], 1, 0),
+        ([5, 16, 11, 13], [1, 16, 1, 1], 1, 0),
+        ([1, 8, 15, 9], [12, 8, 3, 3], 2, 1),
+        ([5, 7, 10, 12], [5, 7, 2, 2], 2, 0),
+    ];
+    for (x, w, stride, padding) in cases {
+        let (fork, upstream) = both(|| conv_case(x, w, stride, padding, false, FloatDType::F32));
+        assert_close(&format!("conv2d {x:?} * {w:?}"), &fork, &upstream);
+    }
+    // f32 takes the AVX2 kernels where the CPU has them; f64 always takes the `gemm` crate's
+    // path, the one that f32 takes on other CPUs.
+    for (x, w, stride, padding) in &cases[..4] {
+        let (x, w, stride, padding) = (*x, *w, *stride, *padding);
+        let (fork, upstream) = both(|| conv_case(x, w, stride, padding, false, FloatDType::F64));
+        assert_close(&format!("f64 conv2d {x:?} * {w:?}"), &fork, &upstream);
+    }
+}
+
+#[test]
+fn transposed_convolution_gradients_equal_upstreams() {
+    // The U-Net's 2x2 stride-2 up-convolutions: their input gradient is a convolution.
+    for (x, w) in [
+        ([5, 32, 4, 3], [32, 16, 2, 2]),
+        ([1, 256, 3, 5], [256, 128, 2, 2]),
+    ] {
+        let (fork, upstream) = both(|| conv_case(x, w, 2, 0, true, FloatDType::F32));
+        assert_close(&format!("conv_transpose2d {x:?} * {w:?}"), &fork, &upstream);
+    }
+}
+
+#[test]
+fn batch_norm_and_its_gradients_equal_upstreams() {
+    for shape in [
+        [1, 3, 7, 9],
+        [4, 16, 13, 11],
+        [5, 256, 3, 5],
+        [5, 32, 16, 16],
+    ] {
+        let case = || {
+            let device = Device::flex().autodiff();
+            let x = (random(shape, 1, &device) * 3.0 + 0.5).require_grad();
+            let gamma = random([shape[1]], 2, &device).require_grad();
+            let beta = random([shape[1]], 3, &device).require_grad();
+            let out = batch_norm_train(x.clone(), gamma.clone(), beta.clone(), 1e-5);
+            let r = random(shape, 4, &device);
+            let grads = (out.output.clone() * r).sum().backward();
+            vec![
+                values(out.output),
+                values(out.mean),
+                values(out.variance),
+                values(x.grad(&grads).unwrap()),
+                values(gamma.grad(&grads).unwrap()),
+                values(beta.grad(&grads).unwrap()),
+            ]
+        };
+        let (fork, upstream) = both(case);
+        assert_close(&format!("batch_norm_train {shape:?}"), &fork, &upstream);
+    }
+}
+
+#[test]
+fn meta_training_follows_upstreams_loss_curve() {
+    let spec = SyntheticTasks {
+        tasks: 10,
+        images_per_task: 10,
+        size: 32,
+    };
+    let tasks = generate_tasks(&spec, 1);
+    let mut config = TrainConfig::default();
+    config.model = UNetConfig::new().with_base_width(4).with_depth(2);
+    config.reptile.image_size = 32;
+    config.reptile.test_image_size = 32;
+    config.reptile.inner_adam.lr = 3e-3;
+    let (fork, upstream) = both(|| {
+        let mut learner = MetaLearner::new(config.clone(), &Device::flex()).unwrap();
+        (0..20)
+            .map(|_| learner.meta_iteration(&tasks).unwrap().loss)
+            .collect::<Vec<f32>>()
+    });
+    // Summation order differs, so single iterations drift apart as training amplifies rounding
+    // (about 2 % by iteration 20 at this tiny size); each 5-iteration mean agrees within 1 %.
+    assert!(
+        (fork[0] - upstream[0]).abs() <= 1e-5 * upstream[0],
+        "{fork:?}\n{upstream:?}"
+    );
+    for (i, (a, b)) in fork.chunks(5).zip(upstream.chunks(5)).enumerate() {
+        let (a, b) = (a.iter().sum::<f32>() / 5.0, b.iter().sum::<f32>() / 5.0);
+        assert!(
+            (a - b).abs() <= 0.01 * b,
+            "iterations {}..{}: mean loss {a} on the fork, {b} upstream\nfork {fork:?}\nupstream {upstream:?}",
+            5 * i,
+            5 * i + 5
+        );
+    }
+}
