@@ -195,7 +195,7 @@ impl std::fmt::Display for BenchReport {
         }
         write!(f, "{:<34}", "")?;
         for (name, _) in &columns {
-            write!(f, "{name:>22}")?;
+            write!(f, "{name:>30}")?;
         }
         writeln!(f)?;
         type Get<'a> = &'a dyn Fn(&Timings) -> Option<f64>;
@@ -208,7 +208,7 @@ impl std::fmt::Display for BenchReport {
                     (Some(v), _) => format!("{v:.3} {unit}"),
                     (None, _) => "-".to_string(),
                 };
-                write!(f, "{cell:>22}")?;
+                write!(f, "{cell:>30}")?;
             }
             writeln!(f)
         };
@@ -270,8 +270,10 @@ fn peak_growth<T>(f: impl FnOnce() -> T) -> (T, Option<f64>) {
 }
 
 fn train_config(config: &BenchConfig, size: u32) -> TrainConfig {
-    let mut train = TrainConfig::default();
-    train.model = UNetConfig::new().with_base_width(config.base_width);
+    let mut train = TrainConfig {
+        model: UNetConfig::new().with_base_width(config.base_width),
+        ..TrainConfig::default()
+    };
     train.reptile.image_size = size;
     train.reptile.test_image_size = size;
     train

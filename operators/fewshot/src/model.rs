@@ -310,7 +310,7 @@ mod tests {
         let values = |w: &Weights| -> Vec<f32> {
             w.entries
                 .values()
-                .flat_map(|e| e.value.clone().into_data().to_vec::<f32>().unwrap())
+                .flat_map(|e| e.value.clone().into_data().try_to_vec::<f32>().unwrap())
                 .collect()
         };
         assert_eq!(values(&a), values(&b));
@@ -318,13 +318,13 @@ mod tests {
         // Within burn's bounds: +-1/sqrt(fan_in), BatchNorm at 1 and 0.
         let w = &a.entries["outc.weight"];
         let bound = 1.0 / (w.shape[1] as f32).sqrt();
-        let v = w.value.clone().into_data().to_vec::<f32>().unwrap();
+        let v = w.value.clone().into_data().try_to_vec::<f32>().unwrap();
         assert!(v.iter().all(|x| x.abs() <= bound) && v.iter().any(|x| *x != 0.0));
         let gamma = a
             .entries
             .iter()
             .find(|(p, e)| p.starts_with("inc.bn1") && e.shape.len() == 1 && !p.contains("running"))
-            .map(|(_, e)| e.value.clone().into_data().to_vec::<f32>().unwrap())
+            .map(|(_, e)| e.value.clone().into_data().try_to_vec::<f32>().unwrap())
             .unwrap();
         assert!(gamma.iter().all(|&g| g == 1.0 || g == 0.0));
     }

@@ -27,7 +27,7 @@ fn both<T>(f: impl Fn() -> T) -> (T, T) {
 }
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().to_vec::<f32>().unwrap()
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
 }
 
 /// `max |a - b| / max |b|`.
@@ -164,8 +164,10 @@ fn meta_training_follows_upstreams_loss_curve() {
         size: 32,
     };
     let tasks = generate_tasks(&spec, 1);
-    let mut config = TrainConfig::default();
-    config.model = UNetConfig::new().with_base_width(4).with_depth(2);
+    let mut config = TrainConfig {
+        model: UNetConfig::new().with_base_width(4).with_depth(2),
+        ..TrainConfig::default()
+    };
     config.reptile.image_size = 32;
     config.reptile.test_image_size = 32;
     config.reptile.inner_adam.lr = 3e-3;
