@@ -95,8 +95,8 @@ pub struct StepRow {
     pub size: u32,
     /// Seconds per inner step (forward, backward, Adam) on a batch of 5.
     pub step_s: f64,
-    /// Growth of the resident set during one step, MiB (Linux `VmHWM` after resetting it, less
-    /// `VmRSS` before the step, in a fresh process); `None` where that cannot be read.
+    /// Growth of the resident set during the first step, MiB (Linux `VmHWM` after resetting
+    /// it, less `VmRSS` before the step, in a fresh process); `None` where that cannot be read.
     pub peak_mib: Option<f64>,
 }
 
@@ -140,7 +140,8 @@ pub struct BenchReport {
 pub fn run(args: &BenchFewshotArgs) -> anyhow::Result<()> {
     let config = BenchConfig::new(args);
     if let Some(size) = args.peak_step {
-        let (_, growth) = peak_growth(|| one_step(&config, size, &args.device, 1));
+        let mut step = stepper(&config, size, &args.device);
+        let (_, growth) = peak_growth(|| step(1));
         println!("{}", serde_json::to_string(&growth)?);
         return Ok(());
     }
@@ -240,7 +241,7 @@ impl std::fmt::Display for BenchReport {
         )?;
         write!(
             f,
-            "(peak memory: growth of the resident set during the step's first run)"
+            "(peak memory: growth of the resident set during the first step, in a fresh process)"
         )
     }
 }
@@ -288,8 +289,9 @@ fn tasks_of(size: u32) -> Vec<gasflow_fewshot::Task> {
     generate_tasks(&spec, 0)
 }
 
-/// Seconds per training step at `size`, over `steps` steps after one warm-up step.
-fn one_step(config: &BenchConfig, size: u32, device: &Device, steps: usize) -> f64 {
+/// A U-Net, its inner Adam and 10 generated images at `size`: each call takes `n` training
+/// steps (batch 5) and returns the seconds per step.
+fn stepper(config: &BenchConfig, size: u32, device: &Device) -> impl FnMut(usize) -> f64 {
     let train = train_config(config, size);
     let learner = MetaLearner::new(train.clone(), device).expect("benchmark config is valid");
     let task = &tasks_of(size)[0];
@@ -301,12 +303,22 @@ fn one_step(config: &BenchConfig, size: u32, device: &Device, steps: usize) -> f
     );
     let mut adam = InnerAdam::new(train.reptile.inner_adam);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let loss = train.reptile.loss;
-    let warm = inner_loop(learner.model, &mut adam, &set, 1, 5, loss, &mut rng);
-    let t = Instant::now();
-    let out = inner_loop(warm.model, &mut adam, &set, steps, 5, loss, &mut rng);
-    assert!(out.last_loss.is_finite());
-    t.elapsed().as_secs_f64() / steps.max(1) as f64
+    let mut model = Some(learner.model);
+    move |n| {
+        let t = Instant::now();
+        let out = inner_loop(
+            model.take().expect("model"),
+            &mut adam,
+            &set,
+            n,
+            5,
+            train.reptile.loss,
+            &mut rng,
+        );
+        assert!(out.last_loss.is_finite());
+        model = Some(out.model);
+        t.elapsed().as_secs_f64() / n.max(1) as f64
+    }
 }
 
 /// The memory row of `size`: this binary again, in a fresh process (so that memory freed by
@@ -329,10 +341,14 @@ pub fn time_gasflow(config: &BenchConfig, device: &Device, upstream: bool) -> Ti
     let steps = config
         .step_sizes
         .iter()
-        .map(|&size| StepRow {
-            size,
-            step_s: one_step(config, size, device, config.steps),
-            peak_mib: peak_in_child(size, device, upstream),
+        .map(|&size| {
+            let mut step = stepper(config, size, device);
+            step(1); // warm-up
+            StepRow {
+                size,
+                step_s: step(config.steps),
+                peak_mib: peak_in_child(size, device, upstream),
+            }
         })
         .collect();
 
