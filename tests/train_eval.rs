@@ -163,6 +163,22 @@ fn train_resume_and_eval_on_shards() {
             .unwrap();
     assert_eq!(report["tasks"].as_array().unwrap().len(), 4);
     assert_eq!(report["summary"].as_array().unwrap().len(), 2);
+    // Every mIoU comes with a 95 % bootstrap interval that holds it.
+    for row in report["summary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(report["tasks"].as_array().unwrap())
+    {
+        for key in ["miou", "miou_outlier_elim"] {
+            let (m, ci) = (row[key].as_f64().unwrap(), &row[format!("{key}_ci")]);
+            let (lo, hi) = (ci["lo"].as_f64().unwrap(), ci["hi"].as_f64().unwrap());
+            assert!(
+                lo <= m + 1e-12 && m <= hi + 1e-12,
+                "{key} {m} outside [{lo}, {hi}]"
+            );
+        }
+    }
     let overlays = std::fs::read_dir(run.join("eval-test-overlays"))
         .unwrap()
         .count();

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use gasflow_fewshot::adapt::{AdaptConfig, TaskScore, evaluate_task_predictions, mean_miou};
+use gasflow_fewshot::adapt::{AdaptConfig, TaskScore, evaluate_task_predictions};
+use gasflow_fewshot::interval::{Interval, miou_interval};
 use gasflow_fewshot::overlay::overlay;
 use gasflow_fewshot::reptile::TaskSource;
 use gasflow_fewshot::shard_tasks::ShardTasks;
@@ -63,12 +64,14 @@ pub struct EvalArgs {
     pub device: Device,
 }
 
-/// One shot count's mean over the tasks.
+/// One shot count's mean over the tasks, with its 95 % bootstrap interval over query images.
 #[derive(Serialize, Clone, Copy)]
 struct ShotRow {
     shots: usize,
     miou: f64,
+    miou_ci: Option<Interval>,
     miou_outlier_elim: f64,
+    miou_outlier_elim_ci: Option<Interval>,
 }
 
 /// One run's evaluation (`RUN/eval-<split>.json`).
@@ -90,6 +93,32 @@ struct ScoredTask {
     task_name: String,
     #[serde(flatten)]
     score: TaskScore,
+    /// 95 % bootstrap intervals of `miou` and `miou_outlier_elim` over the query images.
+    miou_ci: Option<Interval>,
+    miou_outlier_elim_ci: Option<Interval>,
+}
+
+/// The mean IoU of tasks (mean over tasks of each one's mean over its query images), plain or
+/// after outlier elimination, with its 95 % bootstrap interval over query images.
+fn summarise<'a>(
+    scores: impl Iterator<Item = &'a TaskScore>,
+    elim: bool,
+) -> (f64, Option<Interval>) {
+    let ious: Vec<&[f64]> = scores
+        .map(|s| {
+            if elim {
+                &s.ious_outlier_elim[..]
+            } else {
+                &s.ious[..]
+            }
+        })
+        .collect();
+    let mean = ious
+        .iter()
+        .map(|t| t.iter().sum::<f64>() / t.len() as f64)
+        .sum::<f64>()
+        / ious.len() as f64;
+    (mean, miou_interval(&ious))
 }
 
 /// The paper's custom-set figures (10-shot, with outlier elimination; REFERENCE §1).
@@ -189,6 +218,8 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
                 }
                 scores.push(ScoredTask {
                     task_name: meta.task_name.clone(),
+                    miou_ci: summarise(std::iter::once(&score), false).1,
+                    miou_outlier_elim_ci: summarise(std::iter::once(&score), true).1,
                     score,
                 });
                 bar.inc(1);
@@ -197,11 +228,15 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         let mut scored = Vec::new();
         let mut summary = Vec::new();
         for (&shots, scores) in args.shots.iter().zip(per_shot) {
-            let plain: Vec<TaskScore> = scores.iter().map(|s| s.score.clone()).collect();
+            let (miou, miou_ci) = summarise(scores.iter().map(|s| &s.score), false);
+            let (miou_outlier_elim, miou_outlier_elim_ci) =
+                summarise(scores.iter().map(|s| &s.score), true);
             summary.push(ShotRow {
                 shots,
-                miou: mean_miou(&plain, false),
-                miou_outlier_elim: mean_miou(&plain, true),
+                miou,
+                miou_ci,
+                miou_outlier_elim,
+                miou_outlier_elim_ci,
             });
             scored.extend(scores);
         }
@@ -264,10 +299,10 @@ fn part_of_task(task_name: &str) -> Option<&'static str> {
 }
 
 /// The paper's three tables: Table 1 (one row per run: loss, augmentation), Table 2 (per
-/// task name), Table 3 (per shot count); the paper's custom-set figures beside ours.
+/// task name), Table 3 (per shot count); every mIoU with its 95 % bootstrap interval over
+/// query images; the paper's custom-set figures beside ours.
 fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> String {
     use std::fmt::Write;
-    let pick = |plain: f64, with: f64| if elim { with } else { plain };
     let label = if elim { "mIoU +elim" } else { "mIoU" };
     let short = |run: &RunEval| {
         Path::new(&run.run)
@@ -276,23 +311,39 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
             .unwrap_or_else(|| run.run.clone())
     };
     let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "\nmIoU [95 % bootstrap interval over query images, {} resamples]",
+        gasflow_fewshot::interval::RESAMPLES
+    );
     let _ = writeln!(t, "\nTable 1: runs ({max_shots} shots)");
     let _ = writeln!(
         t,
-        "{:<28} {:>9} {:>8} {:>5} {:>8} {:>11}",
-        "run", "iteration", "loss", "aug", "mIoU", "mIoU +elim"
+        "{:<28} {:>9} {:>8} {:>5} {:>W$} {:>W$}",
+        "run",
+        "iteration",
+        "loss",
+        "aug",
+        "mIoU",
+        "mIoU +elim",
+        W = CELL
     );
     for run in runs {
         let row = run.summary.iter().find(|r| r.shots == max_shots);
-        let (m, e) = row.map_or((f64::NAN, f64::NAN), |r| (r.miou, r.miou_outlier_elim));
-        let _ = writeln!(
+        let _ = write!(
             t,
-            "{:<28} {:>9} {:>8} {:>5} {m:>8.3} {e:>11.3}",
+            "{:<28} {:>9} {:>8} {:>5}",
             short(run),
             run.iteration,
             run.loss,
             if run.augmentation { "yes" } else { "no" },
         );
+        cell(&mut t, row.map(|r| (r.miou, r.miou_ci)));
+        cell(
+            &mut t,
+            row.map(|r| (r.miou_outlier_elim, r.miou_outlier_elim_ci)),
+        );
+        let _ = writeln!(t);
     }
     let mut names: Vec<&str> = Vec::new();
     for s in runs.iter().flat_map(|r| &r.tasks) {
@@ -303,33 +354,36 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
     let header = |t: &mut String, first: &str| {
         let _ = write!(t, "{first:<20}");
         for run in runs {
-            let _ = write!(t, " {:>20}", short(run));
+            let _ = write!(t, " {:>CELL$}", short(run));
         }
         if custom {
             let _ = write!(t, " {:>8}", "paper");
         }
         let _ = writeln!(t);
     };
+    let paper = |t: &mut String, value: Option<f64>| {
+        let _ = match value {
+            Some(v) => write!(t, " {v:>8.3}"),
+            None => write!(t, " {:>8}", "-"),
+        };
+    };
     let _ = writeln!(t, "\nTable 2: per task ({max_shots} shots, {label})");
     header(&mut t, "task");
     for name in &names {
         let _ = write!(t, "{name:<20}");
         for run in runs {
-            let of: Vec<&ScoredTask> = run
+            let mut of = run
                 .tasks
                 .iter()
                 .filter(|s| s.task_name == *name && s.score.shots == max_shots)
-                .collect();
-            let v = of
-                .iter()
-                .map(|s| pick(s.score.miou, s.score.miou_outlier_elim))
-                .sum::<f64>()
-                / of.len().max(1) as f64;
-            let _ = write!(t, " {v:>20.3}");
+                .map(|s| &s.score)
+                .peekable();
+            let value = of.peek().is_some().then(|| summarise(of, elim));
+            cell(&mut t, value);
         }
         if custom {
-            let paper = PAPER_CUSTOM_PER_TASK.iter().find(|(n, _)| n == name);
-            cell(&mut t, paper.map(|p| p.1), 8);
+            let p = PAPER_CUSTOM_PER_TASK.iter().find(|(n, _)| n == name);
+            paper(&mut t, p.map(|p| p.1));
         }
         let _ = writeln!(t);
     }
@@ -351,11 +405,20 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
         let _ = write!(t, "{k:<20}");
         for run in runs {
             let row = run.summary.iter().find(|s| s.shots == k);
-            cell(&mut t, row.map(|s| pick(s.miou, s.miou_outlier_elim)), 20);
+            cell(
+                &mut t,
+                row.map(|s| {
+                    if elim {
+                        (s.miou_outlier_elim, s.miou_outlier_elim_ci)
+                    } else {
+                        (s.miou, s.miou_ci)
+                    }
+                }),
+            );
         }
         if custom {
-            let paper = PAPER_CUSTOM_SHOTS.iter().find(|(n, _)| *n == k);
-            cell(&mut t, paper.map(|p| p.1), 8);
+            let p = PAPER_CUSTOM_SHOTS.iter().find(|(n, _)| *n == k);
+            paper(&mut t, p.map(|p| p.1));
         }
         let _ = writeln!(t);
     }
@@ -368,11 +431,16 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
     t
 }
 
-/// One right-aligned table cell: the value to 3 decimals, or `-`.
-fn cell(t: &mut String, value: Option<f64>, width: usize) {
+/// Width of a table cell: `0.311 [0.250, 0.372]`.
+const CELL: usize = 20;
+
+/// One right-aligned table cell: the mIoU to 3 decimals with its interval, or `-`.
+fn cell(t: &mut String, value: Option<(f64, Option<Interval>)>) {
     use std::fmt::Write;
-    let _ = match value {
-        Some(v) => write!(t, " {v:>width$.3}"),
-        None => write!(t, " {:>width$}", "-"),
+    let text = match value {
+        Some((m, Some(ci))) => format!("{m:.3} [{:.3}, {:.3}]", ci.lo, ci.hi),
+        Some((m, None)) => format!("{m:.3}"),
+        None => "-".into(),
     };
+    let _ = write!(t, " {text:>CELL$}");
 }

@@ -10,6 +10,7 @@ pub mod adapt;
 pub mod augment;
 pub mod checkpoint;
 pub mod error;
+pub mod interval;
 pub mod loss;
 pub mod model;
 pub mod outlier;
