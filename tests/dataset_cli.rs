@@ -19,19 +19,35 @@ fn custom_set_from_part_labels() {
         width: 256,
         height: 144,
         frames_per_scene: 4,
+        query_scenes: 3,
         ..CustomConfig::default()
     };
+    assert!(CustomConfig::default().query_scenes >= 10);
     let m = build(dir.path(), &cfg, &gasflow_datasets::Silent).unwrap();
     assert_eq!(m.shards.len(), 1);
-    assert_eq!((m.shards[0].tasks, m.shards[0].rows), (5, 60));
+    assert_eq!((m.shards[0].tasks, m.shards[0].rows), (5, 65));
     let mut names = Vec::new();
     for_each_task(&dir.path().join(&m.shards[0].name), |t| {
         assert_eq!(t.split, "custom");
-        assert_eq!(t.images.len(), 12);
+        assert_eq!(t.images.len(), 13);
         let kind = TASKS.iter().find(|(n, _)| *n == t.task_name).unwrap().1;
         let part = kind.grasp_part().unwrap() + 1;
-        let scenes: std::collections::BTreeSet<u32> = t.images.iter().map(|i| i.scene).collect();
-        assert!(scenes.len() >= 3, "images spread over scenes");
+        let (support, query) = t.images.split_at(10);
+        let set = |images: &[gasflow_datasets::gas::shards::TaskImage],
+                   of: fn(&gasflow_datasets::gas::shards::TaskImage) -> u32| {
+            images
+                .iter()
+                .map(of)
+                .collect::<std::collections::BTreeSet<u32>>()
+        };
+        assert!(
+            set(support, |i| i.scene).len() >= 3,
+            "support spread over scenes"
+        );
+        // Every query image is its own scene, none of the support's, with another instance.
+        assert_eq!(set(query, |i| i.scene).len(), 3);
+        assert!(set(query, |i| i.scene).is_disjoint(&set(support, |i| i.scene)));
+        assert!(set(query, |i| i.object).is_disjoint(&set(support, |i| i.object)));
         for im in &t.images {
             let cam = dir
                 .path()

@@ -1,8 +1,10 @@
 //! The custom test set: the paper's five household tasks (cup handle, drill grip, fork grip,
-//! screwdriver grip, tennis racket grip), ground truth from part labels, 12 images per task
-//! (images 0-9 support, 10-11 query), in scenes unlike the training scenes: new model
-//! instances, darker or brighter tables, other lighting, other distractors, higher and
-//! closer, steeper camera positions. Written in the GAS shard format (split `custom`).
+//! screwdriver grip, tennis racket grip), ground truth from part labels. Per task, images 0-9
+//! are support (the best views of 4 scenes) and images 10.. query, one from each of 12 other
+//! scenes that hold other instances of the object kind. The scenes are unlike the training
+//! scenes: new model instances, darker or brighter tables, other lighting, other distractors,
+//! higher and closer, steeper camera positions. Written in the GAS shard format (split
+//! `custom`).
 
 use std::path::Path;
 
@@ -37,11 +39,19 @@ pub struct CustomConfig {
     pub width: u32,
     pub height: u32,
     pub seed: u64,
-    /// Images per task (10 support + 2 query).
-    pub images_per_task: usize,
-    /// Scenes per task; the images are spread over them.
-    pub scenes_per_task: usize,
-    /// Frames rendered per scene; the ones that show the grasp part best are kept.
+    /// Support images per task (images `0..support_images` of the task).
+    pub support_images: usize,
+    /// Scenes the support images are spread over (the views that show the grasp part best).
+    pub support_scenes: usize,
+    /// Query scenes per task, one image each (the images after the support ones). They are
+    /// other arrangements with other instances of the task's object kind than the support
+    /// scenes, and their view is drawn among those that show the grasp part at least half as
+    /// well as the scene's best.
+    pub query_scenes: usize,
+    /// Instances of each task's object kind in the model pool: the first half appear in the
+    /// support scenes, the second half in the query scenes.
+    pub instances_per_kind: u32,
+    /// Frames rendered per scene.
     pub frames_per_scene: u32,
     /// A kept image's part mask must cover at least this fraction of the image.
     pub min_area_fraction: f64,
@@ -53,12 +63,26 @@ impl Default for CustomConfig {
             width: 1280,
             height: 720,
             seed: 7,
-            images_per_task: 12,
-            scenes_per_task: 4,
+            support_images: 10,
+            support_scenes: 4,
+            query_scenes: 12,
+            instances_per_kind: 4,
             frames_per_scene: 8,
             min_area_fraction: 0.0005,
         }
     }
+}
+
+/// The support / query split of the custom set: images `0..CUSTOM_SUPPORT` are support.
+pub const CUSTOM_SUPPORT: usize = 10;
+
+/// One rendered view of the task's tool: its grasp-part mask and where it comes from.
+struct View {
+    area: usize,
+    frame: u32,
+    width: u32,
+    height: u32,
+    mask: Vec<u8>,
 }
 
 /// Builds the custom set under `out`: the generated scenes in `out/graspnet/` and the shard
@@ -68,9 +92,23 @@ pub fn build(
     cfg: &CustomConfig,
     progress: &dyn Progress,
 ) -> Result<Manifest, DatasetError> {
+    if cfg.support_images != CUSTOM_SUPPORT {
+        return Err(DatasetError::invalid(
+            out,
+            format!(
+                "support_images must be {CUSTOM_SUPPORT}: readers split custom tasks at image {CUSTOM_SUPPORT}"
+            ),
+        ));
+    }
+    if cfg.support_scenes == 0 || cfg.query_scenes == 0 || cfg.instances_per_kind < 2 {
+        return Err(DatasetError::invalid(
+            out,
+            "the custom set needs at least one support and one query scene per task and 2 instances per kind",
+        ));
+    }
     let src = out.join("graspnet");
     let root = GraspNetRoot::new(&src);
-    let per_scene = cfg.images_per_task.div_ceil(cfg.scenes_per_task.max(1));
+    let per_scene = cfg.support_images.div_ceil(cfg.support_scenes);
     // Distractors unlike training: only boxes, balls, cans, hammers and knives besides the tool.
     let distractors = [
         ObjectKind::BoxDistractor,
@@ -85,7 +123,7 @@ pub fn build(
         width: cfg.width,
         height: cfg.height,
         frames: cfg.frames_per_scene,
-        models: kinds.len() as u32 * 2,
+        models: kinds.len() as u32 * cfg.instances_per_kind,
         kinds: kinds.clone(),
         seed: cfg.seed ^ 0xC057_0000,
         camera_distance: (0.4, 0.55),
@@ -98,107 +136,73 @@ pub fn build(
     std::fs::create_dir_all(&src).map_err(|e| DatasetError::io(&src, e))?;
     crate::synth::check_settings(&src, &synth)?;
     let models = write_models(&synth, &root, &Silent)?;
-    progress.start("scenes", (TASKS.len() * cfg.scenes_per_task) as u64);
+    progress.start(
+        "scenes",
+        (TASKS.len() * (cfg.support_scenes + cfg.query_scenes)) as u64,
+    );
     std::fs::create_dir_all(out).map_err(|e| DatasetError::io(out, e))?;
     let shard_name = "custom-00000.parquet".to_string();
     let shard_path = out.join(&shard_name);
     let mut writer = ShardWriter::create(&shard_path)?;
-    let mut scene_no = 0u32;
+    let fillers: Vec<&Model> = models
+        .iter()
+        .filter(|m| distractors.contains(&m.kind))
+        .collect();
+    let mut scenes = SceneMaker {
+        cfg,
+        synth: &synth,
+        root: &root,
+        fillers: &fillers,
+        progress,
+        next_scene: 0,
+    };
     for (t, (task_name, kind)) in TASKS.iter().enumerate() {
-        let mut images: Vec<TaskImage> = Vec::new();
         let tools: Vec<&Model> = models.iter().filter(|m| m.kind == *kind).collect();
-        let fillers: Vec<&Model> = models
-            .iter()
-            .filter(|m| distractors.contains(&m.kind))
-            .collect();
+        let (support_tools, query_tools) = tools.split_at(tools.len() / 2);
+        let grasp_part = kind.grasp_part().expect("task kinds have a grasp part") + 1;
+        let mut images: Vec<TaskImage> = Vec::new();
         let mut attempts = 0;
-        while images.len() < cfg.images_per_task {
+        while images.len() < cfg.support_images {
             attempts += 1;
-            if attempts > cfg.scenes_per_task * 4 {
-                return Err(DatasetError::invalid(
+            if attempts > cfg.support_scenes * 4 {
+                return Err(too_few(
                     out,
-                    format!(
-                        "task {task_name}: only {} of {} images show the grasp part",
-                        images.len(),
-                        cfg.images_per_task
-                    ),
+                    task_name,
+                    "support",
+                    images.len(),
+                    cfg.support_images,
                 ));
             }
-            let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(1000) + scene_no as u64);
-            let tool = tools[rng.random_range(0..tools.len())];
-            let n_fill = rng.random_range(2..=4usize).min(fillers.len());
-            let mut chosen = vec![tool.id];
-            while chosen.len() < 1 + n_fill {
-                let f = fillers[rng.random_range(0..fillers.len())].id;
-                if !chosen.contains(&f) {
-                    chosen.push(f);
-                }
-            }
-            let scene_models: Vec<Model> =
-                chosen.iter().map(|&id| build_model(&synth, id)).collect();
-            // write_scene draws its objects from the pool it is given: give it exactly these.
-            let one = SynthConfig {
-                objects_min: chosen.len() as u32,
-                objects_max: chosen.len() as u32,
-                ..synth.clone()
-            };
-            let summary = write_scene(&one, &root, &scene_models, scene_no, &Silent)?;
-            progress.advance(1);
-            if !summary.placements.iter().any(|p| p.model == tool.id) {
-                scene_no += 1;
+            let Some((scene, tool, mut views)) = scenes.make(support_tools, grasp_part)? else {
                 continue;
-            }
-            let cam = crate::graspnet::SceneCamera::open(&root.scene_dir(scene_no), CAMERA)?;
-            let grasp_part = kind.grasp_part().expect("task kinds have a grasp part") + 1;
-            let mut candidates = Vec::new();
-            for &f in &cam.frames {
-                let label = read_label_png(&cam.dir.join("label").join(format!("{f:04}.png")))?;
-                let parts = read_label_png(&parts_path(&cam.dir, f))?;
-                if parts.data.len() != label.data.len() {
-                    return Err(DatasetError::invalid(
-                        parts_path(&cam.dir, f),
-                        "part label size differs from the label image",
-                    ));
-                }
-                let mask: Vec<u8> = label
-                    .data
-                    .iter()
-                    .zip(&parts.data)
-                    .map(|(&l, &p)| {
-                        if l as u32 == tool.id + 1 && p == grasp_part {
-                            255
-                        } else {
-                            0
-                        }
-                    })
-                    .collect();
-                let area = mask.iter().filter(|&&v| v != 0).count();
-                if (area as f64) >= cfg.min_area_fraction * label.data.len() as f64 {
-                    candidates.push((area, f, label.width, label.height, mask));
+            };
+            views.sort_by(|a, b| b.area.cmp(&a.area).then(a.frame.cmp(&b.frame)));
+            for view in views.into_iter().take(per_scene) {
+                if images.len() < cfg.support_images {
+                    images.push(task_image(&root, scene, tool, view)?);
                 }
             }
-            candidates.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
-            for (area, f, w, h, mask) in candidates.into_iter().take(per_scene) {
-                if images.len() >= cfg.images_per_task {
-                    break;
-                }
-                let rgb_path = cam.rgb_path(f);
-                images.push(TaskImage {
-                    scene: scene_no,
-                    frame: f,
-                    object: tool.id,
-                    camera: CAMERA.into(),
-                    width: w,
-                    height: h,
-                    intrinsics: cam.intrinsics,
-                    camera_pose: cam.pose(f)?,
-                    image_png: std::fs::read(&rgb_path)
-                        .map_err(|e| DatasetError::io(&rgb_path, e))?,
-                    mask_png: encode_gray_png(w, h, &mask),
-                    mask_area: area as u32,
-                });
+        }
+        let mut queries = 0;
+        attempts = 0;
+        while queries < cfg.query_scenes {
+            attempts += 1;
+            if attempts > cfg.query_scenes * 4 {
+                return Err(too_few(out, task_name, "query", queries, cfg.query_scenes));
             }
-            scene_no += 1;
+            let Some((scene, tool, views)) = scenes.make(query_tools, grasp_part)? else {
+                continue;
+            };
+            let best = views.iter().map(|v| v.area).max().unwrap_or(0);
+            let good: Vec<View> = views.into_iter().filter(|v| 2 * v.area >= best).collect();
+            let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(7919) + scene as u64);
+            let pick = rng.random_range(0..good.len());
+            let view = good
+                .into_iter()
+                .nth(pick)
+                .expect("the best view is among them");
+            images.push(task_image(&root, scene, tool, view)?);
+            queries += 1;
         }
         writer.write_task(&Task {
             task_id: format!("{task_name}/{t}"),
@@ -223,4 +227,119 @@ pub fn build(
     };
     write_manifest(out, &manifest)?;
     Ok(manifest)
+}
+
+fn too_few(out: &Path, task: &str, what: &str, got: usize, want: usize) -> DatasetError {
+    DatasetError::invalid(
+        out,
+        format!("task {task}: only {got} of {want} {what} images show the grasp part"),
+    )
+}
+
+/// Renders the custom set's scenes, numbered in the order they are made.
+struct SceneMaker<'a> {
+    cfg: &'a CustomConfig,
+    synth: &'a SynthConfig,
+    root: &'a GraspNetRoot,
+    fillers: &'a [&'a Model],
+    progress: &'a dyn Progress,
+    next_scene: u32,
+}
+
+impl SceneMaker<'_> {
+    /// Renders the next scene: one of `tools` among 2-4 distractors. Returns the scene number,
+    /// the tool's id and the views whose grasp part covers at least `min_area_fraction`, or
+    /// `None` when the tool found no room on the table or no view shows its grasp part.
+    fn make(
+        &mut self,
+        tools: &[&Model],
+        grasp_part: u8,
+    ) -> Result<Option<(u32, u32, Vec<View>)>, DatasetError> {
+        let scene_no = self.next_scene;
+        self.next_scene += 1;
+        let mut rng = StdRng::seed_from_u64(self.cfg.seed.wrapping_mul(1000) + scene_no as u64);
+        let tool = tools[rng.random_range(0..tools.len())];
+        let n_fill = rng.random_range(2..=4usize).min(self.fillers.len());
+        let mut chosen = vec![tool.id];
+        while chosen.len() < 1 + n_fill {
+            let f = self.fillers[rng.random_range(0..self.fillers.len())].id;
+            if !chosen.contains(&f) {
+                chosen.push(f);
+            }
+        }
+        let scene_models: Vec<Model> = chosen
+            .iter()
+            .map(|&id| build_model(self.synth, id))
+            .collect();
+        // write_scene draws its objects from the pool it is given: give it exactly these.
+        let one = SynthConfig {
+            objects_min: chosen.len() as u32,
+            objects_max: chosen.len() as u32,
+            ..self.synth.clone()
+        };
+        let summary = write_scene(&one, self.root, &scene_models, scene_no, &Silent)?;
+        self.progress.advance(1);
+        if !summary.placements.iter().any(|p| p.model == tool.id) {
+            return Ok(None);
+        }
+        let cam = crate::graspnet::SceneCamera::open(&self.root.scene_dir(scene_no), CAMERA)?;
+        let mut views = Vec::new();
+        for &f in &cam.frames {
+            let label = read_label_png(&cam.dir.join("label").join(format!("{f:04}.png")))?;
+            let parts = read_label_png(&parts_path(&cam.dir, f))?;
+            if parts.data.len() != label.data.len() {
+                return Err(DatasetError::invalid(
+                    parts_path(&cam.dir, f),
+                    "part label size differs from the label image",
+                ));
+            }
+            let mask: Vec<u8> = label
+                .data
+                .iter()
+                .zip(&parts.data)
+                .map(|(&l, &p)| {
+                    if l as u32 == tool.id + 1 && p == grasp_part {
+                        255
+                    } else {
+                        0
+                    }
+                })
+                .collect();
+            let area = mask.iter().filter(|&&v| v != 0).count();
+            if (area as f64) >= self.cfg.min_area_fraction * label.data.len() as f64 {
+                views.push(View {
+                    area,
+                    frame: f,
+                    width: label.width,
+                    height: label.height,
+                    mask,
+                });
+            }
+        }
+        Ok((!views.is_empty()).then_some((scene_no, tool.id, views)))
+    }
+}
+
+/// The shard row of one view.
+fn task_image(
+    root: &GraspNetRoot,
+    scene: u32,
+    tool: u32,
+    view: View,
+) -> Result<TaskImage, DatasetError> {
+    let cam = crate::graspnet::SceneCamera::open(&root.scene_dir(scene), CAMERA)?;
+    let rgb_path = cam.rgb_path(view.frame);
+    Ok(TaskImage {
+        scene,
+        frame: view.frame,
+        object: tool,
+        camera: CAMERA.into(),
+        width: view.width,
+        height: view.height,
+        intrinsics: cam.intrinsics,
+        camera_pose: cam.pose(view.frame)?,
+        image_png: std::fs::read(&rgb_path).map_err(|e| DatasetError::io(&rgb_path, e))?,
+        mask_png: encode_gray_png(view.width, view.height, &view.mask),
+        mask_area: view.area as u32,
+    })
 }

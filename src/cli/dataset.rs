@@ -25,6 +25,8 @@ Example (two small scenes for a quick look):\n  \
 gasflow dataset synth --out data/graspnet --scenes 2 --size 640x360 --frames 16\n\n\
 Example (GraspNet's shape: 1280x720, 256 frames a scene):\n  \
 gasflow dataset synth --out data/graspnet --scenes 100 --seed 1\n\n\
+Example (for GAS only: the 13 frames it reads, 0, 20, ..., 240, 20x less rendering):\n  \
+gasflow dataset synth --out data/graspnet --scenes 100 --size 640x360 --render-every 20\n\n\
 Re-running with the same arguments resumes: finished models, labels and frames are kept."
     )]
     Synth(SynthArgs),
@@ -45,10 +47,12 @@ Re-running resumes: shards that exist and read back are kept."
     /// Build the custom test set: the paper's five household tasks.
     #[command(
         long_about = "Build the custom test set: cup handle, drill grip, fork grip, screwdriver grip and \
-tennis racket grip, 12 images each (images 0-9 support, 10-11 query), ground truth from part \
-labels, in generated scenes unlike the training ones (new instances, other tables, lighting, \
-distractors and camera heights). Written as one GAS-format shard with a manifest; the scenes \
-stay in DIR/graspnet/.\n\n\
+tennis racket grip, ground truth from part labels, in generated scenes unlike the training ones \
+(new instances, other tables, lighting, distractors and camera heights). Per task, images 0-9 \
+are support (the best views of 4 scenes) and each further image is the query view of its own \
+scene (--query-scenes, default 12), with other instances of the object kind than the support \
+scenes show. Written as one GAS-format shard with a manifest; the scenes stay in \
+DIR/graspnet/.\n\n\
 Example:\n  gasflow dataset custom --out data/custom\n\n\
 Example (small, fast):\n  gasflow dataset custom --out data/custom-small --size 320x180"
     )]
@@ -109,6 +113,10 @@ pub struct SynthArgs {
     /// Frames per scene (GraspNet: 256; GAS uses 0, 20, ..., 240).
     #[arg(long, default_value_t = 256)]
     pub frames: u32,
+    /// Render only every Nth frame of the trajectory, keeping GraspNet's frame numbers
+    /// (`--render-every 20` renders exactly the 13 frames GAS reads, 0, 20, ..., 240).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub render_every: u32,
     /// Models in the pool (they cycle through the 11 kinds).
     #[arg(long, default_value_t = 33)]
     pub models: u32,
@@ -175,6 +183,9 @@ pub struct CustomArgs {
     pub size: Size,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Query scenes per task, one query image each.
+    #[arg(long, value_name = "N", default_value_t = 12, value_parser = clap::value_parser!(u32).range(1..))]
+    pub query_scenes: u32,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -224,6 +235,7 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 width: a.size.width,
                 height: a.size.height,
                 frames: a.frames,
+                render_every: a.render_every,
                 models: a.models,
                 objects_min,
                 objects_max,
@@ -286,6 +298,7 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 width: a.size.width,
                 height: a.size.height,
                 seed: a.seed,
+                query_scenes: a.query_scenes as usize,
                 ..CustomConfig::default()
             };
             let m = gasflow_datasets::custom::build(&a.out, &cfg, &Bars::new(!a.quiet))

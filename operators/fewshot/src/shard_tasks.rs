@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use gasflow_datasets::custom::CUSTOM_SUPPORT;
 use gasflow_datasets::gas::shards::{self, Manifest};
 use image::{GrayImage, RgbImage};
 
@@ -82,9 +83,8 @@ impl ShardTasks {
     }
 }
 
-/// The custom set's split name and support size (images 0-9 support, 10-11 query).
+/// The custom set's split name; its support is images 0-9, its query the rest.
 const CUSTOM_SPLIT: &str = "custom";
-const CUSTOM_SUPPORT: usize = 10;
 
 fn decode(task: &shards::Task, split: Split) -> Result<Task, FewshotError> {
     let bad =
