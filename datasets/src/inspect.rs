@@ -62,13 +62,24 @@ pub fn shard_files(
     Ok((v, None))
 }
 
-/// Reads every shard, collects statistics and draws up to `tiles` task images (the first
-/// image of each task) with mask overlays into `sheet` when given.
+/// Reads every shard, collects statistics and draws up to `tiles` task images with mask
+/// overlays into `sheet` when given: the first image of each task, or, when the manifest says
+/// there are fewer tasks than tiles, up to 8 images of each spread over the task.
 pub fn inspect(path: &Path, sheet: Option<&Path>, tiles: usize) -> Result<Report, DatasetError> {
     let (files, manifest) = shard_files(path)?;
     let mut report = Report::default();
     let tile_w = 256u32;
     let mut thumbs: Vec<image::RgbImage> = Vec::new();
+    // With a manifest the task count is known: a set of few tasks shows several images of each
+    // (spread over the task, so support and query alike), one row per task.
+    let tasks: usize = manifest
+        .as_ref()
+        .map_or(0, |m| m.shards.iter().map(|s| s.tasks as usize).sum());
+    let per_task = if tasks > 0 {
+        (tiles / tasks).clamp(1, 8)
+    } else {
+        1
+    };
     for f in &files {
         report.shards.push(
             f.file_name()
@@ -102,55 +113,13 @@ pub fn inspect(path: &Path, sheet: Option<&Path>, tiles: usize) -> Result<Report
                     st.min_mask_fraction.min(frac)
                 };
             }
-            if sheet.is_some()
-                && thumbs.len() < tiles
-                && let Some(im) = task.images.first()
-            {
-                {
-                    let what = format!("task {} image 0", task.task_id);
-                    let rgb =
-                        image::load_from_memory_with_format(&im.image_png, image::ImageFormat::Png)
-                            .map_err(|e| {
-                                DatasetError::invalid(
-                                    f,
-                                    format!("{what}: image is not a readable PNG: {e}"),
-                                )
-                            })?
-                            .to_rgb8();
-                    let mask =
-                        image::load_from_memory_with_format(&im.mask_png, image::ImageFormat::Png)
-                            .map_err(|e| {
-                                DatasetError::invalid(
-                                    f,
-                                    format!("{what}: mask is not a readable PNG: {e}"),
-                                )
-                            })?
-                            .to_luma8();
-                    if rgb.dimensions() != mask.dimensions() {
-                        return Err(DatasetError::invalid(
-                            f,
-                            format!(
-                                "{what}: image {:?} and mask {:?} differ in size",
-                                rgb.dimensions(),
-                                mask.dimensions()
-                            ),
-                        ));
+            if sheet.is_some() {
+                let n = task.images.len();
+                for j in 0..per_task.min(n) {
+                    if thumbs.len() < tiles {
+                        let index = j * n / per_task.min(n);
+                        thumbs.push(thumbnail(f, &task, index, tile_w)?);
                     }
-                    let mut over = rgb.clone();
-                    for (p, m) in over.pixels_mut().zip(mask.pixels()) {
-                        if m.0[0] > 127 {
-                            p.0 = [((p.0[0] as u16 + 255) / 2) as u8, p.0[1] / 2, p.0[2] / 2];
-                        }
-                    }
-                    let th = (tile_w as f64 * over.height() as f64 / over.width().max(1) as f64)
-                        .round()
-                        .max(1.0) as u32;
-                    thumbs.push(image::imageops::resize(
-                        &over,
-                        tile_w,
-                        th,
-                        image::imageops::FilterType::Triangle,
-                    ));
                 }
             }
             Ok(())
@@ -162,7 +131,8 @@ pub fn inspect(path: &Path, sheet: Option<&Path>, tiles: usize) -> Result<Report
         }
     }
     if let Some(sheet) = sheet {
-        let cols = 6u32.min(thumbs.len().max(1) as u32);
+        let cols = if per_task > 1 { per_task } else { 6 };
+        let cols = (cols as u32).min(thumbs.len().max(1) as u32);
         let th = thumbs.iter().map(|t| t.height()).max().unwrap_or(1);
         let rows = (thumbs.len() as u32).div_ceil(cols).max(1);
         let mut canvas = image::RgbImage::from_pixel(
@@ -185,4 +155,46 @@ pub fn inspect(path: &Path, sheet: Option<&Path>, tiles: usize) -> Result<Report
         report.contact_sheet = Some(sheet.to_path_buf());
     }
     Ok(report)
+}
+
+/// Image `index` of `task` with its mask in red, `tile_w` pixels wide.
+fn thumbnail(
+    f: &Path,
+    task: &crate::gas::shards::Task,
+    index: usize,
+    tile_w: u32,
+) -> Result<image::RgbImage, DatasetError> {
+    let im = &task.images[index];
+    let what = format!("task {} image {index}", task.task_id);
+    let rgb = image::load_from_memory_with_format(&im.image_png, image::ImageFormat::Png)
+        .map_err(|e| DatasetError::invalid(f, format!("{what}: image is not a readable PNG: {e}")))?
+        .to_rgb8();
+    let mask = image::load_from_memory_with_format(&im.mask_png, image::ImageFormat::Png)
+        .map_err(|e| DatasetError::invalid(f, format!("{what}: mask is not a readable PNG: {e}")))?
+        .to_luma8();
+    if rgb.dimensions() != mask.dimensions() {
+        return Err(DatasetError::invalid(
+            f,
+            format!(
+                "{what}: image {:?} and mask {:?} differ in size",
+                rgb.dimensions(),
+                mask.dimensions()
+            ),
+        ));
+    }
+    let mut over = rgb;
+    for (p, m) in over.pixels_mut().zip(mask.pixels()) {
+        if m.0[0] > 127 {
+            p.0 = [((p.0[0] as u16 + 255) / 2) as u8, p.0[1] / 2, p.0[2] / 2];
+        }
+    }
+    let th = (tile_w as f64 * over.height() as f64 / over.width().max(1) as f64)
+        .round()
+        .max(1.0) as u32;
+    Ok(image::imageops::resize(
+        &over,
+        tile_w,
+        th,
+        image::imageops::FilterType::Triangle,
+    ))
 }

@@ -208,3 +208,34 @@ fn generated_scene_reads_back() {
     assert_eq!(g.scenes[0].scene, 1);
     assert_eq!(root.scenes().unwrap(), vec![0, 1]);
 }
+
+#[test]
+fn render_every_keeps_graspnet_frame_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig {
+        frames: 9,
+        render_every: 4,
+        grasp_labels: false,
+        ..tiny_config()
+    };
+    let g = generate(&cfg, dir.path(), &Silent).unwrap();
+    assert_eq!(g.frames, 3);
+    let root = GraspNetRoot::new(dir.path());
+    let cam = gasflow_datasets::graspnet::SceneCamera::open(&root.scene_dir(0), "kinect").unwrap();
+    assert_eq!(cam.frames, vec![0, 4, 8]);
+    // The trajectory keeps every pose, so frame 8 is where it would be among 9 rendered.
+    let all = SynthConfig {
+        render_every: 1,
+        ..cfg.clone()
+    };
+    let dir_all = tempfile::tempdir().unwrap();
+    generate(&all, dir_all.path(), &Silent).unwrap();
+    let cam_all = gasflow_datasets::graspnet::SceneCamera::open(
+        &GraspNetRoot::new(dir_all.path()).scene_dir(0),
+        "kinect",
+    )
+    .unwrap();
+    assert_eq!(cam.pose(8).unwrap(), cam_all.pose(8).unwrap());
+    let rgb = |c: &gasflow_datasets::graspnet::SceneCamera| std::fs::read(c.rgb_path(8)).unwrap();
+    assert_eq!(rgb(&cam), rgb(&cam_all));
+}

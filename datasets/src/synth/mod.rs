@@ -26,7 +26,7 @@ use crate::graspnet::{GraspNetRoot, Mesh, read_ply, write_ply};
 use crate::{DatasetError, Progress};
 use grasps::{LabelConfig, label_model, sample_surface, scene_collision};
 use objects::{ObjectKind, PartMesh, PartsFile, build_object};
-use render::{Appearance, RenderScene, SceneLook, Sensor, View, render};
+use render::{Appearance, Material, RenderScene, SceneLook, Sensor, Texture, View, render};
 
 /// The Kinect intrinsics of GraspNet-1Billion at 1280x720 (fx, fy, cx, cy).
 pub const KINECT_K: [f64; 4] = [631.55, 631.21, 638.43, 366.50];
@@ -40,8 +40,11 @@ pub struct SynthConfig {
     pub first_scene: u32,
     pub width: u32,
     pub height: u32,
-    /// Frames per scene (GraspNet: 256).
+    /// Frames per scene (GraspNet: 256): the camera trajectory has this many poses.
     pub frames: u32,
+    /// Render only frames 0, N, 2N, ... of the trajectory (GAS uses 0, 20, ..., 240 of 256:
+    /// `render_every: 20` renders exactly those, with their GraspNet numbers).
+    pub render_every: u32,
     /// Models in the pool (`models/000` ...), cycling through `kinds`.
     pub models: u32,
     pub kinds: Vec<ObjectKind>,
@@ -72,6 +75,7 @@ impl Default for SynthConfig {
             width: 1280,
             height: 720,
             frames: 256,
+            render_every: 1,
             models: 33,
             kinds: ObjectKind::ALL.to_vec(),
             objects_min: 5,
@@ -90,6 +94,13 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
+    /// The frames rendered of each scene's trajectory: 0, `render_every`, ... below `frames`.
+    pub fn rendered_frames(&self) -> Vec<u32> {
+        (0..self.frames)
+            .step_by(self.render_every.max(1) as usize)
+            .collect()
+    }
+
     /// The intrinsics at this size: GraspNet's Kinect K scaled with the image (row-major 3x3).
     pub fn intrinsics(&self) -> [f64; 9] {
         let sx = self.width as f64 / 1280.0;
@@ -518,40 +529,105 @@ fn scene_to_render(
     RenderScene::new(&model_refs, objects, look)
 }
 
-/// A table colour (a grey level with a tint) and a light from above.
+/// A table (a grey level with a tint, any texture), a floor and a background, and a light
+/// from above with a colour temperature.
 fn random_look(cfg: &SynthConfig, rng: &mut impl Rng) -> SceneLook {
     let g = rng.random_range(cfg.table_brightness.0..=cfg.table_brightness.1);
     let tint = random_colour(rng);
     let ambient = rng.random_range(cfg.ambient.0..=cfg.ambient.1);
     let light_el = rng.random_range(0.9f32..1.45);
     let light_az = rng.random_range(0.0..std::f32::consts::TAU);
+    let table = random_material([0, 1, 2].map(|c| g * 0.8 + 0.2 * tint[c]), rng);
+    let floor_grey = rng.random_range(0.05..0.5f32);
+    let floor_tint = random_colour(rng);
+    let floor = random_material(
+        [0, 1, 2].map(|c| floor_grey * 0.7 + 0.3 * floor_tint[c] * floor_grey),
+        rng,
+    );
+    let background = [rng.random_range(0.01..0.3f32); 3];
+    let warm = rng.random_range(-1.0..1.0f32) * 0.12;
     SceneLook {
-        table_colour: [0, 1, 2].map(|c| g * 0.8 + 0.2 * tint[c]),
-        floor_colour: [0.2, 0.2, 0.22],
+        table,
+        floor,
+        background,
         light_dir: Vec3::new(
             light_el.cos() * light_az.cos(),
             light_el.cos() * light_az.sin(),
             light_el.sin(),
         ),
+        light_colour: [1.0 + warm, 1.0, 1.0 - warm],
         ambient,
         diffuse: (1.0 - ambient) * rng.random_range(0.8..1.0),
-        specular: rng.random_range(0.0..0.25),
+        vignetting: rng.random_range(0.0..0.35),
     }
 }
 
-/// A colour per part of a `kind`, and stripes on some objects.
-fn random_appearance(kind: ObjectKind, rng: &mut impl Rng) -> Appearance {
-    let part_colours = kind.parts().iter().map(|_| random_colour(rng)).collect();
-    let striped = rng.random_bool(0.4);
-    Appearance {
-        part_colours,
-        stripe_period: if striped {
-            rng.random_range(0.01..0.04)
-        } else {
-            0.0
-        },
-        stripe_contrast: rng.random_range(0.2..0.5),
+/// A material of `colour` with a random texture and highlight.
+fn random_material(colour: [f32; 3], rng: &mut impl Rng) -> Material {
+    Material {
+        colour,
+        texture: random_texture(rng),
+        specular: rng.random_range(0.0..0.35),
+        shininess: rng.random_range(8.0..80.0),
     }
+}
+
+/// Plain 40 % of the time, else stripes (any direction), value noise, checks or grain.
+fn random_texture(rng: &mut impl Rng) -> Texture {
+    match rng.random_range(0..10u32) {
+        0..=3 => Texture::Plain,
+        4 | 5 => {
+            let axis = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            )
+            .normalize_or(Vec3::X);
+            Texture::Stripes {
+                axis,
+                period: rng.random_range(0.005..0.04),
+                contrast: rng.random_range(0.15..0.5),
+            }
+        }
+        6 | 7 => Texture::Noise {
+            scale: rng.random_range(0.003..0.03),
+            contrast: rng.random_range(0.2..0.6),
+        },
+        8 => Texture::Checker {
+            period: rng.random_range(0.005..0.03),
+            contrast: rng.random_range(0.15..0.4),
+        },
+        _ => Texture::Grain {
+            contrast: rng.random_range(0.05..0.2),
+        },
+    }
+}
+
+/// The materials of an object's parts, so that no part can be told by its colour alone:
+/// a third of the objects are one material throughout (as a mug is, handle and all), a fifth
+/// are shades of one colour with one texture, the rest a material per part.
+fn random_appearance(kind: ObjectKind, rng: &mut impl Rng) -> Appearance {
+    let parts = kind.parts().len();
+    let scheme = rng.random_range(0.0..1.0f32);
+    let part_materials = if scheme < 0.35 {
+        vec![random_material(random_colour(rng), rng); parts]
+    } else if scheme < 0.55 {
+        let base = random_material(random_colour(rng), rng);
+        (0..parts)
+            .map(|_| {
+                let shade = rng.random_range(0.45..1.3f32);
+                Material {
+                    colour: base.colour.map(|c| (c * shade).min(1.0)),
+                    ..base
+                }
+            })
+            .collect()
+    } else {
+        (0..parts)
+            .map(|_| random_material(random_colour(rng), rng))
+            .collect()
+    };
+    Appearance { part_materials }
 }
 
 /// What the frames of a scene share.
@@ -569,12 +645,14 @@ struct SceneFrames<'a> {
 }
 
 impl SceneFrames<'_> {
-    /// Writes the frame of every camera pose, in parallel, and returns how many it rendered:
+    /// Writes the frames of `render_every` along the camera poses, in parallel, and returns how many it rendered:
     /// a frame whose rgb image exists was written by an earlier run (rgb is written last).
     fn write_all(&self, poses: &[Pose], progress: &dyn Progress) -> Result<u64, DatasetError> {
         let skipped = std::sync::atomic::AtomicU64::new(0);
-        (0..poses.len())
-            .into_par_iter()
+        let frames = self.cfg.rendered_frames();
+        frames
+            .par_iter()
+            .map(|&i| i as usize)
             .try_for_each(|i| -> Result<(), DatasetError> {
                 let rgb_path = self.frame_path("rgb", i as u32, "png");
                 if rgb_path.is_file() {
@@ -585,7 +663,7 @@ impl SceneFrames<'_> {
                 progress.advance(1);
                 Ok(())
             })?;
-        Ok(poses.len() as u64 - skipped.into_inner())
+        Ok(frames.len() as u64 - skipped.into_inner())
     }
 
     /// `<camera>/<folder>/NNNN.<extension>`.
@@ -643,8 +721,8 @@ impl SceneFrames<'_> {
             depth_noise_mm: cfg.depth_noise_mm,
             missing_fraction: cfg.missing_fraction,
             grazing_cos: 0.08,
-            rgb_noise: 2.0,
             exposure: frng.random_range(0.9..1.1),
+            rgb_noise: frng.random_range(1.0..5.0),
         };
         render(
             &self.render_scene,
@@ -832,10 +910,10 @@ pub fn generate(
             ),
         ));
     }
-    if cfg.width == 0 || cfg.height == 0 || cfg.frames == 0 {
+    if cfg.width == 0 || cfg.height == 0 || cfg.frames == 0 || cfg.render_every == 0 {
         return Err(DatasetError::invalid(
             out,
-            "image size and frame count must be positive",
+            "image size, frame count and render-every must be positive",
         ));
     }
     let root = GraspNetRoot::new(out);
@@ -847,7 +925,8 @@ pub fn generate(
     progress.finish();
     let model_seconds = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
-    progress.start("frames", cfg.scenes as u64 * cfg.frames as u64);
+    let frames = cfg.scenes as u64 * cfg.rendered_frames().len() as u64;
+    progress.start("frames", frames);
     let mut out_scenes = Vec::new();
     for s in cfg.first_scene..cfg.first_scene + cfg.scenes {
         out_scenes.push(write_scene(cfg, &root, &models, s, progress)?);
@@ -857,7 +936,7 @@ pub fn generate(
         scenes: out_scenes,
         model_seconds,
         scene_seconds: t1.elapsed().as_secs_f64(),
-        frames: cfg.scenes as u64 * cfg.frames as u64,
+        frames,
     })
 }
 

@@ -1,6 +1,13 @@
 //! Ray-cast rendering of a generated scene with parry3d: depth (uint16 mm, sensor-like noise
-//! and missing pixels), label (object id + 1), RGB (Lambert + specular shading, per-object
-//! colours and stripe textures, lighting variation) and part labels (part index + 1).
+//! and missing pixels), label (object id + 1), RGB and part labels (part index + 1).
+//!
+//! RGB: smooth shading (normals interpolated across edges under 40 degrees, creases kept),
+//! hard shadows of a directional light, Lambert + Blinn-Phong per material, procedural
+//! textures in the object's own frame (stripes, value noise, checks, grain), a tinted light,
+//! vignetting, exposure and sensor noise. Depth uses only the geometry, so the look never
+//! changes a depth image.
+
+use std::collections::HashMap;
 
 use parry3d::math::{Pose, Vec3};
 use parry3d::query::{Ray, RayCast};
@@ -18,31 +25,120 @@ pub enum Owner {
     Floor,
 }
 
-/// How one object looks.
+/// A procedural surface pattern, evaluated in the surface's own frame (metres).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Texture {
+    Plain,
+    /// Bands across `axis` (unit), `period` metres apart, darkening by up to `contrast`.
+    Stripes {
+        axis: Vec3,
+        period: f32,
+        contrast: f32,
+    },
+    /// Two octaves of value noise with features of about `scale` metres.
+    Noise {
+        scale: f32,
+        contrast: f32,
+    },
+    /// A 3-D checkerboard of `period`-metre cells.
+    Checker {
+        period: f32,
+        contrast: f32,
+    },
+    /// Fine wavy grain along x, as of wood.
+    Grain {
+        contrast: f32,
+    },
+}
+
+impl Texture {
+    /// Brightness multiplier at `p`, in `1 - contrast ..= 1`.
+    pub fn at(&self, p: Vec3) -> f32 {
+        use std::f32::consts::TAU;
+        match *self {
+            Texture::Plain => 1.0,
+            Texture::Stripes {
+                axis,
+                period,
+                contrast,
+            } => 1.0 - contrast * (0.5 + 0.5 * (p.dot(axis) * TAU / period).sin()),
+            Texture::Noise { scale, contrast } => {
+                let q = p / scale;
+                let n = 0.65 * value_noise(q) + 0.35 * value_noise(q * 2.7 + Vec3::splat(17.0));
+                1.0 - contrast * n
+            }
+            Texture::Checker { period, contrast } => {
+                let c = (p / period).floor();
+                let odd = (c.x as i64 + c.y as i64 + c.z as i64).rem_euclid(2) == 1;
+                if odd { 1.0 - contrast } else { 1.0 }
+            }
+            Texture::Grain { contrast } => {
+                let s = (p.x * 90.0 + (p.y * 7.0).sin() * 2.0).sin();
+                1.0 - contrast * (0.5 + 0.5 * s)
+            }
+        }
+    }
+}
+
+/// Trilinear value noise in 0..1 on the integer lattice, smoothstep-interpolated.
+fn value_noise(p: Vec3) -> f32 {
+    let cell = p.floor();
+    let f = p - cell;
+    let w = f * f * (Vec3::splat(3.0) - 2.0 * f);
+    let corner = |dx: i64, dy: i64, dz: i64| {
+        let h = (cell.x as i64 + dx).wrapping_mul(0x9E37_79B9)
+            ^ (cell.y as i64 + dy).wrapping_mul(0x85EB_CA6B)
+            ^ (cell.z as i64 + dz).wrapping_mul(0xC2B2_AE35);
+        let h = (h as u64 ^ (h as u64 >> 29)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        ((h >> 40) & 0xFFFF) as f32 / 65535.0
+    };
+    let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
+    let x00 = lerp(corner(0, 0, 0), corner(1, 0, 0), w.x);
+    let x10 = lerp(corner(0, 1, 0), corner(1, 1, 0), w.x);
+    let x01 = lerp(corner(0, 0, 1), corner(1, 0, 1), w.x);
+    let x11 = lerp(corner(0, 1, 1), corner(1, 1, 1), w.x);
+    lerp(lerp(x00, x10, w.y), lerp(x01, x11, w.y), w.z)
+}
+
+/// What a surface is made of.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Material {
+    /// Linear RGB in 0..1.
+    pub colour: [f32; 3],
+    pub texture: Texture,
+    /// Strength and exponent of the Blinn-Phong highlight.
+    pub specular: f32,
+    pub shininess: f32,
+}
+
+/// How one object looks: a material per part (parts may share one).
 #[derive(Clone, Debug)]
 pub struct Appearance {
-    /// Linear RGB in 0..1 per part.
-    pub part_colours: Vec<[f32; 3]>,
-    /// Stripe texture: period in metres along the model x axis (0 = plain) and contrast.
-    pub stripe_period: f32,
-    pub stripe_contrast: f32,
+    pub part_materials: Vec<Material>,
 }
 
 /// The lighting and look of a scene.
 #[derive(Clone, Debug)]
 pub struct SceneLook {
-    pub table_colour: [f32; 3],
-    pub floor_colour: [f32; 3],
+    pub table: Material,
+    pub floor: Material,
+    /// Linear RGB where a ray hits nothing.
+    pub background: [f32; 3],
     /// Direction towards the light, table frame (unit).
     pub light_dir: Vec3,
+    /// Colour of the light (white balance), about 1 per channel.
+    pub light_colour: [f32; 3],
     pub ambient: f32,
     pub diffuse: f32,
-    pub specular: f32,
+    /// Brightness lost at the image corners (0 = none).
+    pub vignetting: f32,
 }
 
 /// Everything the renderer needs, in the table frame.
 pub struct RenderScene {
     pub shape: TriMesh,
+    /// Per triangle, the shading normal at each corner (table frame, unit).
+    pub corner_normals: Vec<[Vec3; 3]>,
     pub owners: Vec<Owner>,
     pub parts: Vec<u8>,
     /// Per object: GraspNet object id, model-to-table pose, appearance.
@@ -96,15 +192,75 @@ impl RenderScene {
             Vec3::new(3.0, 3.0, -0.7),
             Owner::Floor,
         );
+        let corner_normals = corner_normals(&verts, &tris);
         let shape = TriMesh::new(verts, tris).expect("scene mesh is valid");
         Self {
             shape,
+            corner_normals,
             owners,
             parts,
             objects,
             look,
         }
     }
+}
+
+/// Shading normals: at each corner of a triangle, the area-weighted mean of the normals of the
+/// triangles around that point (vertices welded by position) that lie within 40 degrees of
+/// the triangle's own, so curved surfaces look smooth and creases stay sharp.
+fn corner_normals(verts: &[Vec3], tris: &[[u32; 3]]) -> Vec<[Vec3; 3]> {
+    let face: Vec<Vec3> = tris
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| verts[i as usize]);
+            (b - a).cross(c - a)
+        })
+        .collect();
+    let key = |v: Vec3| (v * 1e5).round().to_array().map(|x| x as i64);
+    let mut around: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (f, t) in tris.iter().enumerate() {
+        for &i in t {
+            around
+                .entry(key(verts[i as usize]))
+                .or_default()
+                .push(f as u32);
+        }
+    }
+    let cos_limit = 40f32.to_radians().cos();
+    tris.iter()
+        .enumerate()
+        .map(|(f, t)| {
+            let own = face[f].normalize_or_zero();
+            t.map(|i| {
+                let sum: Vec3 = around[&key(verts[i as usize])]
+                    .iter()
+                    .map(|&g| face[g as usize])
+                    .filter(|n| n.normalize_or_zero().dot(own) >= cos_limit)
+                    .sum();
+                let n = sum.normalize_or_zero();
+                if n == Vec3::ZERO { own } else { n }
+            })
+        })
+        .collect()
+}
+
+/// The shading normal of triangle `tri` at `p` (on it): its corner normals weighted by the
+/// barycentric coordinates of `p`.
+fn shading_normal(scene: &RenderScene, tri: usize, p: Vec3) -> Option<Vec3> {
+    let t = scene.shape.indices().get(tri)?;
+    let v = scene.shape.vertices();
+    let [a, b, c] = t.map(|i| v[i as usize]);
+    let (e0, e1, ep) = (b - a, c - a, p - a);
+    let (d00, d01, d11) = (e0.dot(e0), e0.dot(e1), e1.dot(e1));
+    let (d20, d21) = (ep.dot(e0), ep.dot(e1));
+    let den = d00 * d11 - d01 * d01;
+    if den.abs() < 1e-20 {
+        return None;
+    }
+    let wb = (d11 * d20 - d01 * d21) / den;
+    let wc = (d00 * d21 - d01 * d20) / den;
+    let [na, nb, nc] = scene.corner_normals[tri];
+    Some((na * (1.0 - wb - wc) + nb * wb + nc * wc).normalize_or_zero())
 }
 
 /// A pinhole camera: intrinsics and its pose in the table frame (camera to table;
@@ -178,6 +334,7 @@ pub fn render(scene: &RenderScene, view: &View, sensor: &Sensor, seed: u64) -> F
     let origin = view.pose.translation;
     let look = &scene.look;
     let inv_poses: Vec<Pose> = scene.objects.iter().map(|(_, p, _)| p.inverse()).collect();
+    let corner = (cx * cx + cy * cy).max(1.0);
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
@@ -185,12 +342,15 @@ pub fn render(scene: &RenderScene, view: &View, sensor: &Sensor, seed: u64) -> F
             let dir = view.pose.rotation * dc;
             let ray = Ray::new(origin, dir);
             let noise_rgb = gauss(&mut rng) * sensor.rgb_noise;
+            let (du, dv) = (u as f32 - cx, v as f32 - cy);
+            let gain = sensor.exposure * (1.0 - look.vignetting * (du * du + dv * dv) / corner);
             let Some(hit) = scene
                 .shape
                 .cast_ray_and_get_normal(&Pose::IDENTITY, &ray, 6.0, false)
             else {
-                for c in 0..3 {
-                    f.rgb[i * 3 + c] = (20.0 + noise_rgb).clamp(0.0, 255.0) as u8;
+                for (c, b) in look.background.iter().enumerate() {
+                    let s = srgb(b * gain) as f32 + noise_rgb;
+                    f.rgb[i * 3 + c] = s.clamp(0.0, 255.0) as u8;
                 }
                 continue;
             };
@@ -204,34 +364,43 @@ pub fn render(scene: &RenderScene, view: &View, sensor: &Sensor, seed: u64) -> F
             }
             f.true_depth[i] = z;
             let owner = scene.owners.get(tri).copied().unwrap_or(Owner::Floor);
-            let base = match owner {
+            let (material, local) = match owner {
                 Owner::Object(k) => {
                     let (id, _, app) = &scene.objects[k as usize];
                     let part = scene.parts[tri];
                     f.label[i] = (*id + 1).min(255) as u8;
                     f.parts[i] = part + 1;
-                    let mut c = app.part_colours[part as usize % app.part_colours.len()];
-                    if app.stripe_period > 0.0 {
-                        let local = inv_poses[k as usize] * p;
-                        let s =
-                            0.5 + 0.5 * (local.x * std::f32::consts::TAU / app.stripe_period).sin();
-                        let m = 1.0 - app.stripe_contrast * s;
-                        c = c.map(|x| x * m);
-                    }
-                    c
+                    let m = &app.part_materials[part as usize % app.part_materials.len()];
+                    (m, inv_poses[k as usize] * p)
                 }
-                Owner::Table => {
-                    let grain = 0.96 + 0.04 * (p.x * 90.0 + (p.y * 7.0).sin() * 2.0).sin();
-                    look.table_colour.map(|x| x * grain)
-                }
-                Owner::Floor => look.floor_colour,
+                Owner::Table => (&look.table, p),
+                Owner::Floor => (&look.floor, p),
             };
-            let lambert = n.dot(look.light_dir).max(0.0);
-            let half = (look.light_dir - dn).normalize_or_zero();
-            let spec = n.dot(half).max(0.0).powf(40.0) * look.specular;
-            let shade = (look.ambient + look.diffuse * lambert) * sensor.exposure;
-            for (c, b) in base.iter().enumerate() {
-                let s = srgb(b * shade + spec) as f32 + noise_rgb;
+            let pattern = material.texture.at(local);
+            // The shading normal faces the camera as the geometric one does.
+            let mut ns = shading_normal(scene, tri, p).unwrap_or(n);
+            if ns.dot(n) < 0.0 {
+                ns = -ns;
+            }
+            let towards = look.light_dir;
+            let lit = n.dot(towards) > 0.0
+                && !scene.shape.intersects_ray(
+                    &Pose::IDENTITY,
+                    &Ray::new(p + n * 1e-4, towards),
+                    6.0,
+                );
+            let (lambert, spec) = if lit {
+                let half = (towards - dn).normalize_or_zero();
+                let highlight = ns.dot(half).max(0.0).powf(material.shininess);
+                (ns.dot(towards).max(0.0), highlight * material.specular)
+            } else {
+                (0.0, 0.0)
+            };
+            for c in 0..3 {
+                let light = look.light_colour[c];
+                let diffuse =
+                    material.colour[c] * pattern * (look.ambient + look.diffuse * lambert);
+                let s = srgb((diffuse + spec) * light * gain) as f32 + noise_rgb;
                 f.rgb[i * 3 + c] = s.clamp(0.0, 255.0) as u8;
             }
             let grazing = n.dot(-dn) < sensor.grazing_cos;
@@ -244,4 +413,68 @@ pub fn render(scene: &RenderScene, view: &View, sensor: &Sensor, seed: u64) -> F
         }
     }
     f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn textures_stay_in_range() {
+        let textures = [
+            Texture::Plain,
+            Texture::Stripes {
+                axis: Vec3::X,
+                period: 0.02,
+                contrast: 0.4,
+            },
+            Texture::Noise {
+                scale: 0.01,
+                contrast: 0.5,
+            },
+            Texture::Checker {
+                period: 0.01,
+                contrast: 0.3,
+            },
+            Texture::Grain { contrast: 0.1 },
+        ];
+        for t in textures {
+            let (mut lo, mut hi) = (f32::MAX, f32::MIN);
+            for k in 0..2000 {
+                let p = Vec3::new(
+                    k as f32 * 0.0013,
+                    (k % 37) as f32 * 0.0021,
+                    -0.003 * k as f32,
+                );
+                let v = t.at(p);
+                (lo, hi) = (lo.min(v), hi.max(v));
+            }
+            assert!(lo >= 0.0 && hi <= 1.0 + 1e-6, "{t:?}: {lo}..{hi}");
+            if t != Texture::Plain {
+                assert!(hi - lo > 0.05, "{t:?} varies: {lo}..{hi}");
+            }
+        }
+    }
+
+    #[test]
+    fn smooth_normals_bend_across_a_shallow_edge_and_not_a_crease() {
+        // Two triangles meeting at 20 degrees along the x axis, and a third at 90.
+        let a = 20f32.to_radians();
+        let verts = vec![
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, -a.cos(), a.sin()),
+            Vec3::new(0.0, 0.0, -1.0),
+        ];
+        let tris = vec![[0, 1, 2], [0, 3, 1], [0, 4, 1]];
+        let n = corner_normals(&verts, &tris);
+        let flat0 = Vec3::Z;
+        // Corner 0 of the first triangle averages with the second (20 degrees), not the third.
+        let c = n[0][0];
+        assert!(c.dot(flat0) < 0.999 && c.dot(flat0) > 0.97, "{c:?}");
+        assert!(c.y > 0.0 && c.z > 0.0, "{c:?}");
+        // Its far corner (vertex 2) touches only itself.
+        assert!((n[0][2] - flat0).length() < 1e-6);
+    }
 }
