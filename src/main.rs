@@ -115,7 +115,9 @@ Ctrl-C stops after the current iteration with a checkpoint; continue with:
     /// Adapt a meta-checkpoint to k shots per task and report mIoU per task (and overlays).
     #[command(after_help = "\
 Prints the paper's tables: 1 (one row per --run: loss, augmentation), 2 (per task), 3 (per shot
-count), with the paper's custom-set figures beside ours; JSON and overlay PNGs land in each run.
+count), with the paper's custom-set figures beside ours. Every mIoU is followed by its 95 %
+bootstrap interval over query images, [lo, hi]: when two runs' intervals overlap, the query
+images cannot tell them apart. JSON and overlay PNGs land in each run.
 
 Example (the custom set's five tasks, 1 / 5 / 10 shots, against the same U-Net not meta-trained):
   gasflow dataset custom --out data/custom --size 640x360

@@ -43,7 +43,7 @@ pub struct EvalArgs {
     #[arg(long, value_name = "PIXELS", value_parser = clap::value_parser!(u32).range(1..))]
     pub image_size: Option<u32>,
     /// Support = images 0..N, query = the rest, for every task. Default: the custom set's
-    /// tasks use 0-9 / 10-11, GAS tasks the paper's 0,2,4,6,8 / 1,3,5,7 (so at most 5 shots;
+    /// tasks use 0-9 / 10 and up, GAS tasks the paper's 0,2,4,6,8 / 1,3,5,7 (so at most 5 shots;
     /// the paper's GAS 8-shot figure is `--support-first 8`).
     #[arg(long, value_name = "N")]
     pub support_first: Option<usize>,
