@@ -509,6 +509,30 @@ fn zip_options() -> zip::write::FileOptions {
         .large_file(true)
 }
 
+/// Writes `data` as the compressed member `NAME.npy` of `npz`. npyz writes one element at a
+/// time; the buffer hands zip's deflater large writes instead (each small write cleared its
+/// 32 KB output buffer again: 83 % of the time of a scene's collision labels went there).
+fn write_member<T: npyz::AutoSerialize>(
+    npz: &mut npyz::npz::NpzWriter<io::BufWriter<std::fs::File>>,
+    name: &str,
+    shape: &[u64],
+    data: impl IntoIterator<Item = T>,
+) -> io::Result<()> {
+    use std::io::Write;
+    npz.zip_writer()
+        .start_file(npyz::npz::file_name_from_array_name(name), zip_options())
+        .map_err(io::Error::other)?;
+    let mut buffer = io::BufWriter::with_capacity(1 << 16, npz.zip_writer());
+    let mut w = npyz::WriteOptions::<T>::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(&mut buffer)
+        .begin_nd()?;
+    w.extend(data)?;
+    w.finish()?;
+    buffer.flush()
+}
+
 /// Writes `grasp_label/NNN_labels.npz` (compressed, like `np.savez_compressed`).
 pub fn write_grasp_labels(path: &Path, labels: &GraspLabels) -> Result<(), DatasetError> {
     let np = labels.points.len();
@@ -524,51 +548,26 @@ pub fn write_grasp_labels(path: &Path, labels: &GraspLabels) -> Result<(), Datas
     let io = |e: io::Error| DatasetError::io(path, e);
     let mut npz = npyz::npz::NpzWriter::create(path).map_err(io)?;
     let grid = [NUM_VIEWS as u64, NUM_ANGLES as u64, NUM_DEPTHS as u64];
-    {
-        let mut w = npz
-            .array::<f32>("points", zip_options())
-            .map_err(io)?
-            .default_dtype()
-            .shape(&[np as u64, 3])
-            .begin_nd()
-            .map_err(io)?;
-        w.extend(labels.points.iter().flatten().copied())
-            .map_err(io)?;
-        w.finish().map_err(io)?;
-    }
-    {
-        let mut w = npz
-            .array::<f32>("offsets", zip_options())
-            .map_err(io)?
-            .default_dtype()
-            .shape(&[np as u64, grid[0], grid[1], grid[2], 3])
-            .begin_nd()
-            .map_err(io)?;
-        w.extend(labels.offsets.iter().copied()).map_err(io)?;
-        w.finish().map_err(io)?;
-    }
-    {
-        let mut w = npz
-            .array::<bool>("collision", zip_options())
-            .map_err(io)?
-            .default_dtype()
-            .shape(&[np as u64, grid[0], grid[1], grid[2]])
-            .begin_nd()
-            .map_err(io)?;
-        w.extend(labels.collision.iter().copied()).map_err(io)?;
-        w.finish().map_err(io)?;
-    }
-    {
-        let mut w = npz
-            .array::<f32>("scores", zip_options())
-            .map_err(io)?
-            .default_dtype()
-            .shape(&[np as u64, grid[0], grid[1], grid[2]])
-            .begin_nd()
-            .map_err(io)?;
-        w.extend(labels.scores.iter().copied()).map_err(io)?;
-        w.finish().map_err(io)?;
-    }
+    let np = np as u64;
+    let points = labels.points.iter().flatten().copied();
+    write_member(&mut npz, "points", &[np, 3], points).map_err(io)?;
+    let cells = [np, grid[0], grid[1], grid[2]];
+    let offsets = labels.offsets.iter().copied();
+    write_member(
+        &mut npz,
+        "offsets",
+        &[np, grid[0], grid[1], grid[2], 3],
+        offsets,
+    )
+    .map_err(io)?;
+    write_member(
+        &mut npz,
+        "collision",
+        &cells,
+        labels.collision.iter().copied(),
+    )
+    .map_err(io)?;
+    write_member(&mut npz, "scores", &cells, labels.scores.iter().copied()).map_err(io)?;
     npz.zip_writer()
         .finish()
         .map_err(|e| DatasetError::invalid(path, format!("cannot finish zip: {e}")))?;
@@ -588,15 +587,8 @@ pub fn write_collision_labels(path: &Path, per_object: &[Vec<bool>]) -> Result<(
             ));
         }
         let np = (c.len() / GRID) as u64;
-        let mut w = npz
-            .array::<bool>(&format!("arr_{i}"), zip_options())
-            .map_err(io)?
-            .default_dtype()
-            .shape(&[np, NUM_VIEWS as u64, NUM_ANGLES as u64, NUM_DEPTHS as u64])
-            .begin_nd()
-            .map_err(io)?;
-        w.extend(c.iter().copied()).map_err(io)?;
-        w.finish().map_err(io)?;
+        let shape = [np, NUM_VIEWS as u64, NUM_ANGLES as u64, NUM_DEPTHS as u64];
+        write_member(&mut npz, &format!("arr_{i}"), &shape, c.iter().copied()).map_err(io)?;
     }
     npz.zip_writer()
         .finish()
