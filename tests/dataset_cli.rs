@@ -100,7 +100,7 @@ fn custom_set_from_part_labels() {
 #[test]
 fn help_teaches_and_flags_parse() {
     let mut cmd = Cli::command();
-    for verb in ["synth", "gas", "custom", "inspect"] {
+    for verb in ["synth", "gas", "custom", "inspect", "merge"] {
         let sub = cmd.find_subcommand_mut(verb).unwrap();
         let help = sub.render_long_help().to_string();
         assert!(
@@ -121,6 +121,31 @@ fn help_teaches_and_flags_parse() {
         _ => panic!(),
     }
     assert!(Cli::try_parse_from(["dataset", "synth", "--out", "x", "--size", "640by360"]).is_err());
+    // Job arrays: parts count from 0, and a bad part says so.
+    let c = Cli::try_parse_from([
+        "dataset",
+        "gas",
+        "--graspnet",
+        "g",
+        "--out",
+        "s",
+        "--part",
+        "2/4",
+    ])
+    .unwrap();
+    match c.cmd {
+        DatasetCommand::Gas(a) => assert_eq!(a.part.map(|p| (p.index, p.count)), Some((2, 4))),
+        _ => panic!(),
+    }
+    let e = Cli::try_parse_from(["dataset", "synth", "--out", "x", "--part", "4/4"])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("count from 0"), "{e}");
+    assert!(
+        Cli::try_parse_from(["dataset", "merge"]).is_err(),
+        "merge needs PARTS"
+    );
     let c = Cli::try_parse_from([
         "dataset",
         "gas",

@@ -4,35 +4,21 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
+mod common;
+
 use gasflow_datasets::Silent;
 use gasflow_datasets::gas::shards::{
     for_each_task, read_manifest, read_task, sha256_file, shard_counts, task_index,
 };
 use gasflow_datasets::gas::{GasConfig, SplitRule, assign_splits, build, spread};
 use gasflow_datasets::graspnet::{GraspNetRoot, read_rgb_png};
-use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::{SynthConfig, generate};
 
 const W: u32 = 320;
 const H: u32 = 180;
 
 fn synth_config() -> SynthConfig {
-    let mut cfg = SynthConfig {
-        scenes: 3,
-        width: W,
-        height: H,
-        frames: 6,
-        models: 3,
-        kinds: vec![ObjectKind::BoxDistractor, ObjectKind::Can, ObjectKind::Ball],
-        objects_min: 2,
-        objects_max: 3,
-        seed: 5,
-        camera_distance: (0.4, 0.45),
-        ..SynthConfig::default()
-    };
-    cfg.labels.points = 40;
-    cfg.labels.collision_samples = 800;
-    cfg
+    common::simple_kinds(3, W, H, 6, 40)
 }
 
 fn gas_config() -> GasConfig {

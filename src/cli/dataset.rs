@@ -9,8 +9,9 @@ use super::progress::Bars;
 
 use gasflow_datasets::custom::CustomConfig;
 use gasflow_datasets::gas::mask::BlurVariant;
-use gasflow_datasets::gas::{GasConfig, SplitRule};
+use gasflow_datasets::gas::{GasConfig, Part, SplitRule};
 use gasflow_datasets::synth::SynthConfig;
+use gasflow_datasets::synth::label_cache::LabelCache;
 
 #[derive(Debug, clap::Subcommand)]
 pub enum DatasetCommand {
@@ -57,6 +58,19 @@ Example:\n  gasflow dataset custom --out data/custom\n\n\
 Example (small, fast):\n  gasflow dataset custom --out data/custom-small --size 320x180"
     )]
     Custom(CustomArgs),
+    /// Join the parts of a job array (`gas --part I/N`) into one checked shard directory.
+    #[command(
+        long_about = "Join the parts of a GAS job array into one shard directory: reads every \
+manifest.part-I-of-N.json in PARTS, checks that each part 0..N-1 is there once, that all were \
+built with the same settings from the same scenes, and that every planned shard exists once \
+with the SHA-256 its part recorded; then writes manifest.json (copying shards from other \
+directories into --out).\n\n\
+Example (4 machines sharing data/):\n  \
+gasflow dataset synth --out data/graspnet --scenes 200 --render-every 20 --part I/4   # I = 0..3\n  \
+gasflow dataset gas --graspnet data/graspnet --out data/gas --part I/4               # I = 0..3\n  \
+gasflow dataset merge data/gas"
+    )]
+    Merge(MergeArgs),
     /// Print counts and statistics of shards and draw a contact sheet.
     #[command(
         long_about = "Print counts and statistics of a shard directory (or one .parquet shard): tasks, \
@@ -129,6 +143,19 @@ pub struct SynthArgs {
     /// Labelled surface points per model.
     #[arg(long, default_value_t = 192)]
     pub grasp_points: usize,
+    /// One part of a job array, I/N counted from 0: this run makes the I-th of N contiguous
+    /// shares of the scenes (and the whole model pool, which every part needs). Parts may write
+    /// into one shared root at the same time.
+    #[arg(long, value_name = "I/N")]
+    pub part: Option<Part>,
+    /// Where labelled models are kept and looked up across roots and runs (default:
+    /// $GASFLOW_LABEL_CACHE, else $XDG_CACHE_HOME/gasflow/grasp-labels, else
+    /// ~/.cache/gasflow/grasp-labels).
+    #[arg(long, value_name = "DIR", conflicts_with = "no_label_cache")]
+    pub label_cache: Option<PathBuf>,
+    /// Label every model afresh and keep no copy.
+    #[arg(long)]
+    pub no_label_cache: bool,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -170,8 +197,24 @@ pub struct GasArgs {
     pub frame_step: u32,
     #[arg(long, value_name = "FRAME", default_value_t = 240)]
     pub last_frame: u32,
+    /// One part of a job array, I/N counted from 0: builds every Nth shard of the plan from
+    /// the I-th, and `manifest.part-I-of-N.json` instead of `manifest.json`. Every part must
+    /// see the whole GraspNet root; join the parts with `gasflow dataset merge`.
+    #[arg(long, value_name = "I/N")]
+    pub part: Option<Part>,
     #[arg(long)]
     pub quiet: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// Directories holding parts (their shards and manifest.part-I-of-N.json files).
+    #[arg(value_name = "PARTS", required = true)]
+    pub parts: Vec<PathBuf>,
+    /// The merged shard directory (default: the first PARTS directory); shards that lie
+    /// elsewhere are copied into it.
+    #[arg(long, value_name = "SHARDS")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -240,8 +283,20 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 objects_min,
                 objects_max,
                 seed: a.seed,
+                label_cache: if a.no_label_cache {
+                    None
+                } else {
+                    a.label_cache
+                        .or_else(LabelCache::default_dir)
+                        .map(LabelCache::new)
+                },
                 ..SynthConfig::default()
             };
+            if let Some(part) = a.part {
+                let share = part.range(a.scenes);
+                cfg.first_scene = a.first_scene + share.start;
+                cfg.scenes = share.end - share.start;
+            }
             cfg.labels.points = a.grasp_points;
             let g = gasflow_datasets::synth::generate(&cfg, &a.out, &Bars::new(!a.quiet))
                 .with_context(|| format!("generating scenes into {}", a.out.display()))?;
@@ -276,20 +331,44 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 frame_step: a.frame_step,
                 last_frame: a.last_frame,
             };
-            let m = gasflow_datasets::gas::build(&a.graspnet, &a.out, &cfg, &Bars::new(!a.quiet))
-                .with_context(|| {
-                format!("building GAS shards from {}", a.graspnet.display())
-            })?;
-            for s in &m.shards {
+            let context = || format!("building GAS shards from {}", a.graspnet.display());
+            let bars = Bars::new(!a.quiet);
+            let (shards, manifest) = match a.part {
+                Some(part) => {
+                    let m =
+                        gasflow_datasets::gas::build_part(&a.graspnet, &a.out, &cfg, part, &bars)
+                            .with_context(context)?;
+                    (m.shards, gasflow_datasets::gas::part_manifest_name(part))
+                }
+                None => {
+                    let m = gasflow_datasets::gas::build(&a.graspnet, &a.out, &cfg, &bars)
+                        .with_context(context)?;
+                    (
+                        m.shards,
+                        gasflow_datasets::gas::shards::MANIFEST_NAME.to_string(),
+                    )
+                }
+            };
+            for s in &shards {
                 println!(
                     "{}  {:>5} tasks {:>6} images  {}",
                     s.name, s.tasks, s.rows, s.split
                 );
             }
+            println!("manifest: {}", a.out.join(manifest).display());
+        }
+        DatasetCommand::Merge(a) => {
+            let out = a.out.clone().unwrap_or_else(|| a.parts[0].clone());
+            let m = gasflow_datasets::gas::merge(&a.parts, &out)
+                .with_context(|| format!("merging parts into {}", out.display()))?;
+            let (tasks, rows): (u64, u64) = m
+                .shards
+                .iter()
+                .fold((0, 0), |(t, r), s| (t + s.tasks as u64, r + s.rows as u64));
             println!(
-                "manifest: {}",
-                a.out
-                    .join(gasflow_datasets::gas::shards::MANIFEST_NAME)
+                "{} shards, {tasks} tasks, {rows} images: {}",
+                m.shards.len(),
+                out.join(gasflow_datasets::gas::shards::MANIFEST_NAME)
                     .display()
             );
         }

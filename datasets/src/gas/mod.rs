@@ -2,6 +2,7 @@
 //! paper's code does (`REFERENCE.md` §3), written as Parquet shards.
 
 pub mod mask;
+pub mod merge;
 pub mod shards;
 
 use std::path::Path;
@@ -12,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::graspnet::{Grasp, GraspNetRoot, LabelImage, Scene, decode_object_grasps};
 use crate::{DatasetError, Progress};
 use mask::{BlurVariant, GrayImage, grasp_area, grasp_location_map, object_mask};
+pub use merge::{PART_FORMAT, PartManifest, merge, part_manifest_name};
 use shards::{
     MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
     sha256_file, shard_counts, write_manifest,
@@ -308,6 +310,81 @@ pub fn build(
     cfg: &GasConfig,
     progress: &dyn Progress,
 ) -> Result<Manifest, DatasetError> {
+    let (manifest, _) = build_shards(graspnet, out, cfg, None, progress)?;
+    write_manifest(out, &manifest)?;
+    Ok(manifest)
+}
+
+/// One part of a job array: `index` of `count`, counted from 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Part {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Part {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!("`{s}`: expected I/N with 0 <= I < N, e.g. 0/4 ... 3/4 (parts count from 0)")
+        };
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (usize, usize) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Part { index, count })
+    }
+}
+
+impl Part {
+    /// The contiguous share of `total` items (scenes) that this part takes: `start..end`.
+    pub fn range(&self, total: u32) -> std::ops::Range<u32> {
+        let at = |k: usize| (total as u64 * k as u64 / self.count as u64) as u32;
+        at(self.index)..at(self.index + 1)
+    }
+}
+
+/// Builds part `part` of the GAS shards: the shards of the deterministic plan whose index
+/// modulo `part.count` is `part.index`, and `manifest.part-I-of-N.json` listing them with the
+/// whole plan. Every part must see the same GraspNet root (shared storage); `merge` checks
+/// and joins the parts' manifests into `manifest.json`.
+pub fn build_part(
+    graspnet: &Path,
+    out: &Path,
+    cfg: &GasConfig,
+    part: Part,
+    progress: &dyn Progress,
+) -> Result<PartManifest, DatasetError> {
+    let (manifest, plan) = build_shards(graspnet, out, cfg, Some(part), progress)?;
+    let pm = PartManifest {
+        format: PART_FORMAT.into(),
+        part: part.index,
+        parts: part.count,
+        source: manifest.source,
+        plan,
+        shards: manifest.shards,
+    };
+    let path = out.join(part_manifest_name(part));
+    let text = serde_json::to_string_pretty(&pm).expect("serialisable");
+    crate::synth::write_atomic(&path, |p| {
+        std::fs::write(p, &text).map_err(|e| DatasetError::io(p, e))
+    })?;
+    Ok(pm)
+}
+
+/// Builds the planned shards (all, or one part's) and returns their manifest (not written)
+/// and the names of the whole plan.
+fn build_shards(
+    graspnet: &Path,
+    out: &Path,
+    cfg: &GasConfig,
+    part: Option<Part>,
+    progress: &dyn Progress,
+) -> Result<(Manifest, Vec<String>), DatasetError> {
     let root = GraspNetRoot::new(graspnet);
     let scenes = root.scenes()?;
     if scenes.is_empty() {
@@ -341,10 +418,18 @@ pub fn build(
             plan.push((format!("gas-{split}-{i:05}.parquet"), split, chunk.to_vec()));
         }
     }
+    let names: Vec<String> = plan.iter().map(|p| p.0.clone()).collect();
+    let mine: Vec<(String, &'static str, Vec<u32>)> = plan
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| part.is_none_or(|p| i % p.count == p.index))
+        .map(|(_, entry)| entry)
+        .collect();
     let frames_per_scene = (cfg.last_frame / cfg.frame_step.max(1) + 1) as u64;
-    progress.start("gas frames", scenes.len() as u64 * frames_per_scene);
+    let my_scenes: usize = mine.iter().map(|m| m.2.len()).sum();
+    progress.start("gas frames", my_scenes as u64 * frames_per_scene);
     let mut entries = Vec::new();
-    for (name, split, members) in plan {
+    for (name, split, members) in mine {
         let path = out.join(&name);
         if path.is_file()
             && let Ok((rows, tasks)) = shard_counts(&path)
@@ -385,6 +470,5 @@ pub fn build(
         source,
         shards: entries,
     };
-    write_manifest(out, &manifest)?;
-    Ok(manifest)
+    Ok((manifest, names))
 }

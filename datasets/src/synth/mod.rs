@@ -5,6 +5,7 @@
 //! `scenes/scene_XXXX/<camera>/gasflow_parts/NNNN.png` (part index + 1 per pixel).
 
 pub mod grasps;
+pub mod label_cache;
 pub mod objects;
 pub mod render;
 
@@ -25,6 +26,7 @@ use crate::graspnet::scene::{FrameMeta, write_meta};
 use crate::graspnet::{GraspNetRoot, Mesh, read_ply, write_ply};
 use crate::{DatasetError, Progress};
 use grasps::{LabelConfig, label_model, sample_surface, scene_collision};
+use label_cache::LabelCache;
 use objects::{ObjectKind, PartMesh, PartsFile, build_object};
 use render::{Appearance, Material, RenderScene, SceneLook, Sensor, Texture, View, render};
 
@@ -65,6 +67,10 @@ pub struct SynthConfig {
     pub ambient: (f32, f32),
     /// Tables: grey level range of their base colour.
     pub table_brightness: (f32, f32),
+    /// Where labelled models are kept across roots and runs (not a setting of the data: the
+    /// labels are the same with or without it).
+    #[serde(skip)]
+    pub label_cache: Option<label_cache::LabelCache>,
 }
 
 impl Default for SynthConfig {
@@ -89,6 +95,7 @@ impl Default for SynthConfig {
             labels: LabelConfig::default(),
             ambient: (0.25, 0.45),
             table_brightness: (0.35, 0.75),
+            label_cache: None,
         }
     }
 }
@@ -141,7 +148,8 @@ pub fn write_atomic(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    // The process id keeps writers of the same file apart (parts of a job array share models).
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
     write(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
 }
@@ -206,12 +214,25 @@ pub fn write_models(
             })?;
         }
         if cfg.grasp_labels && !label.is_file() {
-            let g = label_model(
-                &model.part_mesh.mesh,
-                &cfg.labels,
-                mix(cfg.seed, 2, id as u64),
-            );
-            write_atomic(&label, |p| write_grasp_labels(p, &g.labels))?;
+            let seed = mix(cfg.seed, 2, id as u64);
+            let cache = cfg.label_cache.as_ref();
+            let key = cache.map(|_| LabelCache::key(&model.part_mesh.mesh, &cfg.labels, seed));
+            let cached = match (cache, &key) {
+                (Some(c), Some(k)) => c.fetch(k, &label)?,
+                _ => false,
+            };
+            if cached {
+                progress.note(&format!(
+                    "model {id:03}: labels from {}",
+                    cache.map_or(Path::new(""), |c| c.dir()).display()
+                ));
+            } else {
+                let g = label_model(&model.part_mesh.mesh, &cfg.labels, seed);
+                write_atomic(&label, |p| write_grasp_labels(p, &g.labels))?;
+                if let (Some(c), Some(k)) = (cache, &key) {
+                    c.store(k, &label)?;
+                }
+            }
         }
         progress.advance(1);
         out.push(model);
@@ -854,6 +875,13 @@ pub fn check_settings(out: &Path, cfg: &SynthConfig) -> Result<(), DatasetError>
         let text = std::fs::read_to_string(&path).map_err(|e| DatasetError::io(&path, e))?;
         let mut have: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| DatasetError::invalid(&path, format!("not a settings file: {e}")))?;
+        // A setting added since the root was made reads as its default.
+        let defaults = serde_json::to_value(SynthConfig::default()).expect("serialisable");
+        if let (Some(h), Some(d)) = (have.as_object_mut(), defaults.as_object()) {
+            for (k, v) in d {
+                h.entry(k.clone()).or_insert_with(|| v.clone());
+            }
+        }
         strip(&mut have);
         if have != want {
             let differs: Vec<String> = want
