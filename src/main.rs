@@ -129,6 +129,18 @@ Example (predicted masks for the grasp bench):
   gasflow eval --run models/gas-small --shards data/custom --shots 10 --masks-out out/pred
   gasflow bench grasp --scenes data/custom/graspnet --masks out/pred")]
     Eval(gasflow::cli::eval::EvalArgs),
+    /// Choose the adaptation steps per shot count on validation tasks (writes RUN/adaptation.json).
+    #[command(after_help = "\
+Adapts every validation task at each shot count with each candidate number of steps, prints
+mIoU with 95 % bootstrap intervals, and writes the best steps per shot count (fewer on a tie) to
+RUN/adaptation.json, which `gasflow eval` and `fewshot/segment` then use unless --steps / the
+`steps` param is given. Test and custom tasks are refused: the figures reported on them must
+not have chosen the settings.
+
+Example:
+  gasflow tune --run models/gas-small --shards data/gas --split val --shots 1,5,10 --steps 1,5,12,30,60
+  gasflow eval --run models/gas-small --shards data/custom --shots 1,5,10")]
+    Tune(gasflow::cli::tune::TuneArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
     /// custom test set, and a look inside shards.
     #[command(subcommand)]
@@ -276,6 +288,10 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Train(args) => {
             gasflow::cli::train::run_train(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Tune(args) => {
+            gasflow::cli::tune::run_tune(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Eval(args) => {

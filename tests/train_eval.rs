@@ -6,8 +6,10 @@ use std::path::Path;
 
 use gasflow::cli::eval::{EvalArgs, run_eval};
 use gasflow::cli::train::{TrainArgs, run_train};
+use gasflow::cli::tune::{TuneArgs, run_tune};
 use gasflow_datasets::gas::shards::{self, Manifest, ShardEntry, ShardWriter, TaskImage};
 use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
+use gasflow_fewshot::tuning::StepsChoice;
 
 fn write_split(dir: &Path, split: &str, seed: u64, n: usize) -> ShardEntry {
     let name = format!("{split}-00000.parquet");
@@ -221,4 +223,49 @@ fn train_resume_and_eval_on_shards() {
         serde_json::from_str(&std::fs::read_to_string(&tables).unwrap()).unwrap();
     assert_eq!(runs[0]["summary"][0]["shots"], 8);
     assert_eq!(runs[0]["adaptation"]["image_size"], 24);
+
+    // Steps chosen per shot count on the validation tasks, then used by eval.
+    let tune = TuneArgs {
+        run: run.clone(),
+        shards: eight.shards.clone(),
+        split: "val".into(),
+        shots: vec![1, 3],
+        steps: vec![2, 1],
+        tasks: None,
+        image_size: None,
+        dry_run: false,
+        quiet: true,
+        device: gasflow_fewshot::Device::flex(),
+    };
+    run_tune(&tune).unwrap();
+    let choice = StepsChoice::load(&run).unwrap().expect("written");
+    assert!(choice.chosen_on.contains("val"), "{}", choice.chosen_on);
+    assert_eq!(choice.steps.keys().copied().collect::<Vec<_>>(), vec![1, 3]);
+    assert!(choice.steps.values().all(|s| [1, 2].contains(s)));
+    run_eval(&EvalArgs {
+        shots: vec![1, 5],
+        steps: None,
+        support_first: None,
+        image_size: None,
+        masks_out: None,
+        json: Some(tables.clone()),
+        ..eight
+    })
+    .unwrap();
+    let runs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&tables).unwrap()).unwrap();
+    assert_eq!(runs[0]["steps"]["1"], choice.steps[&1]);
+    assert_eq!(
+        runs[0]["steps"]["5"], choice.steps[&3],
+        "5 shots take 3's steps"
+    );
+    for split in ["test", "custom"] {
+        let e = run_tune(&TuneArgs {
+            split: split.into(),
+            ..tune.clone()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("validation tasks"), "{e}");
+    }
 }

@@ -9,6 +9,7 @@ use gasflow_fewshot::interval::{Interval, miou_interval};
 use gasflow_fewshot::overlay::overlay;
 use gasflow_fewshot::reptile::TaskSource;
 use gasflow_fewshot::shard_tasks::ShardTasks;
+use gasflow_fewshot::tuning::StepsChoice;
 use gasflow_fewshot::{Device, checkpoint};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -34,7 +35,8 @@ pub struct EvalArgs {
     /// Split to evaluate (`test`, `val`, `custom`); default: all tasks of the shards.
     #[arg(long)]
     pub split: Option<String>,
-    /// Adaptation steps (default: the run's `inner_steps_test`, paper: 60).
+    /// Adaptation steps (default: those `gasflow tune` chose for each shot count, the run's
+    /// `adaptation.json`; without it the run's `inner_steps_test`, paper: 60).
     #[arg(long)]
     pub steps: Option<usize>,
     /// Side of the square input the support and query images are resized to for adaptation
@@ -83,6 +85,8 @@ struct RunEval {
     augmentation: bool,
     shards: String,
     adaptation: AdaptConfig,
+    /// The adaptation steps used per shot count.
+    steps: std::collections::BTreeMap<usize, usize>,
     summary: Vec<ShotRow>,
     tasks: Vec<ScoredTask>,
 }
@@ -100,7 +104,7 @@ struct ScoredTask {
 
 /// The mean IoU of tasks (mean over tasks of each one's mean over its query images), plain or
 /// after outlier elimination, with its 95 % bootstrap interval over query images.
-fn summarise<'a>(
+pub(crate) fn summarise<'a>(
     scores: impl Iterator<Item = &'a TaskScore>,
     elim: bool,
 ) -> (f64, Option<Interval>) {
@@ -163,12 +167,21 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         let loaded =
             checkpoint::load(run, &device).with_context(|| format!("--run {}", run.display()))?;
         let mut config = AdaptConfig::test_of(&loaded.config.reptile);
-        if let Some(steps) = args.steps {
-            config.steps = steps;
-        }
         if let Some(size) = args.image_size {
             config.image_size = size;
         }
+        let choice = match args.steps {
+            Some(_) => None,
+            None => StepsChoice::load(run)?,
+        };
+        let steps: std::collections::BTreeMap<usize, usize> = args
+            .shots
+            .iter()
+            .map(|&k| {
+                let chosen = choice.as_ref().and_then(|c| c.steps_for(k));
+                (k, args.steps.or(chosen).unwrap_or(config.steps))
+            })
+            .collect();
         let dir = if run.is_dir() {
             run.clone()
         } else {
@@ -184,12 +197,16 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
             let task = tasks.decode(&meta)?;
             for (&shots, scores) in args.shots.iter().zip(&mut per_shot) {
                 bar.set_message(format!("{} {shots}-shot {}", dir.display(), meta.task_id));
+                let shot_config = AdaptConfig {
+                    steps: steps[&shots],
+                    ..config.clone()
+                };
                 let (score, predictions) = evaluate_task_predictions(
                     &loaded.model,
                     &loaded.adam,
                     &task,
                     shots,
-                    &config,
+                    &shot_config,
                     &device,
                 )?;
                 for (q, (&qi, p)) in task.query_indices().iter().zip(&predictions).enumerate() {
@@ -247,6 +264,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
             augmentation: loaded.config.reptile.augment.enabled,
             shards: args.shards.display().to_string(),
             adaptation: config,
+            steps,
             summary,
             tasks: scored,
         };
@@ -432,10 +450,10 @@ fn tables(runs: &[RunEval], max_shots: usize, elim: bool, custom: bool) -> Strin
 }
 
 /// Width of a table cell: `0.311 [0.250, 0.372]`.
-const CELL: usize = 20;
+pub(crate) const CELL: usize = 20;
 
 /// One right-aligned table cell: the mIoU to 3 decimals with its interval, or `-`.
-fn cell(t: &mut String, value: Option<(f64, Option<Interval>)>) {
+pub(crate) fn cell(t: &mut String, value: Option<(f64, Option<Interval>)>) {
     use std::fmt::Write;
     let text = match value {
         Some((m, Some(ci))) => format!("{m:.3} [{:.3}, {:.3}]", ci.lo, ci.hi),

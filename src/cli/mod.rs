@@ -1,7 +1,8 @@
 //! The verbs of `gasflow` that are not dataflows: their arguments (clap), progress bars and
 //! printed tables, around the libraries that do the work.
 //!
-//! - [`train`], [`eval`]: meta-training and evaluation of the few-shot U-Net;
+//! - [`train`], [`eval`], [`tune`]: meta-training, evaluation and the choice of adaptation
+//!   steps of the few-shot U-Net;
 //! - [`dataset`]: generating and inspecting datasets;
 //! - [`progress`]: the progress bars of long work.
 
@@ -9,6 +10,7 @@ pub mod dataset;
 pub mod eval;
 pub mod progress;
 pub mod train;
+pub mod tune;
 
 use gasflow_fewshot::Device;
 

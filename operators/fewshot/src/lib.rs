@@ -20,6 +20,7 @@ pub mod segment_operator;
 pub mod shard_tasks;
 pub mod synthetic;
 pub mod task;
+pub mod tuning;
 pub mod weights;
 
 pub use adam::{AdamSettings, InnerAdam};

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::adapt::{AdaptConfig, AdaptedModel, adapt};
 use crate::checkpoint::{self, checkpoint_path};
 use crate::outlier::eliminate_outliers;
+use crate::tuning::StepsChoice;
 use crate::{Device, InnerAdam, UNet};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
@@ -69,7 +70,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ParamDoc::optional(
             "steps",
             "integer",
-            "inner steps of the adaptation; without it, the run's test-time inner steps (60 in the paper)",
+            "inner steps of the adaptation; without it, the steps `gasflow tune` chose for the number of demonstrations (the run's adaptation.json), else the run's test-time inner steps (60 in the paper)",
         ),
         ParamDoc::optional(
             "image_size",
@@ -136,6 +137,9 @@ struct Meta {
     model: UNet,
     adam: InnerAdam,
     config: AdaptConfig,
+    /// Steps per shot count chosen on validation tasks (`adaptation.json`), unless `steps`
+    /// is given.
+    steps_by_shots: Option<StepsChoice>,
     device: Device,
 }
 
@@ -181,12 +185,16 @@ impl State {
             .expect("no adaptation runs, so the meta-model is here");
         let shots = images.len();
         let handle = tokio::task::spawn_blocking(move || {
+            let mut config = m.config.clone();
+            if let Some(steps) = m.steps_by_shots.as_ref().and_then(|c| c.steps_for(shots)) {
+                config.steps = steps;
+            }
             let r = adapt(
                 &m.model,
                 m.adam.clone(),
                 &images,
                 &masks,
-                &m.config,
+                &config,
                 &m.device,
             );
             (m, r)
@@ -219,10 +227,15 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         let mut config = AdaptConfig::test_of(&loaded.config.reptile);
         config.steps = params.steps.unwrap_or(config.steps);
         config.image_size = params.image_size.unwrap_or(config.image_size);
+        let steps_by_shots = match params.steps {
+            Some(_) => None,
+            None => StepsChoice::load(&params.checkpoint)?,
+        };
         Ok(Meta {
             model: loaded.model,
             adam: loaded.adam,
             config,
+            steps_by_shots,
             device,
         })
     })
