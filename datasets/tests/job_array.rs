@@ -170,3 +170,22 @@ fn labels_come_from_the_cache() {
     generate(&fresh, &tmp.path().join("three"), &Silent).unwrap();
     assert!(std::fs::read(label("three", 0)).unwrap() != planted);
 }
+
+#[test]
+fn a_resumed_build_rebuilds_shards_whose_scenes_moved() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    generate(&synth_config(4), &src, &Silent).unwrap();
+    let out = tmp.path().join("gas");
+    build(&src, &out, &gas_config(), &Silent).unwrap();
+    // Two more scenes: the val and test shards now stand for scenes 4 and 5, not 2 and 3.
+    let more = SynthConfig {
+        first_scene: 4,
+        scenes: 2,
+        ..synth_config(4)
+    };
+    generate(&more, &src, &Silent).unwrap();
+    let resumed = build(&src, &out, &gas_config(), &Silent).unwrap();
+    let fresh = build(&src, &tmp.path().join("fresh"), &gas_config(), &Silent).unwrap();
+    assert_eq!(resumed, fresh);
+}

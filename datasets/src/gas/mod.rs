@@ -376,6 +376,19 @@ pub fn build_part(
     Ok(pm)
 }
 
+/// Whether every task of the shard at `path` is of `split` and from one of `scenes`: a shard
+/// of an earlier run is kept only then (with scenes added to the root, a name may now stand
+/// for other scenes).
+fn holds_only(path: &Path, split: &str, scenes: &[u32]) -> bool {
+    let scene_of =
+        |id: &str| -> Option<u32> { id.strip_prefix("scene_")?.split('/').next()?.parse().ok() };
+    shards::task_index(path).is_ok_and(|tasks| {
+        tasks
+            .iter()
+            .all(|t| t.split == split && scene_of(&t.task_id).is_some_and(|s| scenes.contains(&s)))
+    })
+}
+
 /// Builds the planned shards (all, or one part's) and returns their manifest (not written)
 /// and the names of the whole plan.
 fn build_shards(
@@ -433,6 +446,7 @@ fn build_shards(
         let path = out.join(&name);
         if path.is_file()
             && let Ok((rows, tasks)) = shard_counts(&path)
+            && holds_only(&path, split, &members)
         {
             progress.advance(members.len() as u64 * frames_per_scene);
             progress.note(&format!("kept {name}"));
