@@ -39,9 +39,8 @@ pub struct CustomConfig {
     pub width: u32,
     pub height: u32,
     pub seed: u64,
-    /// Support images per task (images `0..support_images` of the task).
-    pub support_images: usize,
-    /// Scenes the support images are spread over (the views that show the grasp part best).
+    /// Scenes the support images (images `0..CUSTOM_SUPPORT` of each task) are spread over:
+    /// the views that show the grasp part best.
     pub support_scenes: usize,
     /// Query scenes per task, one image each (the images after the support ones). They are
     /// other arrangements with other instances of the task's object kind than the support
@@ -63,7 +62,6 @@ impl Default for CustomConfig {
             width: 1280,
             height: 720,
             seed: 7,
-            support_images: 10,
             support_scenes: 4,
             query_scenes: 12,
             instances_per_kind: 4,
@@ -92,14 +90,6 @@ pub fn build(
     cfg: &CustomConfig,
     progress: &dyn Progress,
 ) -> Result<Manifest, DatasetError> {
-    if cfg.support_images != CUSTOM_SUPPORT {
-        return Err(DatasetError::invalid(
-            out,
-            format!(
-                "support_images must be {CUSTOM_SUPPORT}: readers split custom tasks at image {CUSTOM_SUPPORT}"
-            ),
-        ));
-    }
     if cfg.support_scenes == 0 || cfg.query_scenes == 0 || cfg.instances_per_kind < 2 {
         return Err(DatasetError::invalid(
             out,
@@ -108,7 +98,7 @@ pub fn build(
     }
     let src = out.join("graspnet");
     let root = GraspNetRoot::new(&src);
-    let per_scene = cfg.support_images.div_ceil(cfg.support_scenes);
+    let per_scene = CUSTOM_SUPPORT.div_ceil(cfg.support_scenes);
     // Distractors unlike training: only boxes, balls, cans, hammers and knives besides the tool.
     let distractors = [
         ObjectKind::BoxDistractor,
@@ -162,7 +152,7 @@ pub fn build(
         let grasp_part = kind.grasp_part().expect("task kinds have a grasp part") + 1;
         let mut images: Vec<TaskImage> = Vec::new();
         let mut attempts = 0;
-        while images.len() < cfg.support_images {
+        while images.len() < CUSTOM_SUPPORT {
             attempts += 1;
             if attempts > cfg.support_scenes * 4 {
                 return Err(too_few(
@@ -170,7 +160,7 @@ pub fn build(
                     task_name,
                     "support",
                     images.len(),
-                    cfg.support_images,
+                    CUSTOM_SUPPORT,
                 ));
             }
             let Some((scene, tool, mut views)) = scenes.make(support_tools, grasp_part)? else {
@@ -178,7 +168,7 @@ pub fn build(
             };
             views.sort_by(|a, b| b.area.cmp(&a.area).then(a.frame.cmp(&b.frame)));
             for view in views.into_iter().take(per_scene) {
-                if images.len() < cfg.support_images {
+                if images.len() < CUSTOM_SUPPORT {
                     images.push(task_image(&root, scene, tool, view)?);
                 }
             }
