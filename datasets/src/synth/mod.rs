@@ -215,22 +215,21 @@ pub fn write_models(
         }
         if cfg.grasp_labels && !label.is_file() {
             let seed = mix(cfg.seed, 2, id as u64);
-            let cache = cfg.label_cache.as_ref();
-            let key = cache.map(|_| LabelCache::key(&model.part_mesh.mesh, &cfg.labels, seed));
-            let cached = match (cache, &key) {
-                (Some(c), Some(k)) => c.fetch(k, &label)?,
-                _ => false,
+            let cached = cfg.label_cache.as_ref().map(|cache| {
+                let key = LabelCache::key(&model.part_mesh.mesh, &cfg.labels, seed);
+                (cache, key)
+            });
+            let hit = match &cached {
+                Some((cache, key)) => cache.fetch(key, &label)?,
+                None => false,
             };
-            if cached {
-                progress.note(&format!(
-                    "model {id:03}: labels from {}",
-                    cache.map_or(Path::new(""), |c| c.dir()).display()
-                ));
+            if hit {
+                progress.note(&format!("model {id:03}: labels from the cache"));
             } else {
                 let g = label_model(&model.part_mesh.mesh, &cfg.labels, seed);
                 write_atomic(&label, |p| write_grasp_labels(p, &g.labels))?;
-                if let (Some(c), Some(k)) = (cache, &key) {
-                    c.store(k, &label)?;
+                if let Some((cache, key)) = &cached {
+                    cache.store(key, &label)?;
                 }
             }
         }
