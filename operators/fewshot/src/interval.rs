@@ -1,10 +1,12 @@
 //! 95 % bootstrap intervals of a mean IoU over query images.
 //!
 //! The statistic is the one the tables print: the mean over tasks of each task's mean IoU over
-//! its query images. A resample draws, for every task independently, as many query images as
-//! it has, with replacement (a bootstrap stratified by task), so the interval says how much
-//! the figure would move with other query images of the same tasks. It does not cover the
-//! choice of tasks. The stream is seeded: the same scores always give the same interval.
+//! its query images. A resample is two-stage, as for clustered data: it draws as many tasks as
+//! there are, with replacement, then, within each drawn task, as many of its query images as
+//! it has, with replacement. So the interval says how much the figure would move with other
+//! query images, of these or of like tasks: with one query image a task (GAS at 8 shots) it is
+//! the plain bootstrap over images, and a single task's row resamples its images only. The
+//! stream is seeded: the same scores always give the same interval.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,8 +23,8 @@ pub struct Interval {
 }
 
 /// The 95 % percentile bootstrap interval of the mean over `tasks` of each task's mean IoU,
-/// resampling every task's query images with replacement. `None` when there are no tasks or a
-/// task has no query image.
+/// resampling tasks, then each drawn task's query images, with replacement. `None` when there
+/// are no tasks or a task has no query image.
 pub fn miou_interval(tasks: &[&[f64]]) -> Option<Interval> {
     if tasks.is_empty() || tasks.iter().any(|t| t.is_empty()) {
         return None;
@@ -30,9 +32,9 @@ pub fn miou_interval(tasks: &[&[f64]]) -> Option<Interval> {
     let mut rng = ChaCha8Rng::seed_from_u64(0x9A5F_1047);
     let mut means: Vec<f64> = (0..RESAMPLES)
         .map(|_| {
-            tasks
-                .iter()
-                .map(|ious| {
+            (0..tasks.len())
+                .map(|_| {
+                    let ious = tasks[rng.random_range(0..tasks.len())];
                     (0..ious.len())
                         .map(|_| ious[rng.random_range(0..ious.len())])
                         .sum::<f64>()
@@ -74,12 +76,23 @@ mod tests {
     }
 
     #[test]
-    fn stratified_by_task() {
-        // Two tasks, each constant: resampling inside a task cannot move its mean.
+    fn two_stage_over_tasks_and_images() {
+        // One query image a task: the plain bootstrap over those images (not a point).
+        let singles: Vec<[f64; 1]> = (0..50).map(|i| [(i % 2) as f64]).collect();
+        let refs: Vec<&[f64]> = singles.iter().map(|s| &s[..]).collect();
+        let i = miou_interval(&refs).unwrap();
+        assert!(i.lo < 0.4 && i.hi > 0.6, "{i:?}");
+        // Constant tasks that differ: only the draw of tasks moves the mean.
         let (a, b) = ([0.2, 0.2], [0.8, 0.8, 0.8]);
         let i = miou_interval(&[&a, &b]).unwrap();
         assert!(
-            (i.lo - 0.5).abs() < 1e-12 && (i.hi - 0.5).abs() < 1e-12,
+            i.lo < 0.5 && i.hi > 0.5 && i.lo >= 0.2 && i.hi <= 0.8 + 1e-12,
+            "{i:?}"
+        );
+        // Equal constant tasks: nothing moves it.
+        let i = miou_interval(&[&a, &a]).unwrap();
+        assert!(
+            (i.lo - 0.2).abs() < 1e-12 && (i.hi - 0.2).abs() < 1e-12,
             "{i:?}"
         );
         assert_eq!(miou_interval(&[&a, &[]]), None);
