@@ -16,7 +16,7 @@ use crate::gas::shards::{
     MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
     sha256_file, write_manifest,
 };
-use crate::graspnet::{GraspNetRoot, read_label_png};
+use crate::graspnet::{GraspNetRoot, SceneCamera, read_label_png};
 use crate::synth::objects::ObjectKind;
 use crate::synth::{
     CAMERA, Model, SynthConfig, build_model, parts_path, write_models, write_scene,
@@ -163,13 +163,14 @@ pub fn build(
                     CUSTOM_SUPPORT,
                 ));
             }
-            let Some((scene, tool, mut views)) = scenes.make(support_tools, grasp_part)? else {
+            let Some((scene, cam, tool, mut views)) = scenes.make(support_tools, grasp_part)?
+            else {
                 continue;
             };
             views.sort_by(|a, b| b.area.cmp(&a.area).then(a.frame.cmp(&b.frame)));
             for view in views.into_iter().take(per_scene) {
                 if images.len() < CUSTOM_SUPPORT {
-                    images.push(task_image(&root, scene, tool, view)?);
+                    images.push(task_image(scene, &cam, tool, view)?);
                 }
             }
         }
@@ -180,7 +181,7 @@ pub fn build(
             if attempts > cfg.query_scenes * 4 {
                 return Err(too_few(out, task_name, "query", queries, cfg.query_scenes));
             }
-            let Some((scene, tool, views)) = scenes.make(query_tools, grasp_part)? else {
+            let Some((scene, cam, tool, views)) = scenes.make(query_tools, grasp_part)? else {
                 continue;
             };
             let best = views.iter().map(|v| v.area).max().unwrap_or(0);
@@ -191,7 +192,7 @@ pub fn build(
                 .into_iter()
                 .nth(pick)
                 .expect("the best view is among them");
-            images.push(task_image(&root, scene, tool, view)?);
+            images.push(task_image(scene, &cam, tool, view)?);
             queries += 1;
         }
         writer.write_task(&Task {
@@ -237,14 +238,14 @@ struct SceneMaker<'a> {
 }
 
 impl SceneMaker<'_> {
-    /// Renders the next scene: one of `tools` among 2-4 distractors. Returns the scene number,
-    /// the tool's id and the views whose grasp part covers at least `min_area_fraction`, or
+    /// Renders the next scene: one of `tools` among 2-4 distractors. Returns the scene number, its
+    /// camera, the tool's id and the views whose grasp part covers at least `min_area_fraction`, or
     /// `None` when the tool found no room on the table or no view shows its grasp part.
     fn make(
         &mut self,
         tools: &[&Model],
         grasp_part: u8,
-    ) -> Result<Option<(u32, u32, Vec<View>)>, DatasetError> {
+    ) -> Result<Option<(u32, SceneCamera, u32, Vec<View>)>, DatasetError> {
         let scene_no = self.next_scene;
         self.next_scene += 1;
         let mut rng = StdRng::seed_from_u64(self.cfg.seed.wrapping_mul(1000) + scene_no as u64);
@@ -272,7 +273,7 @@ impl SceneMaker<'_> {
         if !summary.placements.iter().any(|p| p.model == tool.id) {
             return Ok(None);
         }
-        let cam = crate::graspnet::SceneCamera::open(&self.root.scene_dir(scene_no), CAMERA)?;
+        let cam = SceneCamera::open(&self.root.scene_dir(scene_no), CAMERA)?;
         let mut views = Vec::new();
         for &f in &cam.frames {
             let label = read_label_png(&cam.dir.join("label").join(format!("{f:04}.png")))?;
@@ -306,18 +307,17 @@ impl SceneMaker<'_> {
                 });
             }
         }
-        Ok((!views.is_empty()).then_some((scene_no, tool.id, views)))
+        Ok((!views.is_empty()).then_some((scene_no, cam, tool.id, views)))
     }
 }
 
-/// The shard row of one view.
+/// The shard row of one view of scene `scene`, seen by `cam`.
 fn task_image(
-    root: &GraspNetRoot,
     scene: u32,
+    cam: &SceneCamera,
     tool: u32,
     view: View,
 ) -> Result<TaskImage, DatasetError> {
-    let cam = crate::graspnet::SceneCamera::open(&root.scene_dir(scene), CAMERA)?;
     let rgb_path = cam.rgb_path(view.frame);
     Ok(TaskImage {
         scene,

@@ -165,11 +165,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetError> {
         }
         let dest = out.join(name);
         if !same_file(&src, &dest) {
-            crate::synth::write_atomic(&dest, |tmp| {
-                std::fs::copy(&src, tmp)
-                    .map(|_| ())
-                    .map_err(|err| DatasetError::io(&src, err))
-            })?;
+            crate::synth::copy_atomic(&src, &dest)?;
         }
         shards.push((*e).clone());
     }

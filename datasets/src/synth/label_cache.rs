@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
 
+use super::copy_atomic;
 use super::grasps::LabelConfig;
-use super::write_atomic;
 use crate::DatasetError;
 use crate::graspnet::Mesh;
 
@@ -73,21 +73,13 @@ impl LabelCache {
         if !src.is_file() {
             return Ok(false);
         }
-        write_atomic(dest, |tmp| {
-            std::fs::copy(&src, tmp)
-                .map(|_| ())
-                .map_err(|e| DatasetError::io(&src, e))
-        })?;
+        copy_atomic(&src, dest)?;
         Ok(true)
     }
 
     /// Keeps a copy of the label file `src` under `key`.
     pub fn store(&self, key: &str, src: &Path) -> Result<(), DatasetError> {
         std::fs::create_dir_all(&self.dir).map_err(|e| DatasetError::io(&self.dir, e))?;
-        write_atomic(&self.path(key), |tmp| {
-            std::fs::copy(src, tmp)
-                .map(|_| ())
-                .map_err(|e| DatasetError::io(src, e))
-        })
+        copy_atomic(src, &self.path(key))
     }
 }

@@ -154,6 +154,15 @@ pub fn write_atomic(
     std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
 }
 
+/// Copies `src` to `dest` through a temporary name, so `dest` is whole or absent.
+pub fn copy_atomic(src: &Path, dest: &Path) -> Result<(), DatasetError> {
+    write_atomic(dest, |tmp| {
+        std::fs::copy(src, tmp)
+            .map(|_| ())
+            .map_err(|e| DatasetError::io(src, e))
+    })
+}
+
 fn mkdir(p: &Path) -> Result<(), DatasetError> {
     std::fs::create_dir_all(p).map_err(|e| DatasetError::io(p, e))
 }
