@@ -164,6 +164,9 @@ Example:
     /// U-Net training speed and memory (steps at 64, 128, 182 px, a meta-iteration, an
     /// adaptation, a frame's prediction) against PyTorch in the same run.
     Fewshot(bench::fewshot::BenchFewshotArgs),
+    /// Distributed Reptile (dataflows/metatrain.yaml) with 1 and 2 worker processes against
+    /// `gasflow train` in the same run: seconds and bytes per iteration, overhead.
+    Metatrain(bench::metatrain::BenchMetatrainArgs),
 }
 
 /// glibc hands large freed blocks back to the kernel at once, and a U-Net training step
@@ -304,6 +307,15 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Dataset(cmd) => {
             gasflow::cli::dataset::run(cmd)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Metatrain(args)) => {
+            let report = bench::metatrain::run(&args)?;
+            bench::metatrain::print(&report);
+            if let Some(path) = &args.json {
+                std::fs::write(path, serde_json::to_string_pretty(&report)?)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(Bench::Clicks(args)) => {

@@ -199,6 +199,17 @@ async fn run_on(
     }
     tracing::info!(dataflow = %dataflow.name, nodes = local.len(), "all nodes alive, starting");
 
+    // Training runs on this machine show their progress.
+    let mut bars = Vec::new();
+    for decl in local {
+        for (output, kind) in &decl.outputs {
+            if *kind == gasflow_schemas::MessageKind::TrainProgress {
+                let key = keys::output(&dataflow.name, &decl.id, output);
+                bars.push(crate::cli::progress::train_progress_bar(session, key).await?);
+            }
+        }
+    }
+
     // Run the operators; the first failure stops the others.
     let mut tasks = JoinSet::new();
     for (id, operator, node) in nodes {
@@ -268,6 +279,9 @@ async fn run_on(
         }
     }
     drop(tokens);
+    for bar in bars {
+        bar.abort();
+    }
     Ok(ending)
 }
 

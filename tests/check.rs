@@ -80,7 +80,7 @@ fn yaml_syntax_error() {
 fn unknown_operator() {
     assert_error(
         &VALID.replace("camera/graspnet", "camera/webcam"),
-        "FILE:4:15: unknown operator `camera/webcam` (known operators: camera/graspnet, camera/part-mask, execute/ros2, execute/sim, fewshot/segment, grasp/planner, record/files, teach/simulated, teach/web; see `gasflow operators`)",
+        "FILE:4:15: unknown operator `camera/webcam` (known operators: camera/graspnet, camera/part-mask, execute/ros2, execute/sim, fewshot/segment, grasp/planner, metatrain/coordinator, metatrain/worker, record/files, teach/simulated, teach/web; see `gasflow operators`)",
     );
 }
 

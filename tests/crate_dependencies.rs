@@ -8,7 +8,12 @@ use std::path::Path;
 
 /// The crates under `operators/` that are shared libraries, not operators. Every other crate
 /// under `operators/` is an operator crate.
-const SHARED_UNDER_OPERATORS: [&str; 3] = ["gasflow-node", "gasflow-hand", "gasflow-sim"];
+const SHARED_UNDER_OPERATORS: [&str; 4] = [
+    "gasflow-node",
+    "gasflow-hand",
+    "gasflow-sim",
+    "gasflow-fewshot",
+];
 
 /// Command-line crates that only the binary may use.
 const CLI_CRATES: [&str; 2] = ["clap", "indicatif"];

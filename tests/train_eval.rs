@@ -2,88 +2,18 @@
 //! `gasflow-datasets`' writer from generated tasks): train 2 + resume 2 iterations, evaluate,
 //! read the JSON and overlays back.
 
-use std::path::Path;
+mod common;
 
 use gasflow::cli::eval::{EvalArgs, run_eval};
 use gasflow::cli::train::{TrainArgs, run_train};
 use gasflow::cli::tune::{TuneArgs, run_tune};
-use gasflow_datasets::gas::shards::{self, Manifest, ShardEntry, ShardWriter, TaskImage};
-use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
 use gasflow_fewshot::tuning::StepsChoice;
-
-fn write_split(dir: &Path, split: &str, seed: u64, n: usize) -> ShardEntry {
-    let name = format!("{split}-00000.parquet");
-    let path = dir.join(&name);
-    let mut writer = ShardWriter::create(&path).unwrap();
-    for (t, task) in generate_tasks(
-        &SyntheticTasks {
-            tasks: n,
-            images_per_task: 9,
-            size: 32,
-        },
-        seed,
-    )
-    .iter()
-    .enumerate()
-    {
-        let images = task
-            .images
-            .iter()
-            .zip(&task.masks)
-            .enumerate()
-            .map(|(i, (im, m))| TaskImage {
-                scene: t as u32,
-                frame: i as u32 * 20,
-                object: 0,
-                camera: "kinect".into(),
-                width: im.width(),
-                height: im.height(),
-                intrinsics: [0.0; 9],
-                camera_pose: [0.0; 16],
-                image_png: shards::encode_rgb_png(im.width(), im.height(), im.as_raw()),
-                mask_png: shards::encode_gray_png(m.width(), m.height(), m.as_raw()),
-                mask_area: m.as_raw().iter().filter(|&&v| v > 0).count() as u32,
-            })
-            .collect();
-        writer
-            .write_task(&shards::Task {
-                task_id: format!("scene_{t:04}/obj_000"),
-                split: split.into(),
-                task_name: "grasp_area".into(),
-                images,
-            })
-            .unwrap();
-    }
-    let (rows, tasks) = (writer.rows, writer.tasks);
-    writer.finish().unwrap();
-    ShardEntry {
-        name,
-        split: split.into(),
-        rows,
-        tasks,
-        sha256: shards::sha256_file(&path).unwrap(),
-    }
-}
 
 #[test]
 fn train_resume_and_eval_on_shards() {
     let root = tempfile::tempdir().unwrap();
     let data = root.path().join("gas");
-    std::fs::create_dir_all(&data).unwrap();
-    let entries = vec![
-        write_split(&data, "train", 1, 4),
-        write_split(&data, "val", 2, 2),
-        write_split(&data, "test", 3, 2),
-    ];
-    shards::write_manifest(
-        &data,
-        &Manifest {
-            format: shards::MANIFEST_FORMAT.into(),
-            source: serde_json::json!({}),
-            shards: entries,
-        },
-    )
-    .unwrap();
+    common::write_gas_shards(&data, 32, [4, 2, 2]);
     let config = root.path().join("config.json");
     let write_config = |iterations: u64| {
         std::fs::write(

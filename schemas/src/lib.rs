@@ -10,6 +10,7 @@ pub mod header;
 pub mod ipc;
 pub mod keys;
 pub mod messages;
+pub mod metatrain;
 
 pub use header::{Header, HeaderError};
 pub use ipc::{DecodeError, decode, decode_batch, encode, encode_batch, encode_segments, kind_of};
@@ -17,3 +18,4 @@ pub use messages::{
     AdaptationState, AdaptationStatus, Click, Clicks, Demonstration, ExecutionResult, Frame,
     GRASP_ARRAY_LEN, GraspSet, Mask, Message, MessageKind,
 };
+pub use metatrain::{MetaTask, MetaTaskResult, MetaWeights, TrainProgress};

@@ -21,11 +21,15 @@ pub enum MessageKind {
     GraspSet,
     ExecutionResult,
     AdaptationStatus,
+    MetaWeights,
+    MetaTask,
+    MetaTaskResult,
+    TrainProgress,
 }
 
 impl MessageKind {
     /// In header-code order: a new kind goes at the end, so older codes keep their meaning.
-    pub const ALL: [MessageKind; 7] = [
+    pub const ALL: [MessageKind; 11] = [
         Self::Frame,
         Self::Mask,
         Self::Clicks,
@@ -33,6 +37,10 @@ impl MessageKind {
         Self::GraspSet,
         Self::ExecutionResult,
         Self::AdaptationStatus,
+        Self::MetaWeights,
+        Self::MetaTask,
+        Self::MetaTaskResult,
+        Self::TrainProgress,
     ];
 
     /// The name used in schemas, docs and error messages.
@@ -45,6 +53,10 @@ impl MessageKind {
             Self::GraspSet => "grasp_set",
             Self::ExecutionResult => "execution_result",
             Self::AdaptationStatus => "adaptation_status",
+            Self::MetaWeights => "meta_weights",
+            Self::MetaTask => "meta_task",
+            Self::MetaTaskResult => "meta_task_result",
+            Self::TrainProgress => "train_progress",
         }
     }
 
@@ -70,6 +82,10 @@ impl MessageKind {
             Self::GraspSet => GraspSet::schema(),
             Self::ExecutionResult => ExecutionResult::schema(),
             Self::AdaptationStatus => AdaptationStatus::schema(),
+            Self::MetaWeights => crate::MetaWeights::schema(),
+            Self::MetaTask => crate::MetaTask::schema(),
+            Self::MetaTaskResult => crate::MetaTaskResult::schema(),
+            Self::TrainProgress => crate::TrainProgress::schema(),
         }
     }
 }

@@ -60,3 +60,41 @@ impl Progress for Bars {
         self.bar().finish();
     }
 }
+
+/// Draws the progress bar of a training run from the `train_progress` messages published on
+/// `key` (a `metatrain/coordinator`'s `progress` output), until the stream ends. The bar is
+/// hidden when stderr is not a terminal.
+pub async fn train_progress_bar(
+    session: &zenoh::Session,
+    key: String,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let subscriber = session
+        .declare_subscriber(&key)
+        .await
+        .map_err(|e| anyhow::anyhow!("watching {key}: {e}"))?;
+    Ok(tokio::spawn(async move {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} it  {per_sec}  eta {eta}  {msg}")
+                .expect("template"),
+        );
+        while let Ok(sample) = subscriber.recv_async().await {
+            let bytes = arrow_buffer::Buffer::from_vec(sample.payload().to_bytes().into_owned());
+            let Ok(p) = gasflow_schemas::decode::<gasflow_schemas::TrainProgress>(bytes) else {
+                // The end of the stream (an empty payload) or another producer's bytes.
+                if sample.payload().is_empty() {
+                    break;
+                }
+                continue;
+            };
+            bar.set_length(p.iterations);
+            bar.set_position(p.iteration);
+            let val = p
+                .val_miou
+                .map(|v| format!("  val mIoU {v:.3}"))
+                .unwrap_or_default();
+            bar.set_message(format!("loss {:.4}{val}  workers {}", p.loss, p.workers));
+        }
+        bar.finish();
+    }))
+}

@@ -158,3 +158,8 @@ pub fn recorded_messages<M: gasflow_schemas::Message>(record_dir: &Path, port: &
         })
         .collect()
 }
+
+/// Writes a GAS shard directory of generated tasks (`gasflow_fewshot::synthetic::write_shards`).
+pub fn write_gas_shards(dir: &Path, size: u32, tasks: [usize; 3]) {
+    gasflow_fewshot::synthetic::write_shards(dir, size, tasks).unwrap();
+}

@@ -470,6 +470,37 @@ pub struct Manifest {
     pub shards: Vec<ShardEntry>,
 }
 
+impl Manifest {
+    /// A digest of the shards of `split` as the manifest lists them (names, rows, tasks,
+    /// sha256), in its order: two shard directories with the same digest hold the same tasks
+    /// in the same order.
+    pub fn split_digest(&self, split: &str) -> String {
+        let mut h = Sha256::new();
+        for s in self.shards.iter().filter(|s| s.split == split) {
+            h.update(format!("{} {} {} {}\n", s.name, s.rows, s.tasks, s.sha256).as_bytes());
+        }
+        h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// Checks that every shard of `split` in `dir` has the checksum the manifest gives it.
+    pub fn verify_split(&self, dir: &Path, split: &str) -> Result<(), DatasetError> {
+        for s in self.shards.iter().filter(|s| s.split == split) {
+            let path = dir.join(&s.name);
+            let found = sha256_file(&path)?;
+            if found != s.sha256 {
+                return Err(DatasetError::invalid(
+                    &path,
+                    format!(
+                        "sha256 {found} differs from the manifest's {} (a changed or partly copied shard: copy it again)",
+                        s.sha256
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 pub const MANIFEST_FORMAT: &str = "gasflow-gas-shards/1";
 pub const MANIFEST_NAME: &str = "manifest.json";
 

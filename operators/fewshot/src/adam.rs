@@ -74,6 +74,37 @@ impl InnerAdam {
         }
     }
 
+    /// The mean of the states of optimizers that took the same steps from one starting state
+    /// (the tasks of a `per_iteration` meta-iteration): moments summed in the order given, then
+    /// scaled, so the same states in the same order always give the same bits. `None` for no
+    /// state.
+    pub fn mean_of(states: &[InnerAdam]) -> Option<InnerAdam> {
+        let (first, rest) = states.split_first()?;
+        let scale = 1.0 / states.len() as f64;
+        let state = first
+            .state
+            .iter()
+            .map(|(path, moments)| {
+                let (mut m, mut v) = (moments.m.clone(), moments.v.clone());
+                for other in rest {
+                    let o = &other.state[path];
+                    m = m + o.m.clone();
+                    v = v + o.v.clone();
+                }
+                let merged = Moments {
+                    step: moments.step,
+                    m: m.mul_scalar(scale),
+                    v: v.mul_scalar(scale),
+                };
+                (path.clone(), merged)
+            })
+            .collect();
+        Some(InnerAdam {
+            settings: first.settings,
+            state,
+        })
+    }
+
     /// One Adam step on every parameter of `model` that has a gradient in `grads`.
     pub fn step<M: Module>(&mut self, model: M, grads: &Gradients) -> M {
         let mut mapper = AdamMapper {

@@ -317,6 +317,50 @@ pub fn read_config(path: &Path) -> Result<TrainConfig, FewshotError> {
     Ok(config)
 }
 
+/// Why a run directory cannot be opened as asked.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenRunError {
+    /// A new run was asked for where one exists.
+    #[error("{0} already holds a run: resume it or choose another directory")]
+    Exists(PathBuf),
+    /// A resumed run was given another config than its own.
+    #[error("config {config} differs from the config of the run in {run}")]
+    ConfigDiffers { config: PathBuf, run: PathBuf },
+    #[error(transparent)]
+    Fewshot(#[from] FewshotError),
+}
+
+/// The run of directory `dir`: resumed from its checkpoint (then `config`, if given, must be
+/// its config), or new from `config` (the paper's settings without one) in a directory that
+/// holds no run.
+pub fn open_run(
+    dir: &Path,
+    config: Option<&Path>,
+    resume: bool,
+    device: &Device,
+) -> Result<MetaLearner, OpenRunError> {
+    if resume {
+        let loaded = load(dir, device)?;
+        if let Some(path) = config
+            && read_config(path)? != loaded.config
+        {
+            return Err(OpenRunError::ConfigDiffers {
+                config: path.to_path_buf(),
+                run: dir.to_path_buf(),
+            });
+        }
+        return Ok(loaded.into_learner());
+    }
+    let config = match config {
+        Some(path) => read_config(path)?,
+        None => TrainConfig::default(),
+    };
+    if dir.join(CHECKPOINT_FILE).exists() {
+        return Err(OpenRunError::Exists(dir.to_path_buf()));
+    }
+    Ok(MetaLearner::new(config, device)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,6 +9,7 @@ pub mod adam;
 pub mod adapt;
 pub mod augment;
 pub mod checkpoint;
+pub mod device;
 pub mod error;
 pub mod interval;
 pub mod loss;
@@ -16,11 +17,12 @@ pub mod model;
 pub mod outlier;
 pub mod overlay;
 pub mod reptile;
-pub mod segment_operator;
+pub mod run_log;
 pub mod shard_tasks;
 pub mod synthetic;
 pub mod task;
 pub mod tuning;
+pub mod weight_blob;
 pub mod weights;
 
 pub use adam::{AdamSettings, InnerAdam};
@@ -31,7 +33,8 @@ pub use error::FewshotError;
 pub use loss::LossKind;
 pub use model::{UNet, UNetConfig};
 pub use reptile::{
-    IterationStats, MetaLearner, MetaLrSchedule, ReptileConfig, TaskSource, TrainConfig,
+    InnerAdamState, IterationPlan, IterationStats, MetaLearner, MetaLrSchedule, ReptileConfig,
+    TaskDraw, TaskOutcome, TaskSource, TrainConfig, adapt_task,
 };
 pub use task::Task;
 

@@ -1,10 +1,16 @@
 //! Reptile meta-training with the paper's settings (REFERENCE §1).
 //!
-//! Per meta-iteration: sample `meta_batch` tasks; for each, clone the meta-weights theta and
-//! take `inner_steps` Adam steps on batches of `inner_batch` support pairs drawn with
-//! replacement, giving phi_i; the single inner Adam's state is carried from task to task and
-//! across iterations. Then one outer SGD step (weight decay 1e-7) on the pseudo-gradient
-//! theta - mean(phi_i) with the scheduled meta learning rate (lr 1 lands on mean(phi_i)).
+//! Per meta-iteration: sample `meta_batch` tasks, each with a seed of its own; for each, clone
+//! the meta-weights theta and take `inner_steps` Adam steps on batches of `inner_batch` support
+//! pairs drawn with replacement, giving phi_i ([`adapt_task`]). Then one outer SGD step (weight
+//! decay 1e-7) on the pseudo-gradient theta - mean(phi_i) with the scheduled meta learning rate
+//! (lr 1 lands on mean(phi_i)).
+//!
+//! A task's randomness (zoom, augmentation, inner batches) comes from its seed only, and the
+//! seeds are drawn from the run's stream when the iteration is planned
+//! ([`MetaLearner::plan_iteration`]): so a task gives the same phi_i wherever it is computed,
+//! which is what lets `metatrain` spread the tasks over workers. How the inner Adam's state
+//! flows between tasks is [`InnerAdamState`].
 
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -32,6 +38,21 @@ pub enum MetaLrSchedule {
     Linear,
 }
 
+/// How the inner Adam's state flows between the tasks of a meta-iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InnerAdamState {
+    /// The paper's code: one state carried from task to task and across iterations. Each task
+    /// starts from the state the previous one left, so the tasks of an iteration run one after
+    /// the other.
+    #[default]
+    Carried,
+    /// Each task starts from the iteration's state; afterwards the state is the mean of the
+    /// tasks' moments (in task order). The tasks are independent: they can run on any number
+    /// of workers and give the same meta-weights.
+    PerIteration,
+}
+
 /// All Reptile hyper-parameters; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -50,6 +71,8 @@ pub struct ReptileConfig {
     pub inner_steps_test: usize,
     /// The inner Adam (paper: lr 3e-4, betas (0, 0.999), eps 1e-8, weight decay 1e-7).
     pub inner_adam: AdamSettings,
+    /// How the inner Adam's state flows between tasks (paper: carried).
+    pub inner_adam_state: InnerAdamState,
     /// Initial meta learning rate (paper: 1.0).
     pub meta_lr: f64,
     /// Final meta learning rate of the `linear` schedule (paper's last step: 0.001).
@@ -86,6 +109,7 @@ impl Default for ReptileConfig {
             inner_steps_val: 12,
             inner_steps_test: 60,
             inner_adam: AdamSettings::default(),
+            inner_adam_state: InnerAdamState::Carried,
             meta_lr: 1.0,
             meta_lr_final: 0.001,
             meta_lr_schedule: MetaLrSchedule::Step,
@@ -327,13 +351,26 @@ impl MetaLearner {
         &self.device
     }
 
-    /// Draw the task indices of one meta-batch: distinct when the source has enough tasks.
-    fn sample_tasks(&mut self, n_tasks: usize) -> Vec<usize> {
+    /// Plan the next meta-iteration over a source of `n_tasks` tasks: its task indices
+    /// (distinct when the source has enough tasks) and one seed per task, drawn from the run's
+    /// stream.
+    pub fn plan_iteration(&mut self, n_tasks: usize) -> IterationPlan {
         let k = self.config.reptile.meta_batch;
-        if n_tasks >= k {
+        let indices = if n_tasks >= k {
             rand::seq::index::sample(&mut self.rng, n_tasks, k).into_vec()
         } else {
             (0..k).map(|_| self.rng.random_range(0..n_tasks)).collect()
+        };
+        let tasks = indices
+            .into_iter()
+            .map(|index| TaskDraw {
+                index,
+                seed: self.rng.random(),
+            })
+            .collect();
+        IterationPlan {
+            iteration: self.iteration,
+            tasks,
         }
     }
 
@@ -345,71 +382,168 @@ impl MetaLearner {
         if source.is_empty() {
             return Err(FewshotError::NoTasks(source.name()));
         }
-        let indices = self.sample_tasks(source.len());
-        let tasks = indices
+        let plan = self.plan_iteration(source.len());
+        let tasks = plan
+            .tasks
             .iter()
-            .map(|&i| source.task(i))
+            .map(|d| source.task(d.index))
             .collect::<Result<Vec<_>, _>>()?;
-        self.meta_iteration_on(&tasks)
+        let seeds: Vec<u64> = plan.tasks.iter().map(|d| d.seed).collect();
+        self.iterate(&tasks, &seeds)
     }
 
-    /// One meta-iteration on the given tasks (their support images train; queries are unused).
+    /// One meta-iteration on the given tasks (their support images train; queries are unused),
+    /// with task seeds drawn from the run's stream.
     pub fn meta_iteration_on(&mut self, tasks: &[Task]) -> Result<IterationStats, FewshotError> {
-        let r = self.config.reptile.clone();
-        let theta = Weights::of(&self.model, Selection::Parameters);
+        let seeds: Vec<u64> = tasks.iter().map(|_| self.rng.random()).collect();
+        self.iterate(tasks, &seeds)
+    }
+
+    fn iterate(&mut self, tasks: &[Task], seeds: &[u64]) -> Result<IterationStats, FewshotError> {
+        let r = &self.config.reptile;
+        let mut carried = self.adam.clone();
+        let mut outcomes = Vec::with_capacity(tasks.len());
+        let mut states = Vec::new();
+        for (task, &seed) in tasks.iter().zip(seeds) {
+            match r.inner_adam_state {
+                InnerAdamState::Carried => {
+                    outcomes.push(adapt_task(
+                        &self.model,
+                        &mut carried,
+                        task,
+                        seed,
+                        r,
+                        &self.device,
+                    )?);
+                }
+                InnerAdamState::PerIteration => {
+                    let mut adam = self.adam.clone();
+                    outcomes.push(adapt_task(
+                        &self.model,
+                        &mut adam,
+                        task,
+                        seed,
+                        r,
+                        &self.device,
+                    )?);
+                    states.push(adam);
+                }
+            }
+        }
+        let adam = match r.inner_adam_state {
+            InnerAdamState::Carried => carried,
+            InnerAdamState::PerIteration => InnerAdam::mean_of(&states).unwrap_or(carried),
+        };
+        Ok(self.finish_iteration(&outcomes, adam))
+    }
+
+    /// Ends the planned iteration: the outer step towards the mean of the tasks' adapted
+    /// weights (summed in the order given: keep the plan's order), the inner Adam's state
+    /// after the iteration, and the iteration count.
+    pub fn finish_iteration(
+        &mut self,
+        outcomes: &[TaskOutcome],
+        adam: InnerAdam,
+    ) -> IterationStats {
+        let r = &self.config.reptile;
+        let meta_lr = r.meta_lr_at(self.iteration);
         let mut sum: Option<Weights> = None;
-        let mut loss_sum = 0.0f32;
-        for task in tasks {
-            task.validate()?;
-            let support = task.support_indices();
-            let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
-            let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
-            let (images, masks) = zoom_task(&images, &masks, &r.augment, &mut self.rng);
-            let (images, masks): (Vec<_>, Vec<_>) = images
-                .iter()
-                .zip(&masks)
-                .map(|(image, mask)| {
-                    let (image, mask) = (
-                        resize_image(image, r.image_size),
-                        resize_mask(mask, r.image_size),
-                    );
-                    augment_pair(&image, &mask, &r.augment, &mut self.rng)
-                })
-                .unzip();
-            let set = TensorSet::new(&images, &masks, r.image_size, &self.device);
-            let result = inner_loop(
-                self.model.clone(),
-                &mut self.adam,
-                &set,
-                r.inner_steps,
-                r.inner_batch,
-                r.loss,
-                &mut self.rng,
-            );
-            loss_sum += result.last_loss;
-            let phi = Weights::of(&result.model, Selection::Parameters);
+        for outcome in outcomes {
             sum = Some(match sum {
-                None => phi,
-                Some(s) => s.add(&phi),
+                None => outcome.phi.clone(),
+                Some(s) => s.add(&outcome.phi),
             });
         }
-        let meta_lr = r.meta_lr_at(self.iteration);
         if let Some(sum) = sum {
-            let mean = sum.scale(1.0 / tasks.len() as f64);
+            let theta = Weights::of(&self.model, Selection::Parameters);
+            let mean = sum.scale(1.0 / outcomes.len() as f64);
             let updated = outer_sgd(&theta, &mean, meta_lr, r.outer_weight_decay);
             let model = self.model.clone();
             self.model = updated
                 .apply_to(model, Selection::Parameters)
                 .expect("meta-weights have the model's own paths and shapes");
         }
+        self.adam = adam;
+        let loss = outcomes.iter().map(|o| o.loss).sum::<f32>() / outcomes.len().max(1) as f32;
         let stats = IterationStats {
             iteration: self.iteration,
             meta_lr,
-            loss: loss_sum / tasks.len().max(1) as f32,
+            loss,
         };
         self.iteration += 1;
-        Ok(stats)
+        stats
     }
+}
+
+/// A task of a planned meta-iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TaskDraw {
+    /// Index of the task in the training source.
+    pub index: usize,
+    /// Seed of the task's randomness (zoom, augmentation, inner batches).
+    pub seed: u64,
+}
+
+/// The tasks of one meta-iteration, in the order their weights are averaged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IterationPlan {
+    /// 0-based index of the iteration.
+    pub iteration: u64,
+    /// Its tasks.
+    pub tasks: Vec<TaskDraw>,
+}
+
+/// What one task's inner loop gives back.
+#[derive(Debug, Clone)]
+pub struct TaskOutcome {
+    /// The adapted parameters phi_i.
+    pub phi: Weights,
+    /// Loss of the last inner step.
+    pub loss: f32,
+}
+
+/// One task's inner loop during meta-training: `theta` adapted with `adam` on `task`'s
+/// support images (zoomed, resized to the training size, augmented), every random choice
+/// drawn from `seed`. `device` is `theta`'s (autodiff) device.
+pub fn adapt_task(
+    theta: &UNet,
+    adam: &mut InnerAdam,
+    task: &Task,
+    seed: u64,
+    r: &ReptileConfig,
+    device: &Device,
+) -> Result<TaskOutcome, FewshotError> {
+    task.validate()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let support = task.support_indices();
+    let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
+    let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
+    let (images, masks) = zoom_task(&images, &masks, &r.augment, &mut rng);
+    let (images, masks): (Vec<_>, Vec<_>) = images
+        .iter()
+        .zip(&masks)
+        .map(|(image, mask)| {
+            let (image, mask) = (
+                resize_image(image, r.image_size),
+                resize_mask(mask, r.image_size),
+            );
+            augment_pair(&image, &mask, &r.augment, &mut rng)
+        })
+        .unzip();
+    let set = TensorSet::new(&images, &masks, r.image_size, device);
+    let result = inner_loop(
+        theta.clone(),
+        adam,
+        &set,
+        r.inner_steps,
+        r.inner_batch,
+        r.loss,
+        &mut rng,
+    );
+    Ok(TaskOutcome {
+        phi: Weights::of(&result.model, Selection::Parameters),
+        loss: result.last_loss,
+    })
 }
 
 /// SGD with L2 weight decay on the pseudo-gradient `g = theta - mean_phi`:
@@ -530,5 +664,66 @@ mod tests {
         assert!(diff > 0.0);
         // 2 tasks x 2 steps on one carried optimizer.
         assert_eq!(learner.adam.state["outc.weight"].step, 4);
+    }
+
+    #[test]
+    fn per_iteration_tasks_are_independent_of_order_and_place() {
+        let tasks = generate_tasks(
+            &SyntheticTasks {
+                tasks: 4,
+                size: 32,
+                ..Default::default()
+            },
+            2,
+        );
+        let mut config = TrainConfig::default();
+        config.model = UNetConfig::new().with_base_width(2).with_depth(2);
+        config.reptile.image_size = 32;
+        config.reptile.inner_steps = 2;
+        config.reptile.meta_batch = 3;
+        config.reptile.inner_adam_state = InnerAdamState::PerIteration;
+        let device = Device::flex();
+        let mut straight = MetaLearner::new(config.clone(), &device).unwrap();
+        let mut by_hand = MetaLearner::new(config, &device).unwrap();
+        for _ in 0..2 {
+            straight.meta_iteration(&tasks).unwrap();
+            let plan = by_hand.plan_iteration(tasks.len());
+            // Adapt the tasks last to first, each from the iteration's state, as workers might.
+            let mut done: Vec<(usize, TaskOutcome, InnerAdam)> = plan
+                .tasks
+                .iter()
+                .enumerate()
+                .rev()
+                .map(|(slot, draw)| {
+                    let mut adam = by_hand.adam.clone();
+                    let r = &by_hand.config.reptile;
+                    let outcome = adapt_task(
+                        &by_hand.model,
+                        &mut adam,
+                        &tasks[draw.index],
+                        draw.seed,
+                        r,
+                        by_hand.device(),
+                    )
+                    .unwrap();
+                    (slot, outcome, adam)
+                })
+                .collect();
+            done.sort_by_key(|(slot, ..)| *slot);
+            let states: Vec<InnerAdam> = done.iter().map(|(_, _, a)| a.clone()).collect();
+            let outcomes: Vec<TaskOutcome> = done.into_iter().map(|(_, o, _)| o).collect();
+            by_hand.finish_iteration(&outcomes, InnerAdam::mean_of(&states).unwrap());
+        }
+        let a = Weights::of(&straight.model, Selection::Parameters);
+        let b = Weights::of(&by_hand.model, Selection::Parameters);
+        for (path, w) in &a.entries {
+            w.value
+                .clone()
+                .into_data()
+                .assert_eq(&b.entries[path].value.clone().into_data(), true);
+        }
+        // Each task took 2 steps from the iteration's state: 2 iterations, 4 steps.
+        assert_eq!(straight.adam.state["outc.weight"].step, 4);
+        assert_eq!(by_hand.adam.state["outc.weight"].step, 4);
     }
 }

@@ -33,6 +33,74 @@ impl Default for SyntheticTasks {
     }
 }
 
+/// Writes generated tasks (9 images each, `size` x `size`) as a GAS shard directory: one
+/// `train`, `val` and `test` shard with `tasks[0]`, `tasks[1]` and `tasks[2]` tasks (seeds 1,
+/// 2, 3), and the manifest. For tests and benchmarks of the shard readers and of training.
+pub fn write_shards(
+    dir: &std::path::Path,
+    size: u32,
+    tasks: [usize; 3],
+) -> Result<(), crate::FewshotError> {
+    use gasflow_datasets::gas::shards;
+    std::fs::create_dir_all(dir).map_err(crate::FewshotError::io(dir))?;
+    let mut entries = Vec::new();
+    for (i, (split, n)) in ["train", "val", "test"].iter().zip(tasks).enumerate() {
+        let name = format!("{split}-00000.parquet");
+        let path = dir.join(&name);
+        let mut writer = shards::ShardWriter::create(&path)?;
+        let spec = SyntheticTasks {
+            tasks: n,
+            images_per_task: 9,
+            size,
+        };
+        for (t, task) in generate_tasks(&spec, i as u64 + 1).iter().enumerate() {
+            let images = task
+                .images
+                .iter()
+                .zip(&task.masks)
+                .enumerate()
+                .map(|(k, (im, m))| shards::TaskImage {
+                    scene: t as u32,
+                    frame: k as u32 * 20,
+                    object: 0,
+                    camera: "kinect".into(),
+                    width: im.width(),
+                    height: im.height(),
+                    intrinsics: [0.0; 9],
+                    camera_pose: [0.0; 16],
+                    image_png: shards::encode_rgb_png(im.width(), im.height(), im.as_raw()),
+                    mask_png: shards::encode_gray_png(m.width(), m.height(), m.as_raw()),
+                    mask_area: m.as_raw().iter().filter(|&&v| v > 0).count() as u32,
+                })
+                .collect();
+            writer.write_task(&shards::Task {
+                task_id: format!("scene_{t:04}/obj_000"),
+                split: split.to_string(),
+                task_name: "grasp_area".into(),
+                images,
+            })?;
+        }
+        let (rows, n_tasks) = (writer.rows, writer.tasks);
+        writer.finish()?;
+        entries.push(shards::ShardEntry {
+            name,
+            split: split.to_string(),
+            rows,
+            tasks: n_tasks,
+            sha256: shards::sha256_file(&path)?,
+        });
+    }
+    shards::write_manifest(
+        dir,
+        &shards::Manifest {
+            format: shards::MANIFEST_FORMAT.into(),
+            source: serde_json::json!({ "generator": "gasflow_fewshot::synthetic" }),
+            shards: entries,
+        },
+    )?;
+    Ok(())
+}
+
 /// Generate tasks; the same `seed` gives the same tasks.
 pub fn generate_tasks(spec: &SyntheticTasks, seed: u64) -> Vec<Task> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

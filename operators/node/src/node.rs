@@ -214,6 +214,18 @@ impl Node {
         &self.dataflow
     }
 
+    /// The node wired to input `port`, if there is such an input.
+    pub fn upstream(&self, port: &str) -> Option<&str> {
+        self.ports.get(port).map(|p| p.upstream.as_str())
+    }
+
+    /// The node's Zenoh session, for operators with a protocol of their own beyond ports and
+    /// RPCs (distributed meta-training's worker tokens and task queries); `None` in a node
+    /// built without one.
+    pub fn session(&self) -> Option<&zenoh::Session> {
+        self.session.as_ref()
+    }
+
     /// The outputs, for the runtime to close after the operator returns.
     pub fn outputs_handle(&self) -> Arc<Outputs> {
         self.outputs.clone()

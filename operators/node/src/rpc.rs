@@ -69,6 +69,19 @@ impl Request {
             })
     }
 
+    /// Replies with a message already encoded ([`gasflow_schemas::encode`]): for one large
+    /// message served to many clients, encoded once.
+    pub async fn reply_encoded(self, bytes: Vec<u8>) -> Result<(), NodeError> {
+        let key = self.query.key_expr().clone();
+        self.query
+            .reply(key.clone(), bytes)
+            .await
+            .map_err(|e| NodeError::Publish {
+                key: key.to_string(),
+                reason: e.to_string(),
+            })
+    }
+
     /// Replies with an error text the client shows.
     pub async fn reply_err(self, text: impl Into<String>) -> Result<(), NodeError> {
         let key = self.query.key_expr().to_string();

@@ -68,7 +68,7 @@ async fn adapts_on_demonstrations_and_predicts_frames() {
     .await
     .unwrap();
     let yaml = format!("checkpoint: {}\nsteps: 3\n", dir.path().display());
-    let operator = (gasflow_fewshot::segment_operator::SPEC.build)(
+    let operator = (gasflow_segment::segment_operator::SPEC.build)(
         &marked_yaml::parse_yaml(0, &yaml).unwrap(),
     )
     .unwrap();

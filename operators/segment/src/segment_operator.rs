@@ -14,11 +14,11 @@ use gasflow_schemas::{AdaptationStatus, Demonstration, Frame, Mask, MessageKind}
 use image::{GrayImage, RgbImage};
 use serde::{Deserialize, Serialize};
 
-use crate::adapt::{AdaptConfig, AdaptedModel, adapt};
-use crate::checkpoint::{self, checkpoint_path};
-use crate::outlier::eliminate_outliers;
-use crate::tuning::StepsChoice;
-use crate::{Device, InnerAdam, UNet};
+use gasflow_fewshot::adapt::{AdaptConfig, AdaptedModel, adapt};
+use gasflow_fewshot::checkpoint::{self, checkpoint_path};
+use gasflow_fewshot::outlier::eliminate_outliers;
+use gasflow_fewshot::tuning::StepsChoice;
+use gasflow_fewshot::{Device, InnerAdam, UNet};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "fewshot/segment",
@@ -148,7 +148,7 @@ struct Adapting {
     task: String,
     shots: usize,
     started: std::time::Instant,
-    handle: tokio::task::JoinHandle<(Meta, Result<AdaptedModel, crate::FewshotError>)>,
+    handle: tokio::task::JoinHandle<(Meta, Result<AdaptedModel, gasflow_fewshot::FewshotError>)>,
 }
 
 /// The operator's state between inputs: demonstrations per task, adapted models, the
@@ -294,7 +294,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                     };
                     // A demonstration that cannot be learned from (an empty mask) is refused
                     // on arrival, so it never spoils the task's later adaptations.
-                    if let Err(e) = crate::task::check_pair(&d.task, 0, &rgb, &mask) {
+                    if let Err(e) = gasflow_fewshot::task::check_pair(&d.task, 0, &rgb, &mask) {
                         tracing::warn!(node = %node.id(), task = %d.task, id = %d.id, "demonstration refused: {e}");
                         let shots = state.demos.get(&d.task).map_or(0, Vec::len) as u32;
                         let why = format!("demonstration `{}` refused: {e}", d.id);
@@ -335,7 +335,7 @@ async fn finish_adaptation(
     state: &mut State,
     node: &Node,
     job: Adapting,
-    result: Result<AdaptedModel, crate::FewshotError>,
+    result: Result<AdaptedModel, gasflow_fewshot::FewshotError>,
 ) -> anyhow::Result<()> {
     let seconds = job.started.elapsed().as_secs_f32();
     let shots = job.shots as u32;

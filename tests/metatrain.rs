@@ -1,0 +1,253 @@
+//! Distributed Reptile (`dataflows/metatrain.yaml`) with real processes on loopback: one
+//! worker in the paper's `carried` mode equals `gasflow train` bit for bit; in `per_iteration`
+//! mode 1, 2 and 3 worker processes give the same meta-weights, and so does a run whose
+//! worker is killed mid-run, whose coordinator is killed and resumed, and which a new worker
+//! joins; a worker with other shards is refused by name.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{free_port, gasflow, text, wait_with_limit, write_gas_shards};
+use gasflow_fewshot::checkpoint;
+use gasflow_fewshot::weights::{Selection, Weights};
+
+const LIMIT: Duration = Duration::from_secs(240);
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A small training config: `state` is the inner Adam's mode.
+fn write_config(dir: &Path, state: &str, iterations: u64, size: u32, steps: u32) -> PathBuf {
+    let path = dir.join(format!("config-{state}.json"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"{{"model": {{"base_width": 2, "depth": 2, "in_channels": 3}},
+                "reptile": {{"iterations": {iterations}, "meta_batch": 3, "inner_steps": {steps},
+                             "inner_steps_val": 2, "image_size": {size}, "test_image_size": {size},
+                             "validate_every": 2, "validation_tasks": 1, "checkpoint_every": 1,
+                             "inner_adam_state": "{state}", "seed": 5}}}}"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The shipped dataflow with its paths and port replaced; `resume` set as given.
+fn write_dataflow(
+    dir: &Path,
+    shards: &Path,
+    run: &Path,
+    config: &Path,
+    port: u16,
+    resume: bool,
+) -> PathBuf {
+    let shipped = std::fs::read_to_string(repo().join("dataflows/metatrain.yaml")).unwrap();
+    let text = shipped
+        .replace("shards: data/gas", &format!("shards: {}", shards.display()))
+        .replace("out: runs/metatrain", &format!("out: {}", run.display()))
+        .replace(
+            "config: models/train-configs/b16-128px-per-iteration.json",
+            &format!("config: {}", config.display()),
+        )
+        .replace("resume: false", &format!("resume: {resume}"))
+        // A worker that joins a run as it ends misses its end: it stops 10 s later.
+        .replace(
+            &format!("{{ shards: {} }}", shards.display()),
+            &format!("{{ shards: {}, coordinator_wait_s: 10 }}", shards.display()),
+        )
+        .replace("7460", &port.to_string());
+    assert_ne!(text, shipped);
+    let path = dir.join(format!("metatrain-{port}-{resume}.yaml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn spawn(file: &Path, machine: Option<&str>) -> Child {
+    let mut c = gasflow();
+    c.arg("run").arg(file);
+    if let Some(m) = machine {
+        c.args(["--machine", m]);
+    }
+    c.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn finish(child: Child) -> String {
+    let out = wait_with_limit(child, LIMIT);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    t
+}
+
+fn weights(run: &Path) -> (u64, Weights) {
+    let loaded = checkpoint::load(run, &gasflow_fewshot::Device::flex()).unwrap();
+    // BatchNorm's running statistics are left out: the model always normalises with batch
+    // statistics (REFERENCE §1), so they never reach a prediction, and workers do not send them.
+    (
+        loaded.iteration,
+        Weights::of(&loaded.model, Selection::Parameters),
+    )
+}
+
+fn assert_same_weights(a: &Path, b: &Path) {
+    let (ia, wa) = weights(a);
+    let (ib, wb) = weights(b);
+    assert_eq!(ia, ib, "{} vs {}", a.display(), b.display());
+    assert_eq!(wa.entries.len(), wb.entries.len());
+    for (path, w) in &wa.entries {
+        let x: Vec<f32> = w.value.to_data().try_to_vec().unwrap();
+        let y: Vec<f32> = wb.entries[path].value.to_data().try_to_vec().unwrap();
+        assert!(
+            x == y,
+            "`{path}` differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+fn train_locally(shards: &Path, run: &Path, config: &Path) {
+    let out = gasflow()
+        .arg("train")
+        .arg("--shards")
+        .arg(shards)
+        .arg("--out")
+        .arg(run)
+        .arg("--config")
+        .arg(config)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+/// Lines in a run's log.
+fn logged(run: &Path) -> usize {
+    std::fs::read_to_string(run.join("train-log.jsonl"))
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+}
+
+fn wait_for(what: &str, mut ready: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        assert!(start.elapsed() < LIMIT, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn one_carried_worker_equals_gasflow_train() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 32, [4, 2, 1]);
+    let config = write_config(root.path(), "carried", 3, 32, 2);
+    let local = root.path().join("local");
+    train_locally(&shards, &local, &config);
+
+    let run = root.path().join("distributed");
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    // All in one process: the coordinator and one worker.
+    finish(spawn(&file, None));
+    assert_same_weights(&local, &run);
+    let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 3);
+    assert!(
+        log.contains("\"workers\":1") && log.contains("val_miou"),
+        "{log}"
+    );
+}
+
+#[test]
+fn per_iteration_weights_do_not_depend_on_the_workers() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 48, [5, 2, 1]);
+    let config = write_config(root.path(), "per_iteration", 8, 48, 12);
+    let local = root.path().join("local");
+    train_locally(&shards, &local, &config);
+
+    // 1, 2 and 3 worker processes beside a coordinator process.
+    for workers in [1, 2, 3] {
+        let run = root.path().join(format!("workers-{workers}"));
+        let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+        let coordinator = spawn(&file, Some("coordinator"));
+        let children: Vec<Child> = (0..workers).map(|_| spawn(&file, Some("worker"))).collect();
+        finish(coordinator);
+        for child in children {
+            finish(child);
+        }
+        assert_same_weights(&local, &run);
+    }
+
+    // Faults: worker A is killed mid-run; the coordinator is killed and resumed; worker C
+    // joins after that. The weights are still the same.
+    let run = root.path().join("faults");
+    let port = free_port();
+    let file = write_dataflow(root.path(), &shards, &run, &config, port, false);
+    let mut coordinator = spawn(&file, Some("coordinator"));
+    let mut a = spawn(&file, Some("worker"));
+    let b = spawn(&file, Some("worker"));
+    wait_for("iteration 2", || logged(&run) >= 2);
+    a.kill().unwrap();
+    a.wait().unwrap();
+    wait_for("iteration 4", || logged(&run) >= 4);
+    coordinator.kill().unwrap();
+    coordinator.wait().unwrap();
+    let before = logged(&run);
+    assert!(
+        before < 8,
+        "the run ended before its coordinator was killed"
+    );
+    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true);
+    let coordinator = spawn(&resumed, Some("coordinator"));
+    let c = spawn(&resumed, Some("worker"));
+    let said = finish(coordinator);
+    finish(b);
+    finish(c);
+    assert_same_weights(&local, &run);
+    // The log holds each iteration once.
+    let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
+    let its: Vec<u64> = log
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(its, (1..=8).collect::<Vec<_>>(), "{said}");
+}
+
+#[test]
+fn a_worker_with_other_shards_is_refused_by_name() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 32, [3, 1, 1]);
+    let other = root.path().join("other");
+    write_gas_shards(&other, 32, [4, 1, 1]);
+    let config = write_config(root.path(), "per_iteration", 2, 32, 2);
+    let run = root.path().join("run");
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    // The worker's shards differ, and the coordinator gives up after 3 s without a usable one.
+    let text = std::fs::read_to_string(&file).unwrap();
+    let worker_shards = format!("{{ shards: {},", shards.display());
+    assert!(text.contains(&worker_shards));
+    let text = text
+        .replace(&worker_shards, &format!("{{ shards: {},", other.display()))
+        .replace("resume: false", "resume: false\n      worker_wait_s: 3");
+    std::fs::write(&file, text).unwrap();
+    let out = wait_with_limit(spawn(&file, None), LIMIT);
+    let said = common::text(&out);
+    assert!(!out.status.success(), "{said}");
+    assert!(
+        said.contains("holds other training shards") && said.contains("no usable worker"),
+        "{said}"
+    );
+}
