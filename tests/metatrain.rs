@@ -251,3 +251,25 @@ fn a_worker_with_other_shards_is_refused_by_name() {
         "{said}"
     );
 }
+
+#[test]
+fn the_benchmark_reports_exact_weights_and_its_overhead() {
+    let root = tempfile::tempdir().unwrap();
+    let json = root.path().join("bench.json");
+    let out = gasflow()
+        .args(["bench", "metatrain", "--base-width", "2", "--size", "32"])
+        .args(["--iterations", "3", "--workers", "1", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1]["weight_distance"].as_f64(), Some(0.0));
+    let overhead = rows[1]["overhead"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&overhead), "{overhead}");
+    assert!(rows[1]["bytes"].as_f64().unwrap() > 0.0);
+    assert_eq!(report["projection"].as_array().unwrap().len(), 4);
+}

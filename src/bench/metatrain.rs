@@ -1,7 +1,8 @@
 //! `gasflow bench metatrain`: distributed Reptile (`dataflows/metatrain.yaml`, real processes
 //! on loopback) against `gasflow train` in the same run, on generated tasks: seconds per
 //! iteration with 1 and 2 worker processes, the busiest worker's compute, the overhead
-//! (iteration time - compute time) / iteration time, and the bytes per iteration; then the
+//! (iteration time - compute time) / iteration time, the bytes per iteration and how far the
+//! final weights are from `gasflow train`'s (0 in f32: the runs are exact); then the
 //! projection of the bytes for the paper's 31 M-parameter U-Net on 1 and 10 Gbit/s links.
 
 use std::path::{Path, PathBuf};
@@ -63,6 +64,9 @@ pub struct Row {
     pub overhead: Option<f64>,
     /// Mean bytes per iteration between coordinator and workers.
     pub bytes: Option<f64>,
+    /// Relative L2 distance of the run's final parameters from `gasflow train`'s: 0 when the
+    /// run is exact (f32 on the wire), the wire format's effect otherwise.
+    pub weight_distance: Option<f64>,
 }
 
 /// Bytes per iteration of the paper's model, projected from the protocol's message contents.
@@ -94,6 +98,28 @@ fn config_json(args: &BenchMetatrainArgs) -> String {
         args.iterations,
         size = args.size
     )
+}
+
+/// ||a - b|| / ||b|| over the parameters of two runs' checkpoints.
+fn weight_distance(a: &Path, b: &Path) -> anyhow::Result<f64> {
+    use gasflow_fewshot::weights::{Selection, Weights};
+    let device = gasflow_fewshot::Device::flex();
+    let load = |run: &Path| -> anyhow::Result<Weights> {
+        let loaded = gasflow_fewshot::checkpoint::load(run, &device)?;
+        Ok(Weights::of(&loaded.model, Selection::Parameters))
+    };
+    let (wa, wb) = (load(a)?, load(b)?);
+    let (mut diff, mut norm) = (0.0f64, 0.0f64);
+    for (path, w) in &wb.entries {
+        let x: Vec<f32> = w.value.to_data().try_to_vec().expect("f32 weights");
+        let other = wa.entries.get(path).context("runs of different models")?;
+        let y: Vec<f32> = other.value.to_data().try_to_vec().expect("f32 weights");
+        for (x, y) in x.iter().zip(&y) {
+            diff += f64::from(x - y).powi(2);
+            norm += f64::from(*x).powi(2);
+        }
+    }
+    Ok((diff / norm).sqrt())
 }
 
 /// The log's timed iterations (all but the first): mean seconds, compute and bytes.
@@ -218,6 +244,7 @@ pub fn run(args: &BenchMetatrainArgs) -> anyhow::Result<Report> {
         compute_s: None,
         overhead: None,
         bytes: None,
+        weight_distance: None,
     }];
     for &workers in &args.workers {
         eprintln!("{workers} worker process(es) ...");
@@ -229,6 +256,7 @@ pub fn run(args: &BenchMetatrainArgs) -> anyhow::Result<Report> {
             compute_s,
             overhead: compute_s.map(|c| (iteration_s - c) / iteration_s),
             bytes,
+            weight_distance: Some(weight_distance(&run, &local)?),
         });
     }
     let mut projection = Vec::new();
@@ -255,19 +283,20 @@ pub fn print(report: &Report) {
     );
     let base = report.rows[0].iteration_s;
     println!(
-        "{:<16} {:>10} {:>9} {:>10} {:>9} {:>10}",
-        "", "s/iter", "x train", "compute s", "overhead", "MB/iter"
+        "{:<16} {:>10} {:>9} {:>10} {:>9} {:>10} {:>12}",
+        "", "s/iter", "x train", "compute s", "overhead", "MB/iter", "weights vs"
     );
     for row in &report.rows {
         let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map(f).unwrap_or("-".into());
         println!(
-            "{:<16} {:>10.3} {:>9.2} {:>10} {:>9} {:>10}",
+            "{:<16} {:>10.3} {:>9.2} {:>10} {:>9} {:>10} {:>12}",
             row.name,
             row.iteration_s,
             row.iteration_s / base,
             opt(row.compute_s, &|c| format!("{c:.3}")),
             opt(row.overhead, &|o| format!("{:.1} %", 100.0 * o)),
             opt(row.bytes, &|b| format!("{:.1}", b / 1e6)),
+            opt(row.weight_distance, &|d| format!("{d:.1e}")),
         );
     }
     println!(
