@@ -27,7 +27,7 @@ pub struct MetaWeights {
     /// in it too.
     pub wire: String,
     /// safetensors: `model/<path>` parameters, and in `per_iteration` mode the inner Adam's
-    /// `adam.m/<path>`, `adam.v/<path>` (steps in the metadata).
+    /// `adam.v/<path>` and, unless beta1 = 0, `adam.m/<path>` (steps in the metadata).
     pub tensors: Buffer,
 }
 
@@ -63,7 +63,7 @@ pub struct MetaTaskResult {
     pub worker: String,
     /// safetensors: the adapted parameters (`phi/<path>` in f32; in f16 / bf16 their change,
     /// `delta/<path>`, which keeps its precision where the weights would not) and the inner
-    /// Adam's state after the task (`adam.m/<path>`, `adam.v/<path>`, steps in the metadata).
+    /// Adam's state after the task (`adam.v/<path>`, `adam.m/<path>` unless beta1 = 0, steps in the metadata).
     pub tensors: Buffer,
 }
 

@@ -201,11 +201,12 @@ fn distributed(
 }
 
 /// The bytes of one iteration of the paper's model in `per_iteration` mode: each worker
-/// fetches the weights and the Adam moments (always f32) once; each of the 5 tasks answers
-/// with its parameters (or their change) and its moments.
+/// fetches the weights and the Adam second moments (always f32; the paper's beta1 = 0 needs no
+/// first moments) once; each of the 5 tasks answers with its parameters (or their change) and
+/// its second moments.
 fn projection(workers: usize, wire: &'static str) -> Projection {
     let per = if wire == "f32" { 4 } else { 2 };
-    let moments = 2 * 4 * PAPER_PARAMS;
+    let moments = 4 * PAPER_PARAMS;
     let bytes =
         workers as u64 * (per * PAPER_PARAMS + moments) + 5 * (per * PAPER_PARAMS + moments);
     Projection {

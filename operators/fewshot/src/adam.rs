@@ -74,6 +74,12 @@ impl InnerAdam {
         }
     }
 
+    /// Whether the first moments matter: with `beta1 = 0` (the paper's) each step overwrites
+    /// them with its gradient before reading them, so they need not be stored or sent.
+    pub fn keeps_first_moment(&self) -> bool {
+        self.settings.beta1 != 0.0
+    }
+
     /// The mean of the states of optimizers that took the same steps from one starting state
     /// (the tasks of a `per_iteration` meta-iteration): moments summed in the order given, then
     /// scaled, so the same states in the same order always give the same bits. `None` for no

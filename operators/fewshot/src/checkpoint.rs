@@ -4,7 +4,9 @@
 //! next to it for people. Resuming from it continues the run exactly.
 //!
 //! Tensor names: `model/<path>`, `adam.m/<path>`, `adam.v/<path>` (module paths such as
-//! `downs.0.conv.conv1.weight`), all little-endian f32.
+//! `downs.0.conv.conv1.weight`), all little-endian f32. `adam.m` is left out when the inner
+//! Adam's `beta1` is 0 (the paper's): each step overwrites the first moment with its gradient
+//! before reading it, so it carries nothing.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -107,7 +109,9 @@ pub fn to_bytes(learner: &MetaLearner) -> Vec<u8> {
     let mut steps = BTreeMap::new();
     for (path, m) in &learner.adam.state {
         let n = m.m.dims()[0];
-        buffers.push((format!("adam.m/{path}"), vec![n], f32_bytes(&m.m)));
+        if learner.adam.keeps_first_moment() {
+            buffers.push((format!("adam.m/{path}"), vec![n], f32_bytes(&m.m)));
+        }
         buffers.push((format!("adam.v/{path}"), vec![n], f32_bytes(&m.v)));
         steps.insert(path.clone(), m.step);
     }
@@ -278,8 +282,16 @@ pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<Loaded, LoadError> {
             )));
         };
         let n = p.shape.iter().product::<usize>();
-        let m = read(&format!("adam.m/{path}"))?;
         let v = read(&format!("adam.v/{path}"))?;
+        // Left out when beta1 = 0, which never reads it (`InnerAdam::keeps_first_moment`).
+        let m = if adam.keeps_first_moment() || tensors.tensor(&format!("adam.m/{path}")).is_ok() {
+            read(&format!("adam.m/{path}"))?
+        } else {
+            Weight {
+                shape: v.shape.clone(),
+                value: Tensor::zeros(v.shape.clone(), &inner),
+            }
+        };
         if m.shape != [n] || v.shape != [n] {
             return Err(Incompatible(format!(
                 "Adam state for `{path}` has {:?} / {:?} values, expected [{n}]",

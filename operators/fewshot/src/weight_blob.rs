@@ -2,7 +2,9 @@
 //! processes (`metatrain`): named groups of weights (`<group>/<path>`) in f32, f16 or bf16, and
 //! optionally an Adam state (`adam.m/<path>`, `adam.v/<path>`, steps in the `adam_steps`
 //! metadata), always f32: second moments are squared gradients, far below f16's smallest
-//! number, and rounding them to zero would turn Adam's step into a division by `eps`.
+//! number, and rounding them to zero would turn Adam's step into a division by `eps`. First
+//! moments are left out when `beta1 = 0` (the paper's), which never reads them again; they
+//! decode as zeros.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -88,12 +90,14 @@ pub fn encode(groups: &[(&str, &Weights, BlobDtype)], adam: Option<&InnerAdam>) 
         for (path, m) in &adam.state {
             let n = m.m.dims()[0];
             let f32s = BlobDtype::F32;
-            buffers.push((
-                format!("adam.m/{path}"),
-                vec![n],
-                Dtype::F32,
-                f32s.bytes_of(&values_of(&m.m)),
-            ));
+            if adam.keeps_first_moment() {
+                buffers.push((
+                    format!("adam.m/{path}"),
+                    vec![n],
+                    Dtype::F32,
+                    f32s.bytes_of(&values_of(&m.m)),
+                ));
+            }
             buffers.push((
                 format!("adam.v/{path}"),
                 vec![n],
@@ -177,20 +181,21 @@ pub fn decode(bytes: &[u8], device: &Device) -> Result<Blob, BlobError> {
             serde_json::from_str(steps).map_err(|e| err(format!("metadata `adam_steps`: {e}")))?;
         let mut state = BTreeMap::new();
         for (path, step) in steps {
-            let m = m_of
-                .remove(&path)
-                .ok_or_else(|| err(format!("no tensor `adam.m/{path}`")))?;
             let v = read(&format!("adam.v/{path}"))?;
-            if m.shape != v.shape {
-                return Err(err(format!(
-                    "`adam.m/{path}` and `adam.v/{path}` differ in shape"
-                )));
-            }
+            let m = match m_of.remove(&path) {
+                Some(m) if m.shape != v.shape => {
+                    return Err(err(format!(
+                        "`adam.m/{path}` and `adam.v/{path}` differ in shape"
+                    )));
+                }
+                Some(m) => m.value,
+                None => Tensor::zeros(v.shape.clone(), &device),
+            };
             state.insert(
                 path,
                 Moments {
                     step,
-                    m: m.value,
+                    m,
                     v: v.value,
                 },
             );
@@ -242,6 +247,19 @@ mod tests {
         // Tiny second moments survive: the state is always f32.
         let v: Vec<f32> = state["a.weight"].v.to_data().try_to_vec().unwrap();
         assert_eq!(v[0], 1e-12);
+        // beta1 = 0 (the paper's) never reads the first moment: it is not sent, and comes back
+        // as zeros; with momentum it travels.
+        let m: Vec<f32> = state["a.weight"].m.to_data().try_to_vec().unwrap();
+        assert_eq!(m, [0.0; 4]);
+        adam.settings.beta1 = 0.9;
+        let with_m = encode(&[("phi", &w, BlobDtype::F32)], Some(&adam));
+        assert!(with_m.len() > bytes.len());
+        let m: Vec<f32> = decode(&with_m, &device).unwrap().adam.unwrap()["a.weight"]
+            .m
+            .to_data()
+            .try_to_vec()
+            .unwrap();
+        assert_eq!(m, [1e-9, 0.0, 2.0, -1.0]);
 
         for dtype in [BlobDtype::F16, BlobDtype::Bf16] {
             let bytes = encode(&[("delta", &w, dtype)], None);
