@@ -2,7 +2,8 @@
 //! worker in the paper's `carried` mode equals `gasflow train` bit for bit; in `per_iteration`
 //! mode 1, 2 and 3 worker processes give the same meta-weights, and so does a run whose
 //! worker is killed mid-run, whose coordinator is killed and resumed, and which a new worker
-//! joins; a worker with other shards is refused by name.
+//! joins; a worker with other shards is refused by name; Ctrl-C keeps the last finished
+//! iteration; the benchmark reports exact weights.
 
 mod common;
 
@@ -272,4 +273,42 @@ fn the_benchmark_reports_exact_weights_and_its_overhead() {
     assert!((0.0..1.0).contains(&overhead), "{overhead}");
     assert!(rows[1]["bytes"].as_f64().unwrap() > 0.0);
     assert_eq!(report["projection"].as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn ctrl_c_saves_the_last_finished_iteration() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 48, [5, 2, 1]);
+    let config = write_config(root.path(), "per_iteration", 8, 48, 12);
+    // Checkpoints only at the end: what a stop keeps is the stop's own checkpoint.
+    let written = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(
+        &config,
+        written.replace("\"checkpoint_every\": 1", "\"checkpoint_every\": 100"),
+    )
+    .unwrap();
+    let local = root.path().join("local");
+    train_locally(&shards, &local, &config);
+
+    let run = root.path().join("run");
+    let port = free_port();
+    let file = write_dataflow(root.path(), &shards, &run, &config, port, false);
+    let child = spawn(&file, None);
+    wait_for("iteration 3", || logged(&run) >= 3);
+    let killed = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let said = text(&wait_with_limit(child, LIMIT));
+    let (iteration, _) = weights(&run);
+    assert!(
+        (3..8).contains(&iteration),
+        "checkpoint at {iteration}:\n{said}"
+    );
+    assert!(said.contains("continue with `resume: true`"), "{said}");
+    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true);
+    finish(spawn(&resumed, None));
+    assert_same_weights(&local, &run);
 }

@@ -161,7 +161,7 @@ impl Operator for Coordinator {
 /// The learner between iterations, and what a stop needs to checkpoint the last finished one.
 struct Shared {
     learner: MetaLearner,
-    /// The random stream before the running iteration was planned.
+    /// The random stream at the start of the running (or next) iteration, before its plan.
     rng_before: rand_chacha::ChaCha8Rng,
     /// The checkpoint holds everything finished.
     saved: bool,
@@ -365,6 +365,8 @@ async fn run(params: Params, node: Node) -> anyhow::Result<()> {
                 let mut s = shared.lock().expect("lock");
                 s.saved = false;
                 let stats = s.learner.finish_iteration(&outcomes, adam);
+                // A stop from here on keeps this iteration: the stream is the next one's.
+                s.rng_before = s.learner.rng.clone();
                 (s.learner.iteration, stats)
             };
             let mut val_miou = None;
