@@ -1,7 +1,11 @@
 //! Checkpoints: one safetensors file holding the model (parameters and BatchNorm running
 //! statistics), the inner Adam's moments, and in its metadata the iteration, the random
-//! stream's state, the Adam step counts and the run's configuration; `config.json` is written
-//! next to it for people. Resuming from it continues the run exactly.
+//! stream's state, the Adam step counts, the run's configuration and a sha256 per tensor;
+//! `config.json` is written next to it for people. Resuming from it continues the run exactly.
+//!
+//! Saving is durable (a temporary file, flushed, renamed, the directory flushed). Loading
+//! checks every tensor's checksum (files from before checksums have none) and refuses a NaN or
+//! infinite weight by the tensor's name.
 //!
 //! Tensor names: `model/<path>`, `adam.m/<path>`, `adam.v/<path>` (module paths such as
 //! `downs.0.conv.conv1.weight`), all little-endian f32. `adam.m` is left out when the inner
@@ -51,7 +55,8 @@ impl RngState {
 
     fn restore(&self) -> Option<ChaCha8Rng> {
         use rand::SeedableRng;
-        if self.seed.len() != 64 {
+        // Byte slicing below needs one byte per character.
+        if self.seed.len() != 64 || !self.seed.is_ascii() {
             return None;
         }
         let mut seed = [0u8; 32];
@@ -84,15 +89,39 @@ fn f32_bytes(t: &Tensor<1>) -> Vec<u8> {
 /// temporary name, then renamed) and `config.json`. Returns the checkpoint's path.
 pub fn save(learner: &MetaLearner, dir: &Path) -> Result<PathBuf, FewshotError> {
     std::fs::create_dir_all(dir).map_err(FewshotError::io(dir))?;
-    let bytes = to_bytes(learner);
     let path = dir.join(CHECKPOINT_FILE);
-    let tmp = dir.join(format!("{CHECKPOINT_FILE}.tmp"));
-    std::fs::write(&tmp, bytes).map_err(FewshotError::io(&tmp))?;
-    std::fs::rename(&tmp, &path).map_err(FewshotError::io(&path))?;
-    let config_path = dir.join(CONFIG_FILE);
+    write_durably(&path, &to_bytes(learner))?;
     let json = serde_json::to_string_pretty(&learner.config).expect("config serialises");
-    std::fs::write(&config_path, json + "\n").map_err(FewshotError::io(&config_path))?;
+    write_durably(&dir.join(CONFIG_FILE), (json + "\n").as_bytes())?;
     Ok(path)
+}
+
+/// Writes `bytes` to `path` so that a crash or power loss leaves either the old file or the
+/// new one: a temporary file, flushed to disk, renamed over `path`, then the directory flushed.
+fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), FewshotError> {
+    use std::io::Write;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let mut file = std::fs::File::create(&tmp).map_err(FewshotError::io(&tmp))?;
+    file.write_all(bytes).map_err(FewshotError::io(&tmp))?;
+    file.sync_all().map_err(FewshotError::io(&tmp))?;
+    drop(file);
+    std::fs::rename(&tmp, path).map_err(FewshotError::io(path))?;
+    // The rename itself is durable once the directory is.
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// sha256 of a tensor's bytes, hex.
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// The checkpoint of `learner` as safetensors bytes.
@@ -115,7 +144,15 @@ pub fn to_bytes(learner: &MetaLearner) -> Vec<u8> {
         buffers.push((format!("adam.v/{path}"), vec![n], f32_bytes(&m.v)));
         steps.insert(path.clone(), m.step);
     }
+    let checksums: BTreeMap<&str, String> = buffers
+        .iter()
+        .map(|(name, _, data)| (name.as_str(), sha256_hex(data)))
+        .collect();
     let mut metadata = HashMap::new();
+    metadata.insert(
+        "sha256".to_string(),
+        serde_json::to_string(&checksums).expect("json"),
+    );
     metadata.insert("format".to_string(), FORMAT.to_string());
     metadata.insert("format_version".to_string(), FORMAT_VERSION.to_string());
     metadata.insert("iteration".to_string(), learner.iteration.to_string());
@@ -238,6 +275,14 @@ pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<Loaded, LoadError> {
     let steps: BTreeMap<String, u64> = serde_json::from_str(get("adam_steps")?)
         .map_err(|e| Corrupt(format!("metadata `adam_steps`: {e}")))?;
 
+    // Checkpoints written before checksums existed have none; every later one has one per
+    // tensor, and a tensor without its checksum is refused.
+    let checksums: Option<BTreeMap<String, String>> = meta
+        .get("sha256")
+        .map(|text| {
+            serde_json::from_str(text).map_err(|e| Corrupt(format!("metadata `sha256`: {e}")))
+        })
+        .transpose()?;
     let inner = device.clone().without_autodiff();
     let read = |name: &str| -> Result<Weight, LoadError> {
         let view = tensors
@@ -249,11 +294,29 @@ pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<Loaded, LoadError> {
                 view.dtype()
             )));
         }
+        if let Some(sums) = &checksums {
+            let found = sha256_hex(view.data());
+            match sums.get(name) {
+                Some(expected) if *expected == found => {}
+                Some(_) => {
+                    return Err(Corrupt(format!(
+                        "tensor `{name}` does not match its checksum (the file was changed or damaged)"
+                    )));
+                }
+                None => return Err(Corrupt(format!("tensor `{name}` has no checksum"))),
+            }
+        }
         let values: Vec<f32> = view
             .data()
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Corrupt(format!(
+                "tensor `{name}` holds {} at index {i}: a diverged run; resume from an earlier checkpoint or lower the learning rates",
+                values[i]
+            )));
+        }
         let n = values.len();
         Ok(Weight {
             shape: view.shape().to_vec(),
@@ -497,6 +560,66 @@ mod tests {
         meta.insert(key.into(), value.into());
         let st = SafeTensors::deserialize(bytes).unwrap();
         safetensors::serialize(st.tensors(), Some(meta)).unwrap()
+    }
+
+    #[test]
+    fn damaged_tensors_non_finite_weights_and_crafted_metadata_are_refused() {
+        let device = Device::flex();
+        let learner = MetaLearner::new(tiny_config(), &device).unwrap();
+        let bytes = to_bytes(&learner);
+
+        // One bit flipped in the last tensor's data.
+        let mut damaged = bytes.clone();
+        *damaged.last_mut().unwrap() ^= 1;
+        let Err(LoadError::Corrupt(reason)) = from_bytes(&damaged, &device) else {
+            panic!("loaded a damaged checkpoint")
+        };
+        assert!(
+            reason.contains("tensor `") && reason.contains("checksum"),
+            "{reason}"
+        );
+
+        // A NaN weight in a file without checksums (as written before they existed).
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let mut meta = header.metadata().clone().unwrap();
+        meta.remove("sha256");
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let mut nan = st.tensor("model/outc.weight").unwrap().data().to_vec();
+        nan[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let views: Vec<(String, TensorView<'_>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| {
+                if name == "model/outc.weight" {
+                    let v = TensorView::new(Dtype::F32, view.shape().to_vec(), &nan).unwrap();
+                    (name, v)
+                } else {
+                    (name, view)
+                }
+            })
+            .collect();
+        let poisoned = safetensors::serialize(views, Some(meta)).unwrap();
+        let Err(LoadError::Corrupt(reason)) = from_bytes(&poisoned, &device) else {
+            panic!("loaded a NaN weight")
+        };
+        assert!(
+            reason.contains("`model/outc.weight`") && reason.contains("NaN"),
+            "{reason}"
+        );
+
+        // Multi-byte characters where the random stream's hex seed belongs: an error, no panic.
+        // (64 bytes; the second byte pair splits an `é`.)
+        let rng = format!(
+            r#"{{"seed": "a{}a", "stream": 0, "word_pos": "0"}}"#,
+            "é".repeat(31)
+        );
+        let crafted = with_metadata(&bytes, "rng", &rng);
+        assert!(matches!(
+            from_bytes(&crafted, &device),
+            Err(LoadError::Corrupt(_))
+        ));
+        // Unchanged, it loads.
+        assert!(from_bytes(&bytes, &device).is_ok());
     }
 
     #[test]

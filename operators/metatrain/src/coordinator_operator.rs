@@ -34,7 +34,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 use crate::dispatch::{Accepted, Dispatch};
-use crate::exchange::{adam_blob, outcome_of, weights_message};
+use crate::exchange::{adam_blob, first_non_finite, outcome_of, weights_message};
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "metatrain/coordinator",
@@ -560,6 +560,13 @@ impl Iteration {
                                     dispatch.failed(answer.slot, &answer.worker);
                                 }
                                 Ok(outcome) => {
+                                    if let Some(path) = first_non_finite(&outcome.0.phi) {
+                                        // Deterministic: computed again, it would diverge again.
+                                        bail!(
+                                            "task {} of iteration {} diverged (`{path}` is not finite): lower the inner learning rate and resume from the last checkpoint",
+                                            result.task, plan.iteration
+                                        );
+                                    }
                                     if dispatch.accept(answer.slot) == Accepted::Taken {
                                         *compute.entry(answer.worker.clone()).or_default() += result.compute_s;
                                         if carried {

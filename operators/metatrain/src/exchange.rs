@@ -182,6 +182,14 @@ pub fn outcome_of(
     ))
 }
 
+/// The first parameter of `weights` that holds a NaN or an infinity: a diverged inner loop.
+pub fn first_non_finite(weights: &Weights) -> Option<&str> {
+    weights.entries.iter().find_map(|(path, w)| {
+        let sum = w.value.clone().sum().into_scalar::<f32>();
+        (!sum.is_finite()).then_some(path.as_str())
+    })
+}
+
 /// The result must have every parameter theta has, with its shape.
 fn check_paths(theta: &Weights, other: &Weights) -> Result<(), String> {
     for (path, w) in &theta.entries {
@@ -213,6 +221,16 @@ mod tests {
         config.reptile.inner_steps = 2;
         config.reptile.inner_adam_state = state;
         MetaLearner::new(config, &Device::flex()).unwrap()
+    }
+
+    #[test]
+    fn a_diverged_result_is_found() {
+        let l = learner(InnerAdamState::PerIteration);
+        let mut w = Weights::of(&l.model, Selection::Parameters);
+        assert_eq!(first_non_finite(&w), None);
+        let entry = w.entries.get_mut("outc.bias").unwrap();
+        entry.value = entry.value.clone().mul_scalar(f32::NAN);
+        assert_eq!(first_non_finite(&w), Some("outc.bias"));
     }
 
     #[test]
