@@ -175,10 +175,31 @@ impl ReptileConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// The U-Net (paper: base width 64, depth 4).
+    /// The U-Net (paper: base width 64, depth 4). Missing keys take the paper's values;
+    /// unknown ones are refused.
+    #[serde(deserialize_with = "strict_model")]
     pub model: UNetConfig,
     /// Reptile.
     pub reptile: ReptileConfig,
+}
+
+/// The `model` section read key by key: burn's `Config` derive accepts (and drops) keys it
+/// does not know, so a typo would silently train the paper's model.
+fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<UNetConfig, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Keys {
+        base_width: Option<usize>,
+        depth: Option<usize>,
+        in_channels: Option<usize>,
+    }
+    let keys = Keys::deserialize(d)?;
+    let paper = UNetConfig::new();
+    Ok(UNetConfig {
+        base_width: keys.base_width.unwrap_or(paper.base_width),
+        depth: keys.depth.unwrap_or(paper.depth),
+        in_channels: keys.in_channels.unwrap_or(paper.in_channels),
+    })
 }
 
 impl TrainConfig {
@@ -606,6 +627,12 @@ mod tests {
         let err =
             serde_json::from_str::<TrainConfig>(r#"{"reptile": {"inner_stepz": 3}}"#).unwrap_err();
         assert!(err.to_string().contains("inner_stepz"), "{err}");
+        let err =
+            serde_json::from_str::<TrainConfig>(r#"{"model": {"base_widht": 16}}"#).unwrap_err();
+        assert!(err.to_string().contains("base_widht"), "{err}");
+        let partial: TrainConfig =
+            serde_json::from_str(r#"{"model": {"base_width": 16}}"#).unwrap();
+        assert_eq!(partial.model, UNetConfig::new().with_base_width(16));
         let round: TrainConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
         assert_eq!(round, c);
     }
