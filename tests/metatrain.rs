@@ -312,3 +312,22 @@ fn ctrl_c_saves_the_last_finished_iteration() {
     finish(spawn(&resumed, None));
     assert_same_weights(&local, &run);
 }
+
+#[test]
+fn a_worker_without_its_shards_names_them() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 32, [3, 1, 1]);
+    let config = write_config(root.path(), "per_iteration", 2, 32, 2);
+    let run = root.path().join("run");
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    let text = std::fs::read_to_string(&file).unwrap().replace(
+        &format!("{{ shards: {},", shards.display()),
+        "{ shards: /nonexistent/gas,",
+    );
+    std::fs::write(&file, text).unwrap();
+    let out = wait_with_limit(spawn(&file, None), LIMIT);
+    let said = common::text(&out);
+    assert!(!out.status.success(), "{said}");
+    assert!(said.contains("/nonexistent/gas"), "{said}");
+}
