@@ -1,6 +1,5 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -249,10 +248,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         } => {
             let d = load(&file)?;
             let startup_timeout = match startup_timeout {
-                Some(s) if s > 0.0 && s.is_finite() => Duration::from_secs_f64(s),
-                Some(s) => {
-                    anyhow::bail!("--startup-timeout must be a positive number of seconds, got {s}")
-                }
+                Some(s) => gasflow_node::seconds(s, false)
+                    .map_err(|e| anyhow::anyhow!("--startup-timeout: {e}"))?,
                 None => d
                     .startup_timeout
                     .unwrap_or(runtime::DEFAULT_STARTUP_TIMEOUT),
@@ -260,7 +257,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             let options = RunOptions {
                 machine,
                 startup_timeout,
-                linger: Duration::from_secs_f64(linger.max(0.0)),
+                linger: gasflow_node::seconds(linger, true)
+                    .map_err(|e| anyhow::anyhow!("--linger: {e}"))?,
             };
             match tokio_runtime()?.block_on(runtime::run(&d, &options))? {
                 Ending::Finished => Ok(ExitCode::SUCCESS),

@@ -230,3 +230,41 @@ fn all_errors_are_reported_at_once() {
         "{out}"
     );
 }
+
+/// Values that once panicked or hung at run time are `FILE:LINE:COL` errors from `check`.
+#[test]
+fn out_of_range_numbers_are_refused_before_anything_runs() {
+    let (ok, out) =
+        check(&VALID.replace("name: replay\n", "name: replay\nstartup_timeout_s: 1e30\n"));
+    assert!(
+        !ok && out.contains(
+            "FILE:2:20: startup_timeout_s: 1000000000000000000000000000000 is not a duration"
+        ),
+        "{out}"
+    );
+    for rate in ["1e-30", "1e12", "-1"] {
+        let (ok, out) = check(&VALID.replace("rate_hz: 2", &format!("rate_hz: {rate}")));
+        assert!(
+            !ok && out.contains("params.rate_hz must be 0 (as fast as possible) or between"),
+            "{rate}: {out}"
+        );
+    }
+    let planner = "name: plan
+nodes:
+  - id: camera
+    operator: camera/graspnet
+    params: { scene: data/scenes/scene_0000 }
+  - id: truth
+    operator: camera/part-mask
+    inputs: { frame: camera/frame }
+    params: { scene: data/scenes/scene_0000, kind: drill, part: grip }
+  - id: planner
+    operator: grasp/planner
+    inputs: { frame: camera/frame, mask: truth/mask }
+    params: { planner: { voxel_size: -1 } }
+";
+    assert_error(
+        planner,
+        "FILE:13:13: node `planner` (grasp/planner): params.planner: invalid configuration: voxel_size and coarse_voxel_size must be positive",
+    );
+}

@@ -224,13 +224,14 @@ impl Reader {
 
     fn startup_timeout(&mut self, node: &Node) -> Option<Duration> {
         let s = self.scalar(node, "startup_timeout_s")?;
-        match s.parse::<f64>() {
-            Ok(v) if v > 0.0 && v.is_finite() => Some(Duration::from_secs_f64(v)),
-            _ => {
-                self.error(
-                    node.span(),
-                    format!("startup_timeout_s must be a positive number of seconds, got `{s}`"),
-                );
+        match s
+            .parse::<f64>()
+            .map_err(|_| format!("`{s}` is not a number"))
+            .and_then(|v| gasflow_node::seconds(v, false))
+        {
+            Ok(d) => Some(d),
+            Err(e) => {
+                self.error(node.span(), format!("startup_timeout_s: {e}"));
                 None
             }
         }

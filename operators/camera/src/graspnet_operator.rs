@@ -77,10 +77,16 @@ pub struct Params {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
-    if !(p.rate_hz.is_finite() && p.rate_hz >= 0.0) {
+    // 0 is as fast as possible; otherwise the period must be a duration.
+    if p.rate_hz != 0.0 && gasflow_node::seconds(1.0 / p.rate_hz, false).is_err() || p.rate_hz > 1e4
+    {
         return Err(ParamsError::at(
             params.span(),
-            format!("params.rate_hz must be >= 0, got {}", p.rate_hz),
+            format!(
+                "params.rate_hz must be 0 (as fast as possible) or between {:e} and 10000, got {}",
+                1.0 / gasflow_node::params::MAX_SECONDS,
+                p.rate_hz
+            ),
         ));
     }
     Ok(Box::new(GraspnetCamera { params: p }))

@@ -342,6 +342,19 @@ fn validate(
     if !k.is_valid() {
         return Err(PlanError::BadIntrinsics(*k));
     }
+    cfg.validate()
+}
+
+impl PlannerConfig {
+    /// Refuses settings the planner cannot work with (non-positive sizes, ranges the wrong way
+    /// round, searches that would not end): at `gasflow check` time through the operator's
+    /// build, and again before each plan.
+    pub fn validate(&self) -> Result<(), PlanError> {
+        validate_config(self)
+    }
+}
+
+fn validate_config(cfg: &PlannerConfig) -> Result<(), PlanError> {
     let positive = |v: f32| v.is_finite() && v > 0.0;
     let bad = |s: &str| Err(PlanError::BadConfig(s.to_string()));
     if !positive(cfg.voxel_size) || !positive(cfg.coarse_voxel_size) {

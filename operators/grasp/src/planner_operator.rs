@@ -81,6 +81,12 @@ fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
             "params.keep_frames must be at least 1",
         ));
     }
+    if let Err(e) = p.planner.validate() {
+        return Err(ParamsError::at(
+            params.span(),
+            format!("params.planner: {e}"),
+        ));
+    }
     Ok(Box::new(PlannerOperator { params: p }))
 }
 

@@ -26,8 +26,7 @@ pub mod worker_operator;
 use gasflow_node::ParamsError;
 
 /// The checks both operators make on their params before anything runs: the device names a
-/// backend this build has, and every `..._s` param is a positive number of seconds below 1e6
-/// (a larger one is a typo, and `Duration` panics on some).
+/// backend this build has, and every `..._s` param is a duration (`gasflow_node::seconds`).
 pub(crate) fn check_params(
     params: &marked_yaml::Node,
     device: &str,
@@ -40,10 +39,10 @@ pub(crate) fn check_params(
         ));
     }
     for (name, s) in seconds {
-        if !(s.is_finite() && *s > 0.0 && *s < 1e6) {
+        if let Err(e) = gasflow_node::seconds(*s, false) {
             return Err(ParamsError::at(
                 params.span(),
-                format!("params: {name} must be a positive number of seconds below 1e6, not {s}"),
+                format!("params.{name}: {e}"),
             ));
         }
     }

@@ -10,7 +10,9 @@ pub mod spec;
 pub mod transport;
 
 pub use node::{Input, Node, NodeError, Output};
-pub use params::{DefaultsError, ParamDefaults, ParamsError, param_defaults, parse_params};
+pub use params::{
+    DefaultsError, ParamDefaults, ParamsError, param_defaults, parse_params, seconds,
+};
 pub use rpc::{Request, Rpc};
 pub use spec::{Operator, OperatorFuture, OperatorSpec, ParamDoc, PortSpec, Ports};
 pub use transport::{NodeWiring, WiredInput, declare_node, loopback_config, zenoh_config};

@@ -141,3 +141,35 @@ fn parse_examples<P: DeserializeOwned>(pairs: &[(&str, &str)]) -> Result<P, Defa
     let node = marked_yaml::parse_yaml(0, &yaml).map_err(|e| error(e.to_string()))?;
     parse_params(&node).map_err(|e| error(e.message))
 }
+
+/// The longest duration a config value may give, seconds (about 11.6 days): anything longer
+/// is a typo, and `Duration` cannot hold some of the floats (1e30 panics it).
+pub const MAX_SECONDS: f64 = 1e6;
+
+/// A number of seconds from a config value or flag: finite, not negative (zero only when
+/// `zero_ok`), at most [`MAX_SECONDS`]. The error says what was expected.
+pub fn seconds(value: f64, zero_ok: bool) -> Result<std::time::Duration, String> {
+    let low_ok = if zero_ok { value >= 0.0 } else { value > 0.0 };
+    if value.is_finite() && low_ok && value <= MAX_SECONDS {
+        Ok(std::time::Duration::from_secs_f64(value))
+    } else {
+        let low = if zero_ok { "0" } else { "more than 0" };
+        Err(format!(
+            "{value} is not a duration: give {low} and at most {MAX_SECONDS:e} seconds"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod seconds_tests {
+    use super::*;
+
+    #[test]
+    fn seconds_refuse_what_duration_cannot_hold() {
+        assert_eq!(seconds(1.5, false).unwrap().as_millis(), 1500);
+        assert!(seconds(0.0, true).is_ok());
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e30] {
+            assert!(seconds(bad, false).is_err(), "{bad}");
+        }
+    }
+}
