@@ -237,9 +237,7 @@ fn out_of_range_numbers_are_refused_before_anything_runs() {
     let (ok, out) =
         check(&VALID.replace("name: replay\n", "name: replay\nstartup_timeout_s: 1e30\n"));
     assert!(
-        !ok && out.contains(
-            "FILE:2:20: startup_timeout_s: 1000000000000000000000000000000 is not a duration"
-        ),
+        !ok && out.contains("FILE:2:20: startup_timeout_s: 1e30 is not a duration"),
         "{out}"
     );
     for rate in ["1e-30", "1e12", "-1"] {

@@ -153,9 +153,14 @@ pub fn seconds(value: f64, zero_ok: bool) -> Result<std::time::Duration, String>
     if value.is_finite() && low_ok && value <= MAX_SECONDS {
         Ok(std::time::Duration::from_secs_f64(value))
     } else {
-        let low = if zero_ok { "0" } else { "more than 0" };
+        let low = if zero_ok { "0 or more" } else { "more than 0" };
+        let shown = if value.abs() >= 1e6 {
+            format!("{value:e}")
+        } else {
+            value.to_string()
+        };
         Err(format!(
-            "{value} is not a duration: give {low} and at most {MAX_SECONDS:e} seconds"
+            "{shown} is not a duration: give {low} seconds, at most {MAX_SECONDS:e}"
         ))
     }
 }
