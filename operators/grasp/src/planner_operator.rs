@@ -2,7 +2,7 @@
 //! to, and publishes them as a grasp set (best first). A mask and its frame may arrive in
 //! either order; a failure to plan is a grasp set with no grasps and the reason.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 
 use gasflow_node::{
     Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
@@ -50,7 +50,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ParamDoc::optional(
             "keep_frames",
             "integer",
-            "how many recent frames to keep for masks that arrive late",
+            "how many recent frames to keep for masks that arrive late, and how many masks wait for a frame not yet seen (beyond that the oldest is answered with an empty set and the reason)",
         ),
     ],
     param_defaults: param_defaults::<Params>,
@@ -102,29 +102,73 @@ impl Operator for PlannerOperator {
 
 type FrameKey = (String, u32);
 
+/// An empty set for `mask`, with why.
+fn unanswered(
+    scene: &str,
+    frame_index: u32,
+    task: Option<String>,
+    reason: String,
+) -> GraspSetMessage {
+    GraspSetMessage {
+        scene: scene.to_string(),
+        frame_index,
+        task,
+        grasps: Vec::new(),
+        tcp_in_base: Vec::new(),
+        reason: Some(reason),
+    }
+}
+
 async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
     let mut frames: VecDeque<(FrameKey, Frame)> = VecDeque::new();
-    let mut waiting: HashMap<FrameKey, Vec<MaskMessage>> = HashMap::new();
+    // Masks whose frame has not come yet, oldest first; at most `keep_frames` of them.
+    let mut waiting: VecDeque<(FrameKey, MaskMessage)> = VecDeque::new();
     while let Some(input) = node.recv().await? {
         let ready: Vec<(Frame, MaskMessage)> = match input.port.as_str() {
             "frame" => {
-                let frame: Frame = input.decode()?;
+                let frame: Frame = match input.decode() {
+                    Ok(frame) => frame,
+                    Err(e) => {
+                        // No request to answer: the masks for it wait, or time out below.
+                        tracing::warn!("skipped a frame that does not decode: {e}");
+                        continue;
+                    }
+                };
                 let key = (frame.scene.clone(), frame.index);
-                let masks = waiting.remove(&key).unwrap_or_default();
+                let (masks, rest): (Vec<_>, Vec<_>) =
+                    waiting.drain(..).partition(|(k, _)| *k == key);
+                waiting = rest.into();
                 frames.push_back((key, frame.clone()));
                 if frames.len() > p.keep_frames {
                     frames.pop_front();
                 }
-                masks.into_iter().map(|m| (frame.clone(), m)).collect()
+                masks.into_iter().map(|(_, m)| (frame.clone(), m)).collect()
             }
             _ => {
-                let mask: MaskMessage = input.decode()?;
+                let mask: MaskMessage = match input.decode() {
+                    Ok(mask) => mask,
+                    Err(e) => {
+                        let set =
+                            unanswered("", 0, None, format!("a mask that does not decode: {e}"));
+                        node.send("grasps", &set, input.header.capture_time_ns)
+                            .await?;
+                        continue;
+                    }
+                };
                 let key = (mask.scene.clone(), mask.frame_index);
                 match frames.iter().rev().find(|(k, _)| *k == key) {
                     Some((_, frame)) => vec![(frame.clone(), mask)],
                     None => {
-                        let pending = waiting.entry(key).or_default();
-                        pending.push(mask);
+                        waiting.push_back((key, mask));
+                        if waiting.len() > p.keep_frames {
+                            let ((scene, index), old) = waiting.pop_front().expect("not empty");
+                            let reason = format!(
+                                "frame {index} of scene `{scene}` did not arrive before {} newer masks",
+                                p.keep_frames
+                            );
+                            let set = unanswered(&scene, index, old.task, reason);
+                            node.send("grasps", &set, now_ns()).await?;
+                        }
                         Vec::new()
                     }
                 }
@@ -141,20 +185,10 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         }
     }
     // Masks whose frame never came are answered too, so no request goes unanswered.
-    for ((scene, index), masks) in waiting {
-        for mask in masks {
-            let set = GraspSetMessage {
-                scene: scene.clone(),
-                frame_index: index,
-                task: mask.task,
-                grasps: Vec::new(),
-                tcp_in_base: Vec::new(),
-                reason: Some(format!(
-                    "frame {index} of scene `{scene}` never arrived on input `frame`"
-                )),
-            };
-            node.send("grasps", &set, now_ns()).await?;
-        }
+    for ((scene, index), mask) in waiting {
+        let reason = format!("frame {index} of scene `{scene}` never arrived on input `frame`");
+        let set = unanswered(&scene, index, mask.task, reason);
+        node.send("grasps", &set, now_ns()).await?;
     }
     Ok(())
 }

@@ -157,3 +157,88 @@ async fn plans_inside_masks_received_over_zenoh() {
     );
     task.await.unwrap().unwrap();
 }
+
+/// A mask that does not decode is answered with its reason, and masks whose frame never comes
+/// do not pile up: past `keep_frames` the oldest is answered at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_and_orphaned_masks_are_answered_not_fatal() {
+    let session = zenoh::open(gasflow_node::loopback_config()).await.unwrap();
+    let (feeder, _t1) = declare_node(
+        &session,
+        &wire(
+            "feeder2",
+            &[],
+            &[("frame", MessageKind::Frame), ("mask", MessageKind::Mask)],
+        ),
+    )
+    .await
+    .unwrap();
+    let planner_wiring = wire(
+        "planner2",
+        &[("frame", "feeder2", "frame"), ("mask", "feeder2", "mask")],
+        &[("grasps", MessageKind::GraspSet)],
+    );
+    let (planner, _t2) = declare_node(&session, &planner_wiring).await.unwrap();
+    let (mut sink, _t3) = declare_node(
+        &session,
+        &wire("sink2", &[("grasps", "planner2", "grasps")], &[]),
+    )
+    .await
+    .unwrap();
+    let params = marked_yaml::parse_yaml(0, "keep_frames: 2\n").unwrap();
+    let operator = (SPEC.build)(&params).unwrap();
+    let outputs = planner.outputs_handle();
+    let task = tokio::spawn(async move {
+        let r = operator.run(planner).await;
+        outputs.close_all().await.unwrap();
+        r
+    });
+
+    // Bytes on the mask key that are no mask, with a valid header.
+    let header = gasflow_schemas::Header {
+        sequence: 0,
+        capture_time_ns: now_ns(),
+        producer: "feeder2".into(),
+        kind: Some(MessageKind::Mask),
+        end_of_stream: false,
+    };
+    session
+        .put(
+            gasflow_schemas::keys::output("grasp-test", "feeder2", "mask"),
+            b"not arrow".to_vec(),
+        )
+        .attachment(header.to_bytes())
+        .await
+        .unwrap();
+    let orphan = |index: u32| Mask {
+        scene: "nowhere".into(),
+        frame_index: index,
+        task: None,
+        width: 2,
+        height: 2,
+        mask: vec![255; 4],
+        probability: None,
+    };
+    for index in 0..3 {
+        feeder.send("mask", &orphan(index), now_ns()).await.unwrap();
+    }
+    let mut reasons = Vec::new();
+    for _ in 0..2 {
+        let set: GraspSet = sink.recv().await.unwrap().unwrap().decode().unwrap();
+        reasons.push((set.frame_index, set.reason.unwrap()));
+    }
+    assert!(reasons[0].1.contains("does not decode"), "{reasons:?}");
+    assert_eq!(reasons[1].0, 0, "{reasons:?}");
+    assert!(
+        reasons[1].1.contains("did not arrive before 2 newer masks"),
+        "{reasons:?}"
+    );
+    // The rest are answered when the inputs close.
+    feeder.outputs_handle().close_all().await.unwrap();
+    for index in [1, 2] {
+        let set: GraspSet = sink.recv().await.unwrap().unwrap().decode().unwrap();
+        assert_eq!(set.frame_index, index);
+        assert!(set.reason.unwrap().contains("never arrived"));
+    }
+    task.await.unwrap().unwrap();
+}
