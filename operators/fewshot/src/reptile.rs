@@ -662,6 +662,16 @@ mod tests {
             .assert_eq(&TensorData::from([2.0f32, 0.0]), true);
     }
 
+    /// A base-2, depth-2 U-Net at 32 px, 2 inner steps, `meta_batch` tasks an iteration.
+    fn tiny_config(meta_batch: usize) -> TrainConfig {
+        let mut config = TrainConfig::default();
+        config.model = UNetConfig::new().with_base_width(2).with_depth(2);
+        config.reptile.image_size = 32;
+        config.reptile.inner_steps = 2;
+        config.reptile.meta_batch = meta_batch;
+        config
+    }
+
     #[test]
     fn a_meta_iteration_moves_the_weights_and_carries_adam_state() {
         let tasks = generate_tasks(
@@ -672,12 +682,7 @@ mod tests {
             },
             1,
         );
-        let mut config = TrainConfig::default();
-        config.model = UNetConfig::new().with_base_width(2).with_depth(2);
-        config.reptile.image_size = 32;
-        config.reptile.inner_steps = 2;
-        config.reptile.meta_batch = 2;
-        let mut learner = MetaLearner::new(config, &Device::flex()).unwrap();
+        let mut learner = MetaLearner::new(tiny_config(2), &Device::flex()).unwrap();
         let before = Weights::of(&learner.model, Selection::Parameters);
         let stats = learner.meta_iteration(&tasks).unwrap();
         assert!(stats.loss.is_finite());
@@ -703,11 +708,7 @@ mod tests {
             },
             2,
         );
-        let mut config = TrainConfig::default();
-        config.model = UNetConfig::new().with_base_width(2).with_depth(2);
-        config.reptile.image_size = 32;
-        config.reptile.inner_steps = 2;
-        config.reptile.meta_batch = 3;
+        let mut config = tiny_config(3);
         config.reptile.inner_adam_state = InnerAdamState::PerIteration;
         let device = Device::flex();
         let mut straight = MetaLearner::new(config.clone(), &device).unwrap();

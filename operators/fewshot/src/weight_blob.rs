@@ -29,6 +29,22 @@ pub enum BlobDtype {
 }
 
 impl BlobDtype {
+    /// Its name in configs and messages: `f32`, `f16`, `bf16`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::F16 => "f16",
+            Self::Bf16 => "bf16",
+        }
+    }
+
+    /// The dtype named `name` ([`BlobDtype::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::F32, Self::F16, Self::Bf16]
+            .into_iter()
+            .find(|d| d.name() == name)
+    }
+
     fn safetensors(self) -> Dtype {
         match self {
             Self::F32 => Dtype::F32,

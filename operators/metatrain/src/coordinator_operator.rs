@@ -14,7 +14,6 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use arrow_buffer::Buffer;
 use gasflow_fewshot::adam::InnerAdam;
 use gasflow_fewshot::checkpoint;
 use gasflow_fewshot::device;
@@ -30,7 +29,6 @@ use gasflow_node::{
 use gasflow_schemas::{MessageKind, MetaTask, MetaTaskResult, TrainProgress, keys};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 use crate::dispatch::{Accepted, Dispatch};
@@ -195,7 +193,7 @@ impl Drop for StopGuard {
 }
 
 /// The weights being served: their version and the encoded `meta_weights` message.
-type Served = Arc<RwLock<Option<(u64, Arc<Vec<u8>>)>>>;
+type Served = Arc<RwLock<Option<(u64, bytes::Bytes)>>>;
 
 /// The live workers, kept by a liveliness subscriber.
 type Live = Arc<Mutex<BTreeSet<String>>>;
@@ -281,7 +279,7 @@ async fn run(params: Params, node: Node) -> anyhow::Result<()> {
                 match current {
                     Some((version, bytes)) if wanted.is_none_or(|w| w == version) => {
                         served_bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
-                        let _ = request.reply_encoded(bytes.as_ref().clone()).await;
+                        let _ = request.reply_encoded(bytes).await;
                     }
                     Some((version, _)) => {
                         let _ = request
@@ -348,8 +346,10 @@ async fn run(params: Params, node: Node) -> anyhow::Result<()> {
                 (plan, message)
             };
             let iteration_started = Instant::now();
-            *served.write().expect("lock") =
-                Some((plan.iteration, Arc::new(gasflow_schemas::encode(&message))));
+            *served.write().expect("lock") = Some((
+                plan.iteration,
+                bytes::Bytes::from(gasflow_schemas::encode(&message)),
+            ));
             let (theta, adam, carried) = {
                 let s = shared.lock().expect("lock");
                 (
@@ -629,28 +629,5 @@ pub async fn ask(
     timeout: Duration,
 ) -> Result<(MetaTaskResult, u64), String> {
     let payload = gasflow_schemas::encode(task);
-    let sent = payload.len() as u64;
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .congestion_control(CongestionControl::Block)
-        .timeout(timeout)
-        .await
-        .map_err(|e| format!("sending the task: {e}"))?;
-    let reply = replies.recv_async().await.map_err(|_| {
-        format!(
-            "no answer from {key}: the worker is gone, or did not answer within {:.0} s",
-            timeout.as_secs_f64()
-        )
-    })?;
-    match reply.result() {
-        Ok(sample) => {
-            let bytes = sample.payload().to_bytes().into_owned();
-            let n = sent + bytes.len() as u64;
-            gasflow_schemas::decode(Buffer::from_vec(bytes))
-                .map(|result| (result, n))
-                .map_err(|e| format!("not a task result: {e}"))
-        }
-        Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
-    }
+    crate::ask_message(session, key, Some(payload), timeout, "task result").await
 }

@@ -11,24 +11,6 @@ use gasflow_fewshot::weights::{Selection, Weights};
 use gasflow_fewshot::{Device, UNet};
 use gasflow_schemas::{MetaTask, MetaTaskResult, MetaWeights};
 
-/// The name of a wire dtype in messages.
-pub fn dtype_name(dtype: BlobDtype) -> &'static str {
-    match dtype {
-        BlobDtype::F32 => "f32",
-        BlobDtype::F16 => "f16",
-        BlobDtype::Bf16 => "bf16",
-    }
-}
-
-fn dtype_of(name: &str) -> Result<BlobDtype, String> {
-    match name {
-        "f32" => Ok(BlobDtype::F32),
-        "f16" => Ok(BlobDtype::F16),
-        "bf16" => Ok(BlobDtype::Bf16),
-        other => Err(format!("unknown wire format `{other}`")),
-    }
-}
-
 /// The weight version the learner's next iteration starts from: its parameters and, in
 /// `per_iteration` mode, its Adam state.
 pub fn weights_message(
@@ -47,7 +29,7 @@ pub fn weights_message(
         version: learner.iteration,
         config: serde_json::to_string(&learner.config).expect("config serialises"),
         shards: shards.to_string(),
-        wire: dtype_name(wire).to_string(),
+        wire: wire.name().to_string(),
         tensors: Buffer::from_vec(weight_blob::encode(&[("model", &theta, wire)], adam)),
     }
 }
@@ -80,7 +62,8 @@ impl Version {
         config
             .validate()
             .map_err(|e| format!("the coordinator's config: {e}"))?;
-        let wire = dtype_of(&message.wire)?;
+        let wire = BlobDtype::from_name(&message.wire)
+            .ok_or_else(|| format!("unknown wire format `{}`", message.wire))?;
         let blob =
             weight_blob::decode(message.tensors.as_slice(), device).map_err(|e| e.to_string())?;
         let theta_weights = blob.groups.get("model").cloned().unwrap_or_default();

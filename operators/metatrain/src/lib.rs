@@ -23,6 +23,9 @@ pub mod dispatch;
 pub mod exchange;
 pub mod worker_operator;
 
+mod query;
+pub use query::ask_message;
+
 use gasflow_node::ParamsError;
 
 /// The checks both operators make on their params before anything runs: the device names a

@@ -18,7 +18,6 @@ use gasflow_node::{
 };
 use gasflow_schemas::{MessageKind, MetaTask, MetaWeights, keys};
 use serde::{Deserialize, Serialize};
-use zenoh::qos::CongestionControl;
 
 use crate::exchange::Version;
 
@@ -313,26 +312,8 @@ pub async fn fetch_weights(
     version: u64,
     timeout: Duration,
 ) -> Result<MetaWeights, String> {
-    let replies = session
-        .get(format!("{key}?version={version}"))
-        .congestion_control(CongestionControl::Block)
-        .timeout(timeout)
+    let selector = format!("{key}?version={version}");
+    crate::ask_message(session, &selector, None, timeout, "weights")
         .await
-        .map_err(|e| format!("asking {key} for the weights: {e}"))?;
-    let reply = replies.recv_async().await.map_err(|_| {
-        format!(
-            "no weights from {key} within {:.0} s",
-            timeout.as_secs_f64()
-        )
-    })?;
-    match reply.result() {
-        Ok(sample) => gasflow_schemas::decode(arrow_buffer::Buffer::from_vec(
-            sample.payload().to_bytes().into_owned(),
-        ))
-        .map_err(|e| format!("the weights from {key}: {e}")),
-        Err(e) => Err(format!(
-            "{key}: {}",
-            String::from_utf8_lossy(&e.payload().to_bytes())
-        )),
-    }
+        .map(|(weights, _)| weights)
 }

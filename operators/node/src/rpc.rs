@@ -70,11 +70,11 @@ impl Request {
     }
 
     /// Replies with a message already encoded ([`gasflow_schemas::encode`]): for one large
-    /// message served to many clients, encoded once.
-    pub async fn reply_encoded(self, bytes: Vec<u8>) -> Result<(), NodeError> {
+    /// message served to many clients, encoded once and shared, not copied, per reply.
+    pub async fn reply_encoded(self, bytes: bytes::Bytes) -> Result<(), NodeError> {
         let key = self.query.key_expr().clone();
         self.query
-            .reply(key.clone(), bytes)
+            .reply(key.clone(), zenoh::bytes::ZBytes::from(bytes))
             .await
             .map_err(|e| NodeError::Publish {
                 key: key.to_string(),
