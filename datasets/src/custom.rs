@@ -54,6 +54,8 @@ pub struct CustomConfig {
     pub frames_per_scene: u32,
     /// A kept image's part mask must cover at least this fraction of the image.
     pub min_area_fraction: f64,
+    /// The tasks built, by name (of [`TASKS`]); all five by default.
+    pub tasks: Vec<String>,
 }
 
 impl Default for CustomConfig {
@@ -67,8 +69,24 @@ impl Default for CustomConfig {
             instances_per_kind: 4,
             frames_per_scene: 8,
             min_area_fraction: 0.0005,
+            tasks: TASKS.iter().map(|t| t.0.to_string()).collect(),
         }
     }
+}
+
+/// The task of [`TASKS`] named `name`, or an error that lists them.
+pub fn task_kind(name: &str) -> Result<ObjectKind, String> {
+    TASKS
+        .iter()
+        .find(|t| t.0 == name)
+        .map(|t| t.1)
+        .ok_or_else(|| {
+            let names: Vec<&str> = TASKS.iter().map(|t| t.0).collect();
+            format!(
+                "unknown task `{name}`; the custom set's tasks are {}",
+                names.join(", ")
+            )
+        })
 }
 
 /// The support / query split of the custom set: images `0..CUSTOM_SUPPORT` are support.
@@ -96,6 +114,17 @@ pub fn build(
             "the custom set needs at least one support and one query scene per task and 2 instances per kind",
         ));
     }
+    if cfg.tasks.is_empty() {
+        return Err(DatasetError::invalid(out, "no task to build"));
+    }
+    for name in &cfg.tasks {
+        task_kind(name).map_err(|e| DatasetError::invalid(out, e))?;
+    }
+    let tasks: Vec<(usize, &(&str, ObjectKind))> = TASKS
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| cfg.tasks.iter().any(|n| n == t.0))
+        .collect();
     let src = out.join("graspnet");
     let root = GraspNetRoot::new(&src);
     let per_scene = CUSTOM_SUPPORT.div_ceil(cfg.support_scenes);
@@ -128,7 +157,7 @@ pub fn build(
     let models = write_models(&synth, &root, &Silent)?;
     progress.start(
         "scenes",
-        (TASKS.len() * (cfg.support_scenes + cfg.query_scenes)) as u64,
+        (tasks.len() * (cfg.support_scenes + cfg.query_scenes)) as u64,
     );
     std::fs::create_dir_all(out).map_err(|e| DatasetError::io(out, e))?;
     let shard_name = "custom-00000.parquet".to_string();
@@ -146,7 +175,7 @@ pub fn build(
         progress,
         next_scene: 0,
     };
-    for (t, (task_name, kind)) in TASKS.iter().enumerate() {
+    for (t, (task_name, kind)) in tasks {
         let tools: Vec<&Model> = models.iter().filter(|m| m.kind == *kind).collect();
         let (support_tools, query_tools) = tools.split_at(tools.len() / 2);
         let grasp_part = kind.grasp_part().expect("task kinds have a grasp part") + 1;

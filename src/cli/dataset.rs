@@ -229,6 +229,10 @@ pub struct CustomArgs {
     /// Query scenes per task, one query image each.
     #[arg(long, value_name = "N", default_value_t = 12, value_parser = clap::value_parser!(u32).range(1..))]
     pub query_scenes: u32,
+    /// Build only these tasks (comma-separated; default all five: cup_handle, drill_grip,
+    /// fork_grip, screwdriver_grip, tennis_racket_grip).
+    #[arg(long, value_name = "TASK,...", value_delimiter = ',')]
+    pub tasks: Vec<String>,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -378,6 +382,11 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 height: a.size.height,
                 seed: a.seed,
                 query_scenes: a.query_scenes as usize,
+                tasks: if a.tasks.is_empty() {
+                    CustomConfig::default().tasks
+                } else {
+                    a.tasks.clone()
+                },
                 ..CustomConfig::default()
             };
             let m = gasflow_datasets::custom::build(&a.out, &cfg, &Bars::new(!a.quiet))

@@ -7,6 +7,7 @@ pub mod mat;
 pub mod npy;
 pub mod ply;
 pub mod scene;
+pub mod scene_dirs;
 
 pub use annotation::{ObjectAnnotation, read_annotations, write_annotations};
 pub use camera::{Camera, DepthImage, RgbImage, SceneCamera, read_depth_png, read_rgb_png};
@@ -17,3 +18,4 @@ pub use scene::{
     FrameMeta, GraspNetRoot, LabelImage, Scene, read_label_png, read_meta, read_object_id_list,
     write_meta,
 };
+pub use scene_dirs::{SceneDirs, scene_name};
