@@ -22,7 +22,7 @@ fn operators_shows_the_structs_defaults() {
     assert!(out.status.success(), "{out:?}");
     let text = String::from_utf8(out.stdout).unwrap();
     for line in [
-        "    scene (path, required, e.g. out/demo/graspnet/scenes/scene_0000): ",
+        "    scene (path or list of paths, required, e.g. out/demo/graspnet/scenes/scene_0000): ",
         "    camera (kinect | realsense, default kinect): ",
         "    part (name, optional): ",
         "    friction (number, default 0.6): ",

@@ -49,6 +49,53 @@ fn frames_reach_the_sink_byte_exact_and_the_run_ends() {
     assert!(summary.contains("\"frames\": 5"), "{summary}");
 }
 
+/// A list of scenes is replayed one after another, with frames picked per scene by name; a
+/// selection naming a scene the list lacks, and two scenes of the same name, are refused.
+#[test]
+fn a_list_of_scenes_replays_the_frames_picked_per_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = write_scene(&dir.path().join("a"), 4, 32, 24);
+    let second = write_scene(&dir.path().join("b"), 2, 32, 24);
+    let renamed = second.with_file_name("scene_0001");
+    std::fs::rename(&second, &renamed).unwrap();
+    let list = format!("[{}, {}]", first.display(), renamed.display());
+    let frames = ", frames: { scene_0000: [3, 1], scene_0001: [0] }";
+    let file = dataflow(dir.path(), std::path::Path::new(&list), frames);
+    let out = gasflow().arg("run").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let recorded: Vec<gasflow_schemas::Frame> =
+        recorded_messages(&dir.path().join("recorded"), "frames");
+    let order: Vec<(&str, u32)> = recorded
+        .iter()
+        .map(|f| (f.scene.as_str(), f.index))
+        .collect();
+    assert_eq!(
+        order,
+        [("scene_0000", 3), ("scene_0000", 1), ("scene_0001", 0)]
+    );
+
+    let unknown = dataflow(
+        dir.path(),
+        std::path::Path::new(&list),
+        ", frames: { scene_0007: [0] }",
+    );
+    let out = gasflow().arg("check").arg(&unknown).output().unwrap();
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("params.frames names scene `scene_0007`, which `scene` does not list"),
+        "{}",
+        text(&out)
+    );
+    let twice = format!("[{}, {}]", first.display(), first.display());
+    let file = dataflow(dir.path(), std::path::Path::new(&twice), "");
+    let out = gasflow().arg("check").arg(&file).output().unwrap();
+    assert!(
+        text(&out).contains("two directories are named `scene_0000`"),
+        "{}",
+        text(&out)
+    );
+}
+
 #[test]
 fn ctrl_c_stops_a_looping_dataflow() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,13 +1,14 @@
 //! `camera/graspnet`: replays the RGB-D frames of one camera of a scene directory in
-//! GraspNet-1Billion layout, once (then the dataflow ends) or in a loop, at a fixed rate.
+//! GraspNet-1Billion layout (or of several, one after another), once (then the dataflow ends)
+//! or in a loop, at a fixed rate.
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
 use arrow_buffer::{Buffer, ScalarBuffer};
-use gasflow_datasets::graspnet::{Camera, SceneCamera};
+use gasflow_datasets::graspnet::{Camera, SceneCamera, SceneDirs, scene_name};
 use gasflow_node::{
     Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
     param_defaults, parse_params,
@@ -30,9 +31,9 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     params: &[
         ParamDoc::required(
             "scene",
-            "path",
+            "path or list of paths",
             "data/scenes/scene_0000",
-            "the scene directory (relative to the working directory)",
+            "the scene directory (relative to the working directory), or a list of them replayed in order",
         ),
         ParamDoc::optional(
             "camera",
@@ -51,8 +52,8 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ),
         ParamDoc::optional(
             "frames",
-            "list of frame numbers",
-            "replay only these frames, in this order; without it, all of them",
+            "list of frame numbers, or a mapping scene name -> list",
+            "replay only these frames, in this order (a mapping: per scene, by directory name; scenes it leaves out are replayed whole); without it, all of them",
         ),
     ],
     param_defaults: param_defaults::<Params>,
@@ -64,7 +65,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
-    pub scene: PathBuf,
+    pub scene: SceneDirs,
     #[serde(default)]
     pub camera: Camera,
     #[serde(default)]
@@ -72,11 +73,75 @@ pub struct Params {
     #[serde(default, rename = "loop")]
     pub looping: bool,
     #[serde(default)]
-    pub frames: Option<Vec<u32>>,
+    pub frames: Option<FrameSelection>,
+}
+
+/// `frames:`: the same frame numbers of every scene, or per scene by its directory's name.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum FrameSelection {
+    Every(Vec<u32>),
+    PerScene(BTreeMap<String, Vec<u32>>),
+}
+
+// By hand, not `untagged`: an untagged enum buffers YAML scalars as strings, and then `3` is
+// not a u32. Here the list's or the mapping's own elements are read with their real types.
+impl<'de> Deserialize<'de> for FrameSelection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Selection;
+        impl<'de> serde::de::Visitor<'de> for Selection {
+            type Value = FrameSelection;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a list of frame numbers, or a mapping scene name -> list")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<FrameSelection, A::Error> {
+                let mut list = Vec::new();
+                while let Some(f) = seq.next_element::<u32>()? {
+                    list.push(f);
+                }
+                Ok(FrameSelection::Every(list))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<FrameSelection, A::Error> {
+                let mut out = BTreeMap::new();
+                while let Some((scene, list)) = map.next_entry::<String, Vec<u32>>()? {
+                    out.insert(scene, list);
+                }
+                Ok(FrameSelection::PerScene(out))
+            }
+        }
+        d.deserialize_any(Selection)
+    }
+}
+
+impl FrameSelection {
+    /// The frames to replay of the scene named `scene`; `None` for all of them.
+    fn of(&self, scene: &str) -> Option<&[u32]> {
+        match self {
+            FrameSelection::Every(list) => Some(list),
+            FrameSelection::PerScene(map) => map.get(scene).map(Vec::as_slice),
+        }
+    }
 }
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
+    p.scene
+        .check()
+        .map_err(|e| ParamsError::at(params.span(), format!("params.{e}")))?;
+    if let Some(FrameSelection::PerScene(map)) = &p.frames
+        && let Some(unknown) = map.keys().find(|name| p.scene.find(name).is_none())
+    {
+        return Err(ParamsError::at(
+            params.span(),
+            format!("params.frames names scene `{unknown}`, which `scene` does not list"),
+        ));
+    }
     // 0 is as fast as possible; otherwise the period must be a duration.
     if p.rate_hz != 0.0 && gasflow_node::seconds(1.0 / p.rate_hz, false).is_err() || p.rate_hz > 1e4
     {
@@ -103,44 +168,53 @@ impl Operator for GraspnetCamera {
 }
 
 async fn replay(p: Params, node: Node) -> anyhow::Result<()> {
-    let scene_dir = p.scene.clone();
     let camera = p.camera.dir_name();
-    let scene = tokio::task::spawn_blocking(move || SceneCamera::open(&scene_dir, camera))
-        .await?
-        .with_context(|| format!("camera/graspnet `{}`: cannot open the scene", node.id()))?;
-    // Shared with the blocking tasks that read each frame.
-    let scene = Arc::new(scene);
-    let frames = match &p.frames {
-        Some(list) => {
-            if let Some(missing) = list.iter().find(|f| !scene.frames.contains(f)) {
-                anyhow::bail!(
-                    "scene {} has no {camera} frame {missing} (it has {} frames)",
-                    p.scene.display(),
-                    scene.frames.len()
-                );
+    // Every scene is opened (and its frame list checked) before the first frame goes out.
+    let mut scenes = Vec::new();
+    for dir in p.scene.dirs() {
+        let scene_dir = dir.clone();
+        let scene = tokio::task::spawn_blocking(move || SceneCamera::open(&scene_dir, camera))
+            .await?
+            .with_context(|| {
+                format!(
+                    "camera/graspnet `{}`: cannot open the scene {}",
+                    node.id(),
+                    dir.display()
+                )
+            })?;
+        let name = scene_name(dir);
+        let frames = match p.frames.as_ref().and_then(|f| f.of(&name)) {
+            Some(list) => {
+                if let Some(missing) = list.iter().find(|f| !scene.frames.contains(f)) {
+                    anyhow::bail!(
+                        "scene {} has no {camera} frame {missing} (it has {} frames)",
+                        dir.display(),
+                        scene.frames.len()
+                    );
+                }
+                list.to_vec()
             }
-            list.clone()
-        }
-        None => scene.frames.clone(),
-    };
-    let scene_name = p
-        .scene
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+            None => scene.frames.clone(),
+        };
+        // Shared with the blocking tasks that read each frame.
+        scenes.push((Arc::new(scene), name, frames));
+    }
     let mut ticker = (p.rate_hz > 0.0).then(|| {
         let mut t = tokio::time::interval(Duration::from_secs_f64(1.0 / p.rate_hz));
         t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         t
     });
     loop {
-        for &index in &frames {
-            let (s, name) = (Arc::clone(&scene), scene_name.clone());
-            let frame = tokio::task::spawn_blocking(move || load_frame(&s, &name, index)).await??;
-            if let Some(t) = ticker.as_mut() {
-                t.tick().await;
+        for (scene, name, frames) in &scenes {
+            for &index in frames {
+                let (s, name) = (Arc::clone(scene), name.clone());
+                let frame =
+                    tokio::task::spawn_blocking(move || load_frame(&s, &name, index)).await??;
+                if let Some(t) = ticker.as_mut() {
+                    t.tick().await;
+                }
+                node.send("frame", &frame, now_ns()).await?;
             }
-            node.send("frame", &frame, now_ns()).await?;
         }
         if !p.looping {
             return Ok(());

@@ -6,6 +6,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use gasflow_datasets::graspnet::SceneDirs;
+
 use anyhow::Context;
 use gasflow_datasets::graspnet::scene::read_label_png;
 use gasflow_datasets::synth::objects::ObjectKind;
@@ -38,9 +40,9 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     params: &[
         ParamDoc::required(
             "scene",
-            "path",
+            "path or list of paths",
             "data/graspnet/scenes/scene_0000",
-            "the generated scene directory",
+            "the generated scene directory, or a list of them (each frame's scene is found by its directory's name)",
         ),
         ParamDoc::optional("camera", "kinect | realsense", "which camera's frames"),
         ParamDoc::required(
@@ -68,7 +70,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
-    pub scene: PathBuf,
+    pub scene: SceneDirs,
     #[serde(default)]
     pub camera: Camera,
     pub kind: ObjectKind,
@@ -80,6 +82,9 @@ pub struct Params {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
+    p.scene
+        .check()
+        .map_err(|e| ParamsError::at(params.span(), format!("params.{e}")))?;
     let part = p
         .kind
         .part_index(p.part.as_deref())
@@ -104,17 +109,25 @@ async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
         .task
         .clone()
         .unwrap_or_else(|| format!("{}_{}", p.kind.name(), p.kind.parts()[op.part as usize]));
-    let root = p
-        .scene
-        .parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
-    let camera_dir = p.scene.join(p.camera.dir_name());
-    // Model id -> whether it is of the kind, read once per model.
-    let mut of_kind: HashMap<u8, bool> = HashMap::new();
+    // (dataset root, label) -> whether that model is of the kind, read once per model.
+    let mut of_kind: HashMap<(PathBuf, u8), bool> = HashMap::new();
     while let Some(input) = node.recv().await? {
         let frame: Frame = input.decode()?;
+        let Some(scene) = p.scene.find(&frame.scene) else {
+            anyhow::bail!(
+                "camera/part-mask `{}`: frame {} is of scene `{}`, which params.scene ({}) does not list",
+                node.id(),
+                frame.index,
+                frame.scene,
+                p.scene.describe()
+            );
+        };
+        let root = scene
+            .parent()
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        let camera_dir = scene.join(p.camera.dir_name());
         let labels = read_label_png(
             &camera_dir
                 .join("label")
@@ -126,30 +139,42 @@ async fn run(op: PartMask, mut node: Node) -> anyhow::Result<()> {
         {
             anyhow::bail!(
                 "scene {}: the label images of frame {} are not {}x{} like the frame",
-                p.scene.display(),
+                scene.display(),
                 frame.index,
                 frame.width,
                 frame.height
             );
         }
+        // Whether each label of this frame is an object of the kind.
+        let (mut is_kind, mut seen) = ([false; 256], [false; 256]);
         for &label in &labels.data {
-            if label > 0 && !of_kind.contains_key(&label) {
-                let model = label - 1;
-                let path = root
-                    .join("models")
-                    .join(format!("{model:03}"))
-                    .join("parts.json");
-                let parts_file = read_parts(&path)
-                    .with_context(|| format!("object {model} of scene {}", p.scene.display()))?;
-                of_kind.insert(label, parts_file.kind == p.kind);
+            if label == 0 || seen[label as usize] {
+                continue;
             }
+            seen[label as usize] = true;
+            let known = match of_kind.get(&(root.clone(), label)) {
+                Some(&known) => known,
+                None => {
+                    let model = label - 1;
+                    let path = root
+                        .join("models")
+                        .join(format!("{model:03}"))
+                        .join("parts.json");
+                    let parts_file = read_parts(&path)
+                        .with_context(|| format!("object {model} of scene {}", scene.display()))?;
+                    let known = parts_file.kind == p.kind;
+                    of_kind.insert((root.clone(), label), known);
+                    known
+                }
+            };
+            is_kind[label as usize] = known;
         }
         let mask: Vec<u8> = labels
             .data
             .iter()
             .zip(&parts.data)
             .map(|(&l, &part)| {
-                if l > 0 && of_kind[&l] && part == op.part + 1 {
+                if is_kind[l as usize] && part == op.part + 1 {
                     255
                 } else {
                     0

@@ -4,11 +4,11 @@
 //! jaws close on the target part, and the contacts are in force closure at `friction`
 //! (`gasflow_sim::trial`).
 
-use std::path::PathBuf;
+use std::collections::HashMap;
 
 use crate::safety::SafetyConfig;
 use anyhow::Context;
-use gasflow_datasets::graspnet::Camera;
+use gasflow_datasets::graspnet::{Camera, SceneDirs, scene_name};
 use gasflow_datasets::synth::objects::{ObjectKind, PartError};
 use gasflow_hand::PandaHand;
 use gasflow_node::{
@@ -40,9 +40,9 @@ pub const SPEC: OperatorSpec = OperatorSpec {
     params: &[
         ParamDoc::required(
             "scene",
-            "path",
+            "path or list of paths",
             "out/demo/graspnet/scenes/scene_0000",
-            "the generated scene directory (dataset root = scene/../..)",
+            "the generated scene directory (dataset root = scene/../..), or a list of them (each set's scene is found by its directory's name)",
         ),
         ParamDoc::optional(
             "camera",
@@ -91,7 +91,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
-    pub scene: PathBuf,
+    pub scene: SceneDirs,
     #[serde(default)]
     pub camera: Camera,
     pub kind: ObjectKind,
@@ -190,6 +190,9 @@ pub fn settings(p: &Params) -> Result<SimSettings, SimParamsError> {
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
+    p.scene
+        .check()
+        .map_err(|e| ParamsError::at(params.span(), format!("params.{e}")))?;
     let settings =
         settings(&p).map_err(|e| ParamsError::at(params.span(), format!("params: {e}")))?;
     Ok(Box::new(SimOperator {
@@ -211,20 +214,38 @@ impl Operator for SimOperator {
 
 async fn run(op: SimOperator, mut node: Node) -> anyhow::Result<()> {
     let p = &op.params;
-    let geometry = SceneGeometry::open(&p.scene, p.camera.dir_name(), p.table)
-        .with_context(|| format!("execute/sim: opening scene {}", p.scene.display()))?;
-    let mut executor = SimExecutor::new(geometry, op.settings.clone());
+    let open = |dir: &std::path::Path| -> anyhow::Result<SimExecutor> {
+        let geometry = SceneGeometry::open(dir, p.camera.dir_name(), p.table)
+            .with_context(|| format!("execute/sim: opening scene {}", dir.display()))?;
+        Ok(SimExecutor::new(geometry, op.settings.clone()))
+    };
+    // The first scene is opened before any set comes (a wrong path fails at once), the others
+    // when their first set comes. A set of a scene not listed is answered by the first one's
+    // executor, which refuses it with the reason.
+    let first = &p.scene.dirs()[0];
+    let mut executors: HashMap<String, SimExecutor> = HashMap::new();
+    executors.insert(scene_name(first), open(first)?);
     while let Some(input) = node.recv().await? {
         // A set's age is judged when it is taken from the input queue, before simulating it.
         let now = now_ns();
         let set: GraspSet = input.decode()?;
         let captured = input.header.capture_time_ns;
+        let key = match p.scene.find(&set.scene) {
+            Some(dir) => {
+                if !executors.contains_key(&set.scene) {
+                    executors.insert(set.scene.clone(), open(dir)?);
+                }
+                set.scene.clone()
+            }
+            None => scene_name(first),
+        };
+        let mut executor = executors.remove(&key).expect("opened above");
         let (back, result) = tokio::task::spawn_blocking(move || {
             let result = executor.execute(&set, captured, now);
             (executor, result)
         })
         .await?;
-        executor = back;
+        executors.insert(key, back);
         tracing::info!(
             node = node.id(),
             frame = result.frame_index,
