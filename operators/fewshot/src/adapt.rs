@@ -1,6 +1,8 @@
 //! Test time: adapt a meta-initialisation to a few support pairs, predict new images, score
 //! tasks (IoU per query image, mean per task, with and without outlier elimination).
 
+use std::path::Path;
+
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
 use image::imageops::{self, FilterType};
@@ -16,6 +18,7 @@ use crate::model::UNet;
 use crate::outlier::{MIN_FRACTION_OF_LARGEST, eliminate_outliers, iou, threshold};
 use crate::reptile::{ReptileConfig, inner_loop};
 use crate::task::{Task, TensorSet, check_pair, images_tensor, resize_image};
+use crate::tuning::StepsChoice;
 
 /// Adaptation settings; defaults are the paper's test time (60 steps, batch 5, 360 px input,
 /// BCE + Dice, probability threshold 0.5).
@@ -82,6 +85,7 @@ pub struct Prediction {
 }
 
 /// A model adapted to one task.
+#[derive(Clone)]
 pub struct AdaptedModel {
     /// The adapted U-Net (on an autodiff device: BatchNorm uses batch statistics).
     pub model: UNet,
@@ -151,11 +155,90 @@ pub fn adapt(
     })
 }
 
+/// A meta-checkpoint loaded for test time: the model, its carried inner Adam, the run's
+/// test-time settings, and the steps `gasflow tune` chose per shot count (`adaptation.json`).
+/// What `fewshot/segment` and `gasflow demo` adapt from.
+pub struct MetaModel {
+    pub model: UNet,
+    pub adam: InnerAdam,
+    pub config: AdaptConfig,
+    /// Steps per shot count, unless fixed steps were asked for.
+    pub steps_by_shots: Option<StepsChoice>,
+    pub device: Device,
+}
+
+impl MetaModel {
+    /// Load `checkpoint` (a file or a run directory) with the run's test-time settings;
+    /// `steps` fixes the adaptation steps (else the tuned choice, else the run's), `image_size`
+    /// the model input side.
+    pub fn load(
+        checkpoint: &Path,
+        steps: Option<usize>,
+        image_size: Option<u32>,
+        device: Device,
+    ) -> Result<Self, FewshotError> {
+        let loaded = crate::checkpoint::load(checkpoint, &device)?;
+        let mut config = AdaptConfig::test_of(&loaded.config.reptile);
+        config.steps = steps.unwrap_or(config.steps);
+        config.image_size = image_size.unwrap_or(config.image_size);
+        let steps_by_shots = match steps {
+            Some(_) => None,
+            None => StepsChoice::load(checkpoint)?,
+        };
+        Ok(Self {
+            model: loaded.model,
+            adam: loaded.adam,
+            config,
+            steps_by_shots,
+            device,
+        })
+    }
+
+    /// Adapt to the support pairs, with the steps chosen for their number.
+    pub fn adapt(
+        &self,
+        images: &[RgbImage],
+        masks: &[GrayImage],
+    ) -> Result<AdaptedModel, FewshotError> {
+        let mut config = self.config.clone();
+        if let Some(steps) = self
+            .steps_by_shots
+            .as_ref()
+            .and_then(|c| c.steps_for(images.len()))
+        {
+            config.steps = steps;
+        }
+        adapt(
+            &self.model,
+            self.adam.clone(),
+            images,
+            masks,
+            &config,
+            &self.device,
+        )
+    }
+}
+
 impl AdaptedModel {
     /// Predict all `images` in one batch (BatchNorm normalises with the batch's statistics, as
     /// the reference predicts its query set); outputs have each input's size.
     pub fn predict(&self, images: &[RgbImage]) -> Result<Vec<Prediction>, FewshotError> {
         predict(&self.model, images, self.image_size, self.threshold)
+    }
+
+    /// Predict one image alone, as `fewshot/segment` predicts each frame; with
+    /// `outlier_elimination` the mask keeps only components of at least half the largest's
+    /// area (the probability stays as predicted).
+    pub fn predict_one(
+        &self,
+        image: RgbImage,
+        outlier_elimination: bool,
+    ) -> Result<Prediction, FewshotError> {
+        let mut p = self.predict(&[image])?.remove(0);
+        if outlier_elimination {
+            p.mask = eliminate_outliers(&p.mask, MIN_FRACTION_OF_LARGEST);
+        }
+        Ok(p)
     }
 }
 

@@ -27,7 +27,8 @@ pub mod weights;
 
 pub use adam::{AdamSettings, InnerAdam};
 pub use adapt::{
-    AdaptConfig, AdaptedModel, Prediction, TaskScore, adapt, evaluate_task, mean_miou, predict,
+    AdaptConfig, AdaptedModel, MetaModel, Prediction, TaskScore, adapt, evaluate_task, mean_miou,
+    predict,
 };
 pub use error::FewshotError;
 pub use loss::LossKind;

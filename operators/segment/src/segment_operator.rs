@@ -2,7 +2,7 @@
 //! time one arrives) and predicts the grasp area on every frame once the task is adapted,
 //! with outlier elimination. The masks carry the per-pixel probability.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -14,11 +14,9 @@ use gasflow_schemas::{AdaptationStatus, Demonstration, Frame, Mask, MessageKind}
 use image::{GrayImage, RgbImage};
 use serde::{Deserialize, Serialize};
 
-use gasflow_fewshot::adapt::{AdaptConfig, AdaptedModel, adapt};
-use gasflow_fewshot::checkpoint::{self, checkpoint_path};
-use gasflow_fewshot::outlier::eliminate_outliers;
-use gasflow_fewshot::tuning::StepsChoice;
-use gasflow_fewshot::{Device, InnerAdam, UNet};
+use gasflow_fewshot::Device;
+use gasflow_fewshot::adapt::{AdaptedModel, MetaModel};
+use gasflow_fewshot::checkpoint::checkpoint_path;
 
 pub const SPEC: OperatorSpec = OperatorSpec {
     name: "fewshot/segment",
@@ -68,6 +66,16 @@ pub const SPEC: OperatorSpec = OperatorSpec {
             "adapt on at most the newest this many demonstrations",
         ),
         ParamDoc::optional(
+            "min_shots",
+            "integer",
+            "wait for this many demonstrations of a task before its first adaptation (or for the inputs to end), so that no frame is predicted by a model of fewer shots",
+        ),
+        ParamDoc::optional(
+            "wait_frames",
+            "integer",
+            "frames kept while the task has no model yet, oldest dropped first; all are predicted once it has one",
+        ),
+        ParamDoc::optional(
             "steps",
             "integer",
             "inner steps of the adaptation; without it, the steps `gasflow tune` chose for the number of demonstrations (the run's adaptation.json), else the run's test-time inner steps (60 in the paper)",
@@ -96,6 +104,10 @@ pub struct Params {
     pub task: Option<String>,
     #[serde(default = "default_shots")]
     pub shots: usize,
+    #[serde(default = "one")]
+    pub min_shots: usize,
+    #[serde(default = "one")]
+    pub wait_frames: usize,
     #[serde(default)]
     pub steps: Option<usize>,
     #[serde(default)]
@@ -108,16 +120,34 @@ fn default_shots() -> usize {
     10
 }
 
+fn one() -> usize {
+    1
+}
+
 fn yes() -> bool {
     true
 }
 
 fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
     let p: Params = parse_params(params)?;
-    if p.shots == 0 || p.steps == Some(0) || p.image_size == Some(0) {
+    if p.shots == 0
+        || p.min_shots == 0
+        || p.wait_frames == 0
+        || p.steps == Some(0)
+        || p.image_size == Some(0)
+    {
         return Err(ParamsError::at(
             params.span(),
-            "params: shots, steps and image_size must be at least 1",
+            "params: shots, min_shots, wait_frames, steps and image_size must be at least 1",
+        ));
+    }
+    if p.min_shots > p.shots {
+        return Err(ParamsError::at(
+            params.span(),
+            format!(
+                "params.min_shots ({}) cannot exceed shots ({}): the adaptation would never start",
+                p.min_shots, p.shots
+            ),
         ));
     }
     Ok(Box::new(Segment { params: p }))
@@ -133,39 +163,33 @@ impl Operator for Segment {
     }
 }
 
-struct Meta {
-    model: UNet,
-    adam: InnerAdam,
-    config: AdaptConfig,
-    /// Steps per shot count chosen on validation tasks (`adaptation.json`), unless `steps`
-    /// is given.
-    steps_by_shots: Option<StepsChoice>,
-    device: Device,
-}
-
 /// An adaptation running on a blocking thread; the meta-model comes back with its result.
 struct Adapting {
     task: String,
     shots: usize,
     started: std::time::Instant,
-    handle: tokio::task::JoinHandle<(Meta, Result<AdaptedModel, gasflow_fewshot::FewshotError>)>,
+    handle: tokio::task::JoinHandle<(
+        MetaModel,
+        Result<AdaptedModel, gasflow_fewshot::FewshotError>,
+    )>,
 }
 
 /// The operator's state between inputs: demonstrations per task, adapted models, the
-/// adaptation in flight, and the newest frame waiting for a first model (frames and
+/// adaptation in flight, and the newest frames waiting for a first model (frames and
 /// demonstrations come on different keys, so their relative order is not guaranteed).
 struct State {
     params: Params,
     /// `None` while an adaptation holds it.
-    meta: Option<Meta>,
+    meta: Option<MetaModel>,
     demos: HashMap<String, Vec<(RgbImage, GrayImage)>>,
     adapted: HashMap<String, AdaptedModel>,
     active: Option<String>,
     adapting: Option<Adapting>,
     /// The task whose demonstration came last during the running adaptation: adapted next.
     stale: Option<String>,
-    /// The newest frame that arrived while the active task had no model yet.
-    waiting: Option<(Frame, u64)>,
+    /// The newest frames (at most `wait_frames`, oldest first) that arrived while the active
+    /// task had no model yet.
+    waiting: VecDeque<(Frame, u64)>,
 }
 
 impl State {
@@ -185,18 +209,7 @@ impl State {
             .expect("no adaptation runs, so the meta-model is here");
         let shots = images.len();
         let handle = tokio::task::spawn_blocking(move || {
-            let mut config = m.config.clone();
-            if let Some(steps) = m.steps_by_shots.as_ref().and_then(|c| c.steps_for(shots)) {
-                config.steps = steps;
-            }
-            let r = adapt(
-                &m.model,
-                m.adam.clone(),
-                &images,
-                &masks,
-                &config,
-                &m.device,
-            );
+            let r = m.adapt(&images, &masks);
             (m, r)
         });
         let status = AdaptationStatus::adapting(task.clone(), shots as u32, now_ns());
@@ -220,24 +233,9 @@ async fn send_status(node: &Node, status: Option<AdaptationStatus>) -> anyhow::R
 
 async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
     let path = checkpoint_path(&p.checkpoint);
-    let (params, load_path) = (p.clone(), path.clone());
-    let meta = tokio::task::spawn_blocking(move || -> anyhow::Result<Meta> {
-        let device = Device::flex();
-        let loaded = checkpoint::load(&load_path, &device)?;
-        let mut config = AdaptConfig::test_of(&loaded.config.reptile);
-        config.steps = params.steps.unwrap_or(config.steps);
-        config.image_size = params.image_size.unwrap_or(config.image_size);
-        let steps_by_shots = match params.steps {
-            Some(_) => None,
-            None => StepsChoice::load(&params.checkpoint)?,
-        };
-        Ok(Meta {
-            model: loaded.model,
-            adam: loaded.adam,
-            config,
-            steps_by_shots,
-            device,
-        })
+    let (load_path, steps, image_size) = (path.clone(), p.steps, p.image_size);
+    let meta = tokio::task::spawn_blocking(move || {
+        MetaModel::load(&load_path, steps, image_size, Device::flex())
     })
     .await?
     .with_context(|| {
@@ -254,7 +252,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         adapted: HashMap::new(),
         adapting: None,
         stale: None,
-        waiting: None,
+        waiting: VecDeque::new(),
     };
     let rpc = node.declare_rpc("predict").await?;
     let mut inputs_open = true;
@@ -279,6 +277,15 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
             input = node.recv(), if inputs_open => {
                 let Some(input) = input? else {
                     inputs_open = false;
+                    // Fewer than `min_shots` demonstrations came: adapt on those there are.
+                    if let Some(task) = state.active.clone()
+                        && !state.adapted.contains_key(&task)
+                        && state.adapting.is_none()
+                        && state.demos.contains_key(&task)
+                    {
+                        let status = state.adapt_soon(task);
+                        send_status(&node, status).await?;
+                    }
                     continue;
                 };
                 if input.port == "demonstration" {
@@ -307,30 +314,40 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                         list.remove(0);
                     }
                     state.active = Some(d.task.clone());
+                    // The first adaptation waits for `min_shots` demonstrations.
+                    let first = !state.adapted.contains_key(&d.task);
+                    if first && list.len() < state.params.min_shots {
+                        continue;
+                    }
                     let status = state.adapt_soon(d.task);
                     send_status(&node, status).await?;
                     continue;
                 }
                 let frame: Frame = input.decode()?;
                 let capture = input.header.capture_time_ns;
-                // Without a model yet, only the newest frame is kept for the first one.
+                // Without a model yet, the newest `wait_frames` frames wait for the first one.
                 match state.active.as_ref() {
                     Some(task) if state.adapted.contains_key(task) => {
                         predict_and_send(&mut state, &node, frame, capture).await?;
                     }
-                    _ => state.waiting = Some((frame, capture)),
+                    _ => {
+                        if state.waiting.len() == state.params.wait_frames {
+                            state.waiting.pop_front();
+                        }
+                        state.waiting.push_back((frame, capture));
+                    }
                 }
             }
         }
     }
-    if let Some((frame, capture)) = state.waiting.take() {
+    while let Some((frame, capture)) = state.waiting.pop_front() {
         predict_and_send(&mut state, &node, frame, capture).await?;
     }
     Ok(())
 }
 
 /// Keeps a finished adaptation's model (or logs why it failed, keeping the previous one), and
-/// predicts the frame that was waiting for it.
+/// predicts the frames that were waiting for it.
 async fn finish_adaptation(
     state: &mut State,
     node: &Node,
@@ -358,7 +375,7 @@ async fn finish_adaptation(
         .active
         .as_ref()
         .is_some_and(|t| state.adapted.contains_key(t));
-    if ready && let Some((frame, capture)) = state.waiting.take() {
+    while ready && let Some((frame, capture)) = state.waiting.pop_front() {
         predict_and_send(state, node, frame, capture).await?;
     }
     Ok(())
@@ -402,7 +419,7 @@ async fn predict_frame(
     };
     let elim = state.params.outlier_elimination;
     let joined = tokio::task::spawn_blocking(move || {
-        let r = model.predict(&[rgb]);
+        let r = model.predict_one(rgb, elim);
         (model, r)
     })
     .await;
@@ -411,15 +428,9 @@ async fn predict_frame(
         Err(e) => return Some(Err(anyhow::anyhow!("prediction thread failed: {e}"))),
     };
     state.adapted.insert(task.to_string(), model);
-    let mut prediction = match prediction {
+    let prediction = match prediction {
         Ok(p) => p,
         Err(e) => return Some(Err(e.into())),
-    };
-    let prediction = prediction.remove(0);
-    let mask = if elim {
-        eliminate_outliers(&prediction.mask, 0.5)
-    } else {
-        prediction.mask
     };
     Some(Ok(Mask {
         scene: frame.scene.clone(),
@@ -427,7 +438,7 @@ async fn predict_frame(
         task: Some(task.to_string()),
         width: frame.width,
         height: frame.height,
-        mask: mask.into_raw(),
+        mask: prediction.mask.into_raw(),
         probability: Some(
             prediction
                 .probability
