@@ -14,8 +14,8 @@ use gasflow_schemas::{Demonstration, Frame, Mask, MessageKind};
 use serde::{Deserialize, Serialize};
 
 use crate::segmenter::click_segmenter::{ImageIndex, SegmenterConfig};
-use crate::segmenter::noc::{GroundTruth, THRESHOLD, run_sample};
-use crate::segmenter::raster::RgbImage;
+use crate::segmenter::noc::{GroundTruth, THRESHOLD, iou, run_sample_from};
+use crate::segmenter::raster::{ProbabilityMap, RgbImage};
 use crate::web::task_name::TaskName;
 
 pub const SPEC: OperatorSpec = OperatorSpec {
@@ -129,20 +129,45 @@ pub struct Taught {
     /// 255 inside the segmentation, 0 outside, row-major.
     pub mask: Vec<u8>,
     pub clicks: Vec<gasflow_schemas::Click>,
-    /// IoU with the ground truth after the last click.
+    /// IoU with the ground truth after the last click (of the start, with no click).
     pub iou: f64,
+    /// Seconds the segmenter took: indexing the image and answering every click.
+    pub seconds: f64,
+}
+
+/// Where a simulated teaching starts.
+#[derive(Clone, Copy, Debug)]
+pub enum Start<'a> {
+    /// From nothing: the first click goes deep inside the object.
+    Fresh,
+    /// From nothing, with a prediction of the task's model as the segmenter's prior.
+    Prior(&'a ProbabilityMap),
+    /// Review mode (correct-and-teach, as `POST /api/review` does): the segmentation of the
+    /// prediction alone is the start; it is accepted as it is when it reaches the target, else
+    /// the teacher clicks only its errors (with the prediction as the prior).
+    Review(&'a ProbabilityMap),
+}
+
+fn binary(probability: &[f32]) -> Vec<u8> {
+    probability
+        .iter()
+        .map(|&p| if p > THRESHOLD { 255 } else { 0 })
+        .collect()
 }
 
 /// Clicks on `image` against `truth` (non-zero = object) with the click protocol until
-/// `target_iou` or `max_clicks`; `None` for an empty truth (nothing to teach).
+/// `target_iou` or `max_clicks`, starting as `start` says; `None` for an empty truth (nothing
+/// to teach).
 pub fn teach_frame(
     image: &RgbImage,
     truth: &[u8],
     params: &Params,
+    start: Start<'_>,
 ) -> Result<Option<Taught>, crate::TeachError> {
     if !truth.iter().any(|&v| v != 0) {
         return Ok(None);
     }
+    let clock = std::time::Instant::now();
     let index = ImageIndex::new(image, &params.segmenter)?;
     let truth = GroundTruth {
         width: image.width as usize,
@@ -152,24 +177,41 @@ pub fn teach_frame(
             .map(|&v| if v != 0 { 255 } else { 0 })
             .collect(),
     };
+    let prior = match start {
+        Start::Fresh => None,
+        Start::Prior(p) | Start::Review(p) => Some(p),
+    };
+    let mut first = vec![false; truth.width * truth.height];
+    if let Start::Review(p) = start {
+        let seg = index.segment(&[], Some(p)).probability.data;
+        first = seg.iter().map(|&v| v > THRESHOLD).collect();
+        let start_iou = iou(&first, &truth);
+        if start_iou >= params.target_iou {
+            return Ok(Some(Taught {
+                mask: binary(&seg),
+                clicks: Vec::new(),
+                iou: start_iou,
+                seconds: clock.elapsed().as_secs_f64(),
+            }));
+        }
+    }
     let mut last = Vec::new();
-    let run = run_sample(
+    let run = run_sample_from(
         "frame",
         &truth,
+        first,
         params.max_clicks,
         params.target_iou,
         |clicks| {
-            last = index.segment(clicks, None).probability.data;
+            last = index.segment(clicks, prior).probability.data;
             last.clone()
         },
     );
     Ok(Some(Taught {
-        mask: last
-            .iter()
-            .map(|&p| if p > THRESHOLD { 255 } else { 0 })
-            .collect(),
+        mask: binary(&last),
         clicks: run.clicks.iter().map(|&c| c.into()).collect(),
         iou: run.ious.last().copied().unwrap_or(0.0),
+        seconds: clock.elapsed().as_secs_f64(),
     }))
 }
 
@@ -223,7 +265,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         let image = RgbImage::new(frame.width, frame.height, frame.rgb.to_vec())?;
         let params = p.clone();
         let (image, result) = tokio::task::spawn_blocking(move || {
-            let r = teach_frame(&image, &truth.mask, &params);
+            let r = teach_frame(&image, &truth.mask, &params, Start::Fresh);
             (image, r)
         })
         .await?;
@@ -260,9 +302,8 @@ mod tests {
         serde_json::from_str(r#"{"task": "grip"}"#).unwrap()
     }
 
-    #[test]
-    fn clicks_until_the_target_on_a_clear_object() {
-        // A red bar on grey: the protocol reaches 90 % IoU in a few clicks.
+    /// A red bar on grey and its truth.
+    fn bar() -> (RgbImage, Vec<u8>) {
         let (w, h) = (64u32, 48u32);
         let mut data = Vec::new();
         let mut truth = Vec::new();
@@ -277,8 +318,15 @@ mod tests {
                 truth.push(if inside { 255 } else { 0 });
             }
         }
-        let image = RgbImage::new(w, h, data).unwrap();
-        let t = teach_frame(&image, &truth, &params())
+        (RgbImage::new(w, h, data).unwrap(), truth)
+    }
+
+    #[test]
+    fn clicks_until_the_target_on_a_clear_object() {
+        // The protocol reaches 90 % IoU in a few clicks.
+        let (image, truth) = bar();
+        let (w, h) = (image.width, image.height);
+        let t = teach_frame(&image, &truth, &params(), Start::Fresh)
             .unwrap()
             .expect("taught");
         assert!(t.iou >= 0.9, "IoU {}", t.iou);
@@ -288,9 +336,40 @@ mod tests {
         assert!(t.mask.iter().all(|&v| v == 0 || v == 255));
         // An empty truth has nothing to teach.
         assert!(
-            teach_frame(&image, &vec![0; truth.len()], &params())
+            teach_frame(&image, &vec![0; truth.len()], &params(), Start::Fresh)
                 .unwrap()
                 .is_none()
         );
+    }
+
+    #[test]
+    fn review_accepts_a_good_prediction_without_a_click_and_corrects_a_bad_one() {
+        let (image, truth) = bar();
+        let map = |p: &dyn Fn(usize) -> f32| ProbabilityMap {
+            width: image.width,
+            height: image.height,
+            data: (0..truth.len()).map(p).collect(),
+        };
+        let right = map(&|i| if truth[i] > 0 { 0.95 } else { 0.05 });
+        let t = teach_frame(&image, &truth, &params(), Start::Review(&right))
+            .unwrap()
+            .unwrap();
+        assert!(
+            t.clicks.is_empty() && t.iou >= 0.9,
+            "{} clicks, IoU {}",
+            t.clicks.len(),
+            t.iou
+        );
+        // As a prior only, the teacher still starts with a click.
+        let t = teach_frame(&image, &truth, &params(), Start::Prior(&right))
+            .unwrap()
+            .unwrap();
+        assert!(!t.clicks.is_empty() && t.iou >= 0.9);
+        // A prediction of nothing is corrected by clicks, the first one on the object.
+        let nothing = map(&|_| 0.0);
+        let t = teach_frame(&image, &truth, &params(), Start::Review(&nothing))
+            .unwrap()
+            .unwrap();
+        assert!(t.clicks[0].positive && t.iou >= 0.9, "IoU {}", t.iou);
     }
 }

@@ -132,13 +132,36 @@ pub fn run_sample<F>(
     truth: &GroundTruth,
     max_clicks: usize,
     stop_iou: f64,
+    predict: F,
+) -> SampleRun
+where
+    F: FnMut(&[Click]) -> Vec<f32>,
+{
+    let empty = vec![false; truth.width * truth.height];
+    run_sample_from(name, truth, empty, max_clicks, stop_iou, predict)
+}
+
+/// [`run_sample`] from a segmentation already there (`start`, one flag per pixel, e.g. a
+/// model's prediction in review mode): the first click goes into its largest error. Call it
+/// only when `start` is below `stop_iou`.
+pub fn run_sample_from<F>(
+    name: &str,
+    truth: &GroundTruth,
+    start: Vec<bool>,
+    max_clicks: usize,
+    stop_iou: f64,
     mut predict: F,
 ) -> SampleRun
 where
     F: FnMut(&[Click]) -> Vec<f32>,
 {
     let n = truth.width * truth.height;
-    let mut prediction = vec![false; n];
+    assert_eq!(
+        start.len(),
+        n,
+        "the start segmentation has the truth's size"
+    );
+    let mut prediction = start;
     let mut clicks = Vec::new();
     let mut ious = Vec::new();
     let mut click_seconds = Vec::new();
