@@ -1,10 +1,10 @@
 # The paper's pipeline end to end, with a simulated teacher instead of a person: the camera
-# replays the demo scene slowly; on the first 2 frames a simulated teacher clicks the drill's
+# replays a generated scene slowly; on the first 2 frames a simulated teacher clicks the drill's
 # grip as the standard click protocol does (against the ground truth) and accepts the
 # segmentation; fewshot/segment adapts the shipped meta-checkpoint to those demonstrations and
 # predicts the grip on the frames that follow; the planner plans grasps only inside the
 # prediction; the simulated robot executes the best one on the scene's true geometry.
-#   gasflow demo                       # once, to generate the scene
+#   gasflow dataset synth --out out/demo/graspnet --scenes 1 --size 640x360 --frames 6 --seed 0   # once: the scene
 #   gasflow run dataflows/paper.yaml   # about 2 minutes; results in out/paper/recorded
 name: paper
 nodes:

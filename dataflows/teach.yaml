@@ -1,11 +1,11 @@
-# Teach on a replayed scene, with the model in the loop: the camera loops over the demo scene
+# Teach on a replayed scene, with the model in the loop: the camera loops over a generated scene
 # at 1 frame/s; open http://127.0.0.1:8080/#token=<your token>, click the grasp area, press
 # Enter to accept. Each accepted demonstration is stored in data/tasks (Parquet, one file each),
 # adapts the shipped meta-checkpoint to the task (fewshot/segment, in the background), and the
 # task picker shows the adaptation status. Once adapted, every frame gets a predicted grasp
 # area, which the page offers in review mode (accept it, or fix it with clicks: a new
 # demonstration), and the planner plans grasps inside it.
-#   gasflow demo                                        # once, to generate the scene
+#   gasflow dataset synth --out out/demo/graspnet --scenes 1 --size 640x360 --frames 6 --seed 0   # once: the scene
 #   mkdir -p secrets && head -c 24 /dev/urandom | base64 > secrets/teach-tokens
 #   gasflow run dataflows/teach.yaml                    # Ctrl-C stops it
 name: teach

@@ -32,14 +32,25 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job: generate a small synthetic scene (once), then run the demo dataflow on it
-    /// (camera -> ground-truth drill-grip mask -> grasp planner -> simulated robot -> recorder).
+    /// The main job: the paper's whole loop on generated scenes. A simulated non-expert clicks
+    /// on a few images of each task; the meta-trained U-Net adapts to those masks, predicts the
+    /// grasp area on scenes it was not taught on, the planner plans inside it and a simulated
+    /// robot executes; an HTML report shows it all.
     #[command(after_help = "\
-Writes out/demo/graspnet (the scene, reused on later runs) and out/demo/recorded (frames,
-masks and grasp sets as PNG and Arrow files). The dataflow is dataflows/demo.yaml.
+Writes, under --out (default out/demo):
+  custom/         the generated scenes (the custom set's recipe; reused while the settings stay)
+  dataflow.yaml   the dataflow it runs: 7 nodes a task (rerun it with `gasflow run`)
+  recorded/TASK/  everything the nodes sent (Arrow IPC, PNG), one recorder a task
+  report.html     the report (pictures in report/, figures also in report.json)
 
-Example:
-  gasflow demo")]
+On a 2-core machine all five tasks at the defaults take about 5 minutes (the scenes and the
+dataflow under one, the teaching-effort curves the rest; --no-effort skips those), one task
+about 1.5.
+
+Examples:
+  gasflow demo
+  gasflow demo --tasks drill_grip,cup_handle --shots 10
+  gasflow demo --checkpoint models/gas-b16")]
     Demo(gasflow::demo::DemoArgs),
     /// Validate dataflow files: exit 0 when valid, else print `FILE:LINE:COL: message` lines.
     #[command(after_help = "\
@@ -185,10 +196,15 @@ fn main() -> ExitCode {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     keep_freed_memory();
     let cli = Cli::parse();
+    // The demo speaks in its own step lines; its nodes' logs are there with RUST_LOG=info.
+    let default_filter = match cli.command {
+        Command::Demo(_) => "warn",
+        _ => "info,zenoh=warn",
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+                .unwrap_or_else(|_| default_filter.into()),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -1,4 +1,4 @@
-//! The shipped dataflows `dataflows/demo.yaml`, `paper.yaml` and `teach.yaml`, run end to end
+//! The shipped dataflows `dataflows/replay-true-grip.yaml`, `paper.yaml` and `teach.yaml`, run end to end
 //! by the real `gasflow run` on a small scene the generator makes in a temporary directory.
 //! Only data paths and sizes are rewritten (the scene, output directories, the listen address,
 //! the checkpoint's location, the pace and the number of adaptation steps); the node graph,
@@ -8,11 +8,9 @@
 mod common;
 
 use std::collections::HashSet;
-use std::io::{Read, Write};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Output, Stdio};
+use std::time::Duration;
 
 use common::*;
 use gasflow_datasets::graspnet::scene::read_label_png;
@@ -257,16 +255,16 @@ fn assert_plans_executed(sets: &[GraspSet], results: &[ExecutionResult]) {
     }
 }
 
-/// `demo.yaml`: every frame is recorded byte-exact, `camera/part-mask` sends each frame's
-/// ground-truth drill grip, the planner plans in it and the simulated robot executes the plan;
-/// the finite camera ends the run.
+/// `replay-true-grip.yaml`: every frame is recorded byte-exact, `camera/part-mask` sends each
+/// frame's ground-truth drill grip, the planner plans in it and the simulated robot executes
+/// the plan; the finite camera ends the run.
 #[test]
-fn demo_runs_on_a_generated_scene() {
+fn true_grip_replay_runs_on_a_generated_scene() {
     const FRAMES: u32 = 3;
     let dir = tempfile::tempdir().unwrap();
     let scene = drill_scene(dir.path(), FRAMES);
     let recorded = dir.path().join("recorded");
-    let file = Shipped::read("demo.yaml")
+    let file = Shipped::read("replay-true-grip.yaml")
         .set_path("camera", "scene", &scene)
         .set_path("grip", "scene", &scene)
         .set_path("robot", "scene", &scene)
@@ -400,73 +398,6 @@ fn paper_runs_on_a_generated_scene() {
     let set_frames: Vec<u32> = sets.iter().map(|s| s.frame_index).collect();
     assert_eq!(set_frames, mask_frames, "one grasp set per predicted mask");
     assert_plans_executed(&sets, &recorded_messages(&recorded, "results"));
-}
-
-/// One HTTP/1.1 request on loopback (`body`: JSON): the status code and the body.
-fn http(
-    port: u16,
-    method: &str,
-    path: &str,
-    token: Option<&str>,
-    body: Option<&str>,
-) -> std::io::Result<(u16, Vec<u8>)> {
-    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
-    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    let mut head =
-        format!("{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n");
-    if let Some(t) = token {
-        head += &format!("Authorization: Bearer {t}\r\n");
-    }
-    let body = body.unwrap_or_default();
-    if !body.is_empty() {
-        head += &format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            body.len()
-        );
-    }
-    write!(stream, "{head}\r\n{body}")?;
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response)?;
-    let split = response
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .ok_or_else(|| std::io::Error::other("no end of the response head"))?;
-    let head = String::from_utf8_lossy(&response[..split]);
-    let code = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .ok_or_else(|| std::io::Error::other(format!("no status in {head:?}")))?;
-    Ok((code, response[split + 4..].to_vec()))
-}
-
-/// A JSON API call that must answer 200.
-fn api(port: u16, method: &str, path: &str, token: &str, body: Option<&str>) -> serde_json::Value {
-    let (code, reply) = http(port, method, path, Some(token), body).unwrap();
-    let reply = String::from_utf8_lossy(&reply);
-    assert_eq!(code, 200, "{method} {path}: {reply}");
-    serde_json::from_str(&reply).unwrap_or_else(|e| panic!("{method} {path}: {e}: {reply}"))
-}
-
-/// Polls `check` every 100 ms until it gives a value, failing after `limit` or when the run
-/// ends first.
-fn poll<T>(
-    child: &mut Child,
-    what: &str,
-    limit: Duration,
-    mut check: impl FnMut() -> Option<T>,
-) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = check() {
-            return v;
-        }
-        if let Some(status) = child.try_wait().unwrap() {
-            panic!("gasflow run ended ({status}) before {what}");
-        }
-        assert!(start.elapsed() < limit, "no {what} within {limit:?}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
 }
 
 /// The access token as `teach.yaml`'s header says to make one, run in `dir` by `sh`; returns

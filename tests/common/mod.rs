@@ -1,6 +1,8 @@
 //! Shared by the end-to-end tests: a tiny scene in GraspNet layout, the gasflow binary, ports.
 #![allow(dead_code)]
 
+use std::io::{Read, Write};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
@@ -162,4 +164,77 @@ pub fn recorded_messages<M: gasflow_schemas::Message>(record_dir: &Path, port: &
 /// Writes a GAS shard directory of generated tasks (`gasflow_fewshot::synthetic::write_shards`).
 pub fn write_gas_shards(dir: &Path, size: u32, tasks: [usize; 3]) {
     gasflow_fewshot::synthetic::write_shards(dir, size, tasks).unwrap();
+}
+
+/// One HTTP/1.1 request on loopback (`body`: JSON): the status code and the body.
+pub fn http(
+    port: u16,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: Option<&str>,
+) -> std::io::Result<(u16, Vec<u8>)> {
+    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
+    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let mut head =
+        format!("{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n");
+    if let Some(t) = token {
+        head += &format!("Authorization: Bearer {t}\r\n");
+    }
+    let body = body.unwrap_or_default();
+    if !body.is_empty() {
+        head += &format!(
+            "Content-Type: application/json\r\nContent-Length: {}\r\n",
+            body.len()
+        );
+    }
+    write!(stream, "{head}\r\n{body}")?;
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response)?;
+    let split = response
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .ok_or_else(|| std::io::Error::other("no end of the response head"))?;
+    let head = String::from_utf8_lossy(&response[..split]);
+    let code = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .ok_or_else(|| std::io::Error::other(format!("no status in {head:?}")))?;
+    Ok((code, response[split + 4..].to_vec()))
+}
+
+/// A JSON API call that must answer 200.
+pub fn api(
+    port: u16,
+    method: &str,
+    path: &str,
+    token: &str,
+    body: Option<&str>,
+) -> serde_json::Value {
+    let (code, reply) = http(port, method, path, Some(token), body).unwrap();
+    let reply = String::from_utf8_lossy(&reply);
+    assert_eq!(code, 200, "{method} {path}: {reply}");
+    serde_json::from_str(&reply).unwrap_or_else(|e| panic!("{method} {path}: {e}: {reply}"))
+}
+
+/// Polls `check` every 100 ms until it gives a value, failing after `limit` or when the run
+/// ends first.
+pub fn poll<T>(
+    child: &mut Child,
+    what: &str,
+    limit: Duration,
+    mut check: impl FnMut() -> Option<T>,
+) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = check() {
+            return v;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("gasflow ended ({status}) before {what}");
+        }
+        assert!(start.elapsed() < limit, "no {what} within {limit:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

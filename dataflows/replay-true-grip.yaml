@@ -1,9 +1,10 @@
-# The demo `gasflow demo` runs (it generates the scene first): replay a generated scene, take
-# the ground-truth grasp area of its drill (the grip), plan grasps inside it, execute the best
-# one in simulation on the scene's true geometry, record it all.
-#   gasflow demo                       # or, once the scene exists:
-#   gasflow run dataflows/demo.yaml
-name: demo
+# Grasping with a perfect grasp area, no learning: replay a generated scene, take the
+# ground-truth grasp area of its drill (the grip), plan grasps inside it, execute the best one
+# in simulation on the scene's true geometry, record it all. (`gasflow demo` runs the whole
+# loop with a learned grasp area instead.) Generate the scene once, then run:
+#   gasflow dataset synth --out out/demo/graspnet --scenes 1 --size 640x360 --frames 6 --seed 0
+#   gasflow run dataflows/replay-true-grip.yaml
+name: replay-true-grip
 nodes:
   - id: camera
     operator: camera/graspnet
@@ -30,4 +31,4 @@ nodes:
   - id: record
     operator: record/files
     inputs: { frames: camera/frame, masks: grip/mask, grasps: planner/grasps, results: robot/result }
-    params: { dir: out/demo/recorded }
+    params: { dir: out/replay-true-grip/recorded }
