@@ -164,7 +164,6 @@ fn a_reduced_demo_reports_what_its_recorders_kept() {
 
 #[test]
 fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
-    use std::io::BufRead as _;
     let dir = tempfile::tempdir().unwrap();
     let checkpoint = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gas-small");
     let port = common::free_port();
@@ -189,21 +188,46 @@ fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
         .arg("--checkpoint")
         .arg(&checkpoint)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(dir.path().join("stderr.log")).unwrap())
         .spawn()
         .unwrap();
+    // What the run said, when a step fails.
+    let said = || std::fs::read_to_string(dir.path().join("stderr.log")).unwrap_or_default();
+    let steps = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        served_steps(&mut child, port)
+    }));
+    if let Err(e) = steps {
+        let _ = child.kill();
+        eprintln!("gasflow demo --serve said:\n{}", said());
+        std::panic::resume_unwind(e);
+    }
+    let out = wait_with_limit(child, Duration::from_secs(30));
+    assert!(out.status.success(), "{}", said());
+    let stored = dir.path().join("out/demo/serve/tasks").join(TASK);
+    assert_eq!(
+        std::fs::read_dir(&stored).unwrap().count(),
+        1,
+        "one demonstration stored"
+    );
+}
+
+/// The served demo's steps: the page, a click and an accept, the adaptation, a prediction to
+/// review; then Ctrl-C ends it cleanly.
+fn served_steps(child: &mut std::process::Child, port: u16) {
+    use std::io::BufRead as _;
     // The first line printed names the page with its token.
     let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    stdout.read_line(&mut line).unwrap();
+    // The rest is read too, so that the run never writes into a closed pipe.
+    std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
     let url = format!("http://127.0.0.1:{port}/#token=");
     let token = line
         .split_whitespace()
         .find_map(|w| w.strip_prefix(&url))
         .unwrap_or_else(|| panic!("no {url}... in {line:?}"))
         .to_string();
-    let tasks = common::poll(&mut child, "the page", Duration::from_secs(300), || {
+    let tasks = common::poll(child, "the page", Duration::from_secs(300), || {
         common::http(port, "GET", "/api/tasks", Some(&token), None)
             .ok()
             .filter(|r| r.0 == 200)
@@ -228,7 +252,7 @@ fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
     assert_eq!(code, 401);
 
     // A person's click and accept adapt the model, whose predictions come back for review.
-    common::poll(&mut child, "a frame", Duration::from_secs(30), || {
+    common::poll(child, "a frame", Duration::from_secs(30), || {
         common::http(port, "GET", "/api/frame.png", Some(&token), None)
             .ok()
             .filter(|r| r.0 == 200)
@@ -244,22 +268,17 @@ fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
     let body = format!(r#"{{"task":"{TASK}"}}"#);
     let accepted = common::api(port, "POST", "/api/accept", &token, Some(&body));
     assert_eq!(accepted["stored"], true, "{accepted}");
+    common::poll(child, "the adaptation", Duration::from_secs(120), || {
+        let tasks = common::api(port, "GET", "/api/tasks", &token, None);
+        let task = tasks["tasks"]
+            .as_array()?
+            .iter()
+            .find(|t| t["name"] == TASK)?
+            .clone();
+        (task["adaptation"]["state"] == "adapted").then_some(())
+    });
     common::poll(
-        &mut child,
-        "the adaptation",
-        Duration::from_secs(120),
-        || {
-            let tasks = common::api(port, "GET", "/api/tasks", &token, None);
-            let task = tasks["tasks"]
-                .as_array()?
-                .iter()
-                .find(|t| t["name"] == TASK)?
-                .clone();
-            (task["adaptation"]["state"] == "adapted").then_some(())
-        },
-    );
-    common::poll(
-        &mut child,
+        child,
         "a prediction to review",
         Duration::from_secs(60),
         || common::api(port, "GET", "/api/state", &token, None)["review_frame_id"].as_u64(),
@@ -270,12 +289,4 @@ fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
         .status()
         .unwrap();
     assert!(status.success());
-    let out = wait_with_limit(child, Duration::from_secs(30));
-    assert!(out.status.success(), "{}", text(&out));
-    let stored = dir.path().join("out/demo/serve/tasks").join(TASK);
-    assert_eq!(
-        std::fs::read_dir(&stored).unwrap().count(),
-        1,
-        "one demonstration stored"
-    );
 }

@@ -8,6 +8,7 @@ pub mod picture;
 pub mod plan;
 pub mod report;
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -212,13 +213,16 @@ fn serve(args: &DemoArgs, set: &Path, plan: &plan::TaskPlan) -> anyhow::Result<(
     std::fs::write(&flow_path, &yaml)
         .with_context(|| format!("cannot write {}", flow_path.display()))?;
     eprintln!("2/2 running {} until Ctrl-C", flow_path.display());
-    println!(
+    // Written, not println!: a reader that went away (`| head -1`) must not stop the page.
+    let _ = writeln!(
+        std::io::stdout(),
         "teach {} on http://{}/#token={token}\n  click the grasp area, Enter accepts; after each demonstration the model adapts (seconds), then the page offers its prediction on the next frames for review\n  demonstrations: {}; recordings: {}",
         plan.name,
         args.listen,
         served.store.display(),
         settings.recorded.display()
-    );
+    )
+    .and_then(|()| std::io::stdout().flush());
     let ending = run_flow(&flow_path, &yaml)?;
     eprintln!("stopped ({ending:?})");
     Ok(())
@@ -226,7 +230,6 @@ fn serve(args: &DemoArgs, set: &Path, plan: &plan::TaskPlan) -> anyhow::Result<(
 
 /// Writes `text` to `path`, readable by its owner only.
 fn write_secret(path: &Path, text: &str) -> anyhow::Result<()> {
-    use std::io::Write as _;
     #[cfg(unix)]
     use std::os::unix::fs::OpenOptionsExt as _;
     let mut options = std::fs::OpenOptions::new();
