@@ -21,6 +21,7 @@ use tokio::sync::{mpsc, oneshot};
 use crate::segmenter::click_segmenter::SegmenterConfig;
 use crate::segmenter::raster::{ProbabilityMap, RgbImage};
 use crate::web::auth::TokenSet;
+use crate::web::serve::HttpLimits;
 use crate::web::session_table::SessionLimits;
 use crate::web::task_store::TaskStore;
 use crate::web::tls::TlsParams;
@@ -93,8 +94,13 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ),
         ParamDoc::optional(
             "sessions",
-            "mapping {max_sessions, idle_seconds}",
-            "one click session per browser tab (or per token for clients without the X-Gasflow-Session header); beyond max_sessions a new one gets 503 until one has been unused for idle_seconds",
+            "mapping {max_sessions, idle_seconds, max_per_token}",
+            "one click session per browser tab (or per token for clients without the X-Gasflow-Session header); beyond max_sessions a new one gets 503 until one has been unused for idle_seconds; a token's session beyond max_per_token (default 4) drops that token's least recently used one",
+        ),
+        ParamDoc::optional(
+            "http",
+            "mapping {max_connections, header_read_timeout_s, request_timeout_s}",
+            "the server's bounds: connections open at once (more are closed at accept), seconds to send a request's headers (slower clients are cut off), seconds to answer a request, its body included (503 beyond)",
         ),
     ],
     param_defaults: param_defaults::<Params>,
@@ -125,9 +131,12 @@ pub struct Params {
     /// Default none: plain HTTP. With it, HTTPS only (plain HTTP on the port is refused).
     #[serde(default)]
     pub tls: Option<TlsParams>,
-    /// Default 16 sessions, dropped after 900 s unused.
+    /// Default 16 sessions, 4 a token, dropped after 900 s unused.
     #[serde(default)]
     pub sessions: SessionLimits,
+    /// Default 256 connections, 10 s to send the headers, 30 s to answer.
+    #[serde(default)]
+    pub http: HttpLimits,
 }
 
 /// One `hidden` per inline token: neither printed nor serialised.
@@ -147,6 +156,7 @@ impl std::fmt::Debug for Params {
             .field("segmenter", &self.segmenter)
             .field("tls", &self.tls)
             .field("sessions", &self.sessions)
+            .field("http", &self.http)
             .finish()
     }
 }
@@ -177,12 +187,16 @@ fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
             "params.max_body_bytes: at least 1024 bytes are needed for the API's bodies",
         ));
     }
-    if p.sessions.max_sessions == 0 || p.sessions.idle_seconds == 0 {
+    if p.sessions.max_sessions == 0 || p.sessions.idle_seconds == 0 || p.sessions.max_per_token == 0
+    {
         return Err(ParamsError::at(
             params.span(),
-            "params.sessions: max_sessions and idle_seconds must be at least 1",
+            "params.sessions: max_sessions, idle_seconds and max_per_token must be at least 1",
         ));
     }
+    p.http
+        .check()
+        .map_err(|e| ParamsError::at(params.span(), format!("params.{e}")))?;
     if let Some(tls) = &p.tls {
         for (field, path) in [("cert", &tls.cert), ("key", &tls.key)] {
             if path.as_os_str().is_empty() {
@@ -207,15 +221,37 @@ impl Operator for TeachWeb {
 }
 
 /// Reads a tokens file: one token per line; blank lines and lines starting with `#` are skipped.
+/// A file that others may read is used, with a warning.
 pub fn read_tokens_file(path: &Path) -> anyhow::Result<Vec<String>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("teach/web: cannot read tokens_file {}", path.display()))?;
+    if let Some(mode) = readable_by_others(path) {
+        tracing::warn!(
+            "teach/web: tokens_file {} can be read by others (mode {mode:o}): anyone on this machine can teach with its tokens; `chmod 600` it",
+            path.display()
+        );
+    }
     Ok(text
         .lines()
         .map(str::trim)
         .filter(|l| !l.is_empty() && !l.starts_with('#'))
         .map(str::to_string)
         .collect())
+}
+
+/// The file's permission bits when users other than its owner may read it.
+pub fn readable_by_others(path: &Path) -> Option<u32> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        let mode = std::fs::metadata(path).ok()?.permissions().mode() & 0o777;
+        (mode & 0o044 != 0).then_some(mode)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
 }
 
 fn token_set(p: &Params) -> anyhow::Result<TokenSet> {
@@ -275,6 +311,7 @@ pub async fn run_on(
         params.segmenter.clone(),
     )
     .with_max_body_bytes(params.max_body_bytes)
+    .with_http_limits(params.http)
     .with_session_limits(params.sessions);
     let address = listener.local_addr().ok();
     tracing::info!(
@@ -406,8 +443,18 @@ mod tests {
             p.sessions,
             SessionLimits {
                 max_sessions: 16,
-                idle_seconds: 900
+                idle_seconds: 900,
+                max_per_token: 4,
             }
+        );
+        assert_eq!(p.http, HttpLimits::default());
+        let e =
+            build_from("store: s\ntokens: [abcdefghijklmnop]\nhttp: { request_timeout_s: .nan }\n")
+                .unwrap_err();
+        assert!(
+            e.message.contains("http.request_timeout_s"),
+            "{}",
+            e.message
         );
         let q = build_from("store: s\ntokens: [abcdefghijklmnop]\nsessions: { max_sessions: 4 }\n")
             .unwrap();
@@ -472,6 +519,22 @@ mod tests {
         );
     }
 
+    #[cfg(unix)]
+    #[test]
+    fn a_tokens_file_others_can_read_is_noticed() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("tokens");
+        std::fs::write(&path, "first-token-0123456789\n").unwrap();
+        let chmod = |mode| std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode));
+        chmod(0o600).unwrap();
+        assert_eq!(readable_by_others(&path), None);
+        chmod(0o644).unwrap();
+        assert_eq!(readable_by_others(&path), Some(0o644));
+        chmod(0o640).unwrap();
+        assert_eq!(readable_by_others(&path), Some(0o640));
+    }
+
     #[test]
     fn tokens_file_skips_blanks_and_comments() {
         let dir = tempfile::tempdir().unwrap();
@@ -494,6 +557,7 @@ mod tests {
             segmenter: SegmenterConfig::default(),
             tls: None,
             sessions: SessionLimits::default(),
+            http: HttpLimits::default(),
         };
         let set = token_set(&p).unwrap();
         let shown = format!(

@@ -172,6 +172,7 @@ async fn the_operator_names_a_missing_key_and_serves_https() {
         segmenter: SegmenterConfig::default(),
         tls: Some(tls),
         sessions: Default::default(),
+        http: Default::default(),
     };
 
     let missing = TlsParams {

@@ -155,6 +155,7 @@ async fn stores_then_publishes_and_stops_when_the_inputs_close() {
         segmenter: SegmenterConfig::default(),
         tls: None,
         sessions: Default::default(),
+        http: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();

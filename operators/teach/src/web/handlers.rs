@@ -4,8 +4,9 @@
 
 use std::sync::Arc;
 
-use axum::extract::State;
 use axum::extract::rejection::JsonRejection;
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
@@ -243,11 +244,32 @@ async fn state_after(
     .map(Json)
 }
 
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct FrameQuery {
+    id: Option<u64>,
+}
+
+/// `GET /api/frame.png[?id=N]`: the session's frame; with `id`, only if it is that frame.
 pub(super) async fn frame_png(
     State(shared): State<Arc<Shared>>,
     Extension(key): Client,
+    query: Result<Query<FrameQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
-    let png = with_session(shared, key, Start::Keep, |s, _| {
+    let wanted = query
+        .map_err(|r| ApiError(StatusCode::BAD_REQUEST, r.body_text()))?
+        .0
+        .id;
+    let png = with_session(shared, key, Start::Keep, move |s, _| {
+        if let Some(id) = wanted.filter(|&id| id != s.frame_id) {
+            return Err(ApiError(
+                StatusCode::NOT_FOUND,
+                format!(
+                    "frame {id} is not this session's frame (it segments frame {}); POST /api/session starts on the latest",
+                    s.frame_id
+                ),
+            ));
+        }
         let mut out = Vec::new();
         image::ImageEncoder::write_image(
             image::codecs::png::PngEncoder::new(&mut out),
@@ -281,6 +303,17 @@ pub(super) struct ClickBody {
     x: u32,
     y: u32,
     positive: bool,
+}
+
+/// Any other `/api` path: 404 with a JSON error that names it (`uri` is relative to `/api`).
+pub(super) async fn no_route(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
+    ApiError(
+        StatusCode::NOT_FOUND,
+        format!(
+            "there is no {method} /api{}: the API's routes are /api/state, frame.png, session, click, undo, redo, reset, review, accept, tasks and tasks/rename",
+            uri.path()
+        ),
+    )
 }
 
 pub(super) async fn click(

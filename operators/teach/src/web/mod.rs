@@ -11,13 +11,14 @@
 //! mixing; sessions are bounded in number and expire unused ([`session_table`]). Every `/api`
 //! route needs `Authorization: Bearer TOKEN` (401 without; [`auth`]); bodies are limited in size;
 //! clicks are checked against the frame; task names cannot escape a directory ([`task_name`]).
-//! HTTPS is optional ([`tls`]).
+//! HTTPS is optional ([`tls`]). The server bounds connections, header and request time, and
+//! sets security headers on every answer ([`serve`]).
 //!
 //! | method and path | body | answer |
 //! |---|---|---|
 //! | `GET /` , `/app.js`, `/style.css` | | the page (no token: it asks for one) |
 //! | `GET /api/state` | | [`SessionState`] |
-//! | `GET /api/frame.png` | | the frame being segmented, PNG |
+//! | `GET /api/frame.png[?id=N]` | | the frame being segmented, PNG (with `id`: 404 unless it is frame N) |
 //! | `POST /api/session` | | start over on the latest frame: [`SessionState`] |
 //! | `POST /api/click` | `{"x":..,"y":..,"positive":true}` | [`SessionState`] |
 //! | `POST /api/undo`, `/api/redo`, `/api/reset` | | [`SessionState`] |
@@ -26,10 +27,12 @@
 //! | `GET /api/tasks` | | [`TaskList`] |
 //! | `POST /api/tasks` | `{"name":"cup_handle"}` | [`TaskList`] (201; 409 if it exists) |
 //! | `POST /api/tasks/rename` | `{"from":"cup","to":"cup_handle"}` | [`TaskList`] (404 / 409) |
+//! | any other `/api` path | | 404, `{"error": ...}` naming it |
 
 pub mod auth;
 mod handlers;
 mod routes;
+pub mod serve;
 pub mod session_table;
 mod state;
 pub mod task_name;

@@ -51,7 +51,8 @@ impl TeachServer {
             .route_layer(middleware::from_fn_with_state(
                 self.shared.clone(),
                 require_token,
-            ));
+            ))
+            .fallback(handlers::no_route);
         Router::new()
             .route("/", page_file("text/html; charset=utf-8", INDEX_HTML))
             .route(
@@ -73,9 +74,7 @@ impl TeachServer {
         listener: tokio::net::TcpListener,
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> std::io::Result<()> {
-        axum::serve(listener, self.router())
-            .with_graceful_shutdown(shutdown)
-            .await
+        super::serve::serve(listener, self.router(), self.http, shutdown).await
     }
 
     /// Serves HTTPS (TLS with `config`, see [`super::tls::server_config`]) until `shutdown`
@@ -87,9 +86,7 @@ impl TeachServer {
         shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     ) -> std::io::Result<()> {
         let listener = super::tls::TlsListener::new(listener, config)?;
-        axum::serve(listener, self.router())
-            .with_graceful_shutdown(shutdown)
-            .await
+        super::serve::serve(listener, self.router(), self.http, shutdown).await
     }
 
     /// Binds `addr` (e.g. `127.0.0.1:8080`) and serves.

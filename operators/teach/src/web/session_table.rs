@@ -22,6 +22,9 @@ pub struct SessionLimits {
     pub max_sessions: usize,
     /// Seconds unused after which a session is dropped. Default 900 (15 minutes).
     pub idle_seconds: u64,
+    /// Sessions one token may hold. Default 4: a new one beyond drops that token's least
+    /// recently used session, so one token can never fill the table for the others.
+    pub max_per_token: usize,
 }
 
 impl Default for SessionLimits {
@@ -29,6 +32,7 @@ impl Default for SessionLimits {
         Self {
             max_sessions: 16,
             idle_seconds: 900,
+            max_per_token: 4,
         }
     }
 }
@@ -85,12 +89,15 @@ impl SessionKey {
 
 /// No room for another session.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error(
-    "{max} teaching sessions are open (the most allowed): one is freed after {idle_seconds} s unused"
-)]
-pub struct TableFull {
-    pub max: usize,
-    pub idle_seconds: u64,
+pub enum TableFull {
+    #[error(
+        "{max} teaching sessions are open (the most allowed): one is freed after {idle_seconds} s unused"
+    )]
+    Table { max: usize, idle_seconds: u64 },
+    #[error(
+        "this token's {max} teaching sessions (the most one token may hold) are all answering a request right now: try again in a moment"
+    )]
+    Token { max: usize },
 }
 
 /// A session's value; `None` until it started on a frame.
@@ -128,7 +135,8 @@ impl<T> SessionTable<T> {
     }
 
     /// The session of `key`, created (empty) if there is none; marks it used at `now`. Expired
-    /// sessions are dropped first; refused when [`SessionLimits::max_sessions`] remain.
+    /// sessions are dropped first; a token at [`SessionLimits::max_per_token`] loses its least
+    /// recently used idle session; refused when [`SessionLimits::max_sessions`] remain.
     pub fn get_or_create(
         &mut self,
         key: &SessionKey,
@@ -139,8 +147,21 @@ impl<T> SessionTable<T> {
             e.last_used = now;
             return Ok(e.cell.clone());
         }
+        let mine = || self.entries.iter().filter(|(k, _)| k.token == key.token);
+        if mine().count() >= self.limits.max_per_token {
+            let oldest = mine()
+                .filter(|(_, e)| Arc::strong_count(&e.cell) == 1)
+                .min_by_key(|(_, e)| e.last_used)
+                .map(|(k, _)| k.clone());
+            let Some(oldest) = oldest else {
+                return Err(TableFull::Token {
+                    max: self.limits.max_per_token,
+                });
+            };
+            self.entries.remove(&oldest);
+        }
         if self.entries.len() >= self.limits.max_sessions {
-            return Err(TableFull {
+            return Err(TableFull::Table {
                 max: self.limits.max_sessions,
                 idle_seconds: self.limits.idle_seconds,
             });
@@ -192,6 +213,7 @@ mod tests {
         let limits = SessionLimits {
             max_sessions: 2,
             idle_seconds: 60,
+            max_per_token: 4,
         };
         let mut table = SessionTable::<u32>::new(limits);
         let t0 = Instant::now();
@@ -202,7 +224,7 @@ mod tests {
         table.get_or_create(&key("b"), t0).unwrap();
         // Full: a third is refused, the existing ones are found again with their state.
         let full = table.get_or_create(&key("c"), t0).unwrap_err();
-        assert_eq!(full.max, 2);
+        assert!(matches!(full, TableFull::Table { max: 2, .. }), "{full:?}");
         assert!(full.to_string().contains("60 s"), "{full}");
         let a = table
             .get_or_create(&key("a"), t0 + Duration::from_secs(30))
@@ -215,5 +237,38 @@ mod tests {
         drop(a);
         table.expire(later + Duration::from_secs(61));
         assert!(table.is_empty());
+    }
+
+    #[test]
+    fn one_token_cannot_fill_the_table() {
+        let limits = SessionLimits {
+            max_sessions: 4,
+            idle_seconds: 60,
+            max_per_token: 2,
+        };
+        let mut table = SessionTable::<u32>::new(limits);
+        let t0 = Instant::now();
+        let mine = |id: &str| SessionKey::new(TOKEN, Some(id)).unwrap();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        table.get_or_create(&mine("a"), at(0)).unwrap();
+        table.get_or_create(&mine("b"), at(1)).unwrap();
+        // A third tab of the same token drops its least recently used session (a).
+        for (i, id) in ["c", "d", "e", "f", "g"].into_iter().enumerate() {
+            table.get_or_create(&mine(id), at(2 + i as u64)).unwrap();
+            assert_eq!(table.len(), 2);
+        }
+        assert!(!table.entries.contains_key(&mine("a")));
+        // Another token still finds room.
+        let other = SessionKey::new("other-token-0123456789", Some("a")).unwrap();
+        table.get_or_create(&other, at(10)).unwrap();
+        assert_eq!(table.len(), 3);
+        // With both of its sessions answering a request, the token's third is refused.
+        let held: Vec<_> = ["f", "g"]
+            .map(|id| table.get_or_create(&mine(id), at(11)).unwrap())
+            .into();
+        let refused = table.get_or_create(&mine("h"), at(12)).unwrap_err();
+        assert_eq!(refused, TableFull::Token { max: 2 });
+        drop(held);
+        table.get_or_create(&mine("h"), at(13)).unwrap();
     }
 }

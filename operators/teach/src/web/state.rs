@@ -250,6 +250,7 @@ impl Shared {
 pub struct TeachServer {
     pub(super) shared: Arc<Shared>,
     pub(super) max_body_bytes: usize,
+    pub(super) http: super::serve::HttpLimits,
 }
 
 impl TeachServer {
@@ -297,6 +298,7 @@ impl TeachServer {
         Self {
             shared: Arc::new(shared),
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
+            http: super::serve::HttpLimits::default(),
         }
     }
 
@@ -336,6 +338,12 @@ impl TeachServer {
         }
         inner.adaptation.insert(task.to_string(), status);
         Ok(true)
+    }
+
+    /// Connection and time bounds of the HTTP server ([`super::serve`]).
+    pub fn with_http_limits(mut self, limits: super::serve::HttpLimits) -> Self {
+        self.http = limits;
+        self
     }
 
     pub fn with_max_body_bytes(mut self, bytes: usize) -> Self {
