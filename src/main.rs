@@ -40,7 +40,7 @@ enum Command {
 Writes, under --out (default out/demo):
   custom/         the generated scenes (the custom set's recipe; reused while the settings stay)
   dataflow.yaml   the dataflow it runs: 7 nodes a task (rerun it with `gasflow run`)
-  recorded/TASK/  everything the nodes sent (Arrow IPC, PNG), one recorder a task
+  recorded/TASK/  everything the nodes sent (Arrow IPC, PNG), one recorder a task (replaced each run)
   report.html     the report (pictures in report/, figures also in report.json)
 
 On a 2-core machine all five tasks at the defaults take about 5 minutes (the scenes and the

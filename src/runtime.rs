@@ -1,13 +1,14 @@
 //! `gasflow run`: starts the nodes of one machine (or all of them) on one Zenoh session,
 //! waits until every node of the dataflow is alive, runs the operators, and shuts down cleanly.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use gasflow_node::{NodeWiring, WiredInput, declare_node};
+use gasflow_node::{NodeWiring, Outputs, WiredInput, declare_node};
 use gasflow_schemas::keys;
-use tokio::task::JoinSet;
+use tokio::task::{AbortHandle, JoinSet};
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
@@ -131,6 +132,7 @@ async fn run_on(
                     port: i.port.clone(),
                     upstream: i.upstream.clone(),
                     upstream_output: i.upstream_output.clone(),
+                    cyclic: dataflow.feeds_back(&decl.id, i),
                 })
                 .collect(),
             outputs: decl.outputs.clone(),
@@ -210,34 +212,51 @@ async fn run_on(
         }
     }
 
-    // Run the operators; the first failure stops the others.
+    // Run the operators; the first failure (or Ctrl-C) stops the others, sinks last (`stop`).
     let mut tasks = JoinSet::new();
+    let mut running = HashMap::new();
     for (id, operator, node) in nodes {
         let closer = node.outputs_handle();
-        tasks.spawn(async move {
+        let sink = local.iter().any(|d| d.id == id && d.outputs.is_empty());
+        let task_closer = closer.clone();
+        let task_id = id.clone();
+        let handle = tasks.spawn(async move {
             let result = operator.run(node).await;
             // Consumers learn that nothing more comes, whether the operator ended or failed.
-            let closed = closer.close_all().await;
-            (id, result.and(closed.map_err(anyhow::Error::from)))
+            let closed = task_closer.close_all().await;
+            (task_id, result.and(closed.map_err(anyhow::Error::from)))
         });
+        running.insert(
+            handle.id(),
+            Running {
+                id,
+                sink,
+                closer,
+                handle,
+            },
+        );
     }
     let ending = loop {
         tokio::select! {
-            joined = tasks.join_next() => match joined {
+            joined = tasks.join_next_with_id() => match joined {
                 None => break Ending::Finished,
-                Some(Ok((_, Ok(())))) => {}
-                Some(Ok((id, Err(e)))) => {
-                    tasks.shutdown().await;
+                Some(Ok((task, (_, Ok(()))))) => {
+                    running.remove(&task);
+                }
+                Some(Ok((task, (id, Err(e))))) => {
+                    running.remove(&task);
+                    stop(&mut tasks, &mut running).await;
                     return Err(e.context(format!("node `{id}` failed")));
                 }
                 Some(Err(e)) => {
-                    tasks.shutdown().await;
-                    bail!("a node task panicked: {e}");
+                    let id = running.remove(&e.id()).map(|r| r.id).unwrap_or_default();
+                    stop(&mut tasks, &mut running).await;
+                    bail!("node `{id}` panicked: {e}");
                 }
             },
             _ = shutdown_signal() => {
                 tracing::info!("interrupted: stopping {} node(s)", tasks.len());
-                tasks.shutdown().await;
+                stop(&mut tasks, &mut running).await;
                 return Ok(Ending::Interrupted);
             }
         }
@@ -283,6 +302,62 @@ async fn run_on(
         bar.abort();
     }
     Ok(ending)
+}
+
+/// A node task still running.
+struct Running {
+    id: String,
+    /// No outputs: a recorder or another sink, stopped last.
+    sink: bool,
+    closer: Arc<Outputs>,
+    handle: AbortHandle,
+}
+
+/// How long sinks may take, once the rest has stopped, to write what already reached them.
+pub const SINK_DRAIN: Duration = Duration::from_secs(10);
+
+/// Stops every running node: the ones that feed others at once, their outputs closed so that
+/// consumers see the end of their streams; then the sinks get up to [`SINK_DRAIN`] to take in
+/// what already reached them (a recorder writes its index and summary), or until a second
+/// Ctrl-C.
+async fn stop(
+    tasks: &mut JoinSet<(String, anyhow::Result<()>)>,
+    running: &mut HashMap<tokio::task::Id, Running>,
+) {
+    for r in running.values().filter(|r| !r.sink) {
+        r.handle.abort();
+    }
+    for r in running.values().filter(|r| !r.sink) {
+        if let Err(e) = r.closer.close_all().await {
+            tracing::debug!(node = %r.id, "closing the outputs of a stopped node: {e}");
+        }
+    }
+    running.retain(|_, r| r.sink);
+    let deadline = tokio::time::Instant::now() + SINK_DRAIN;
+    while !running.is_empty() {
+        tokio::select! {
+            joined = tasks.join_next_with_id() => match joined {
+                None => break,
+                Some(Ok((task, (id, result)))) => {
+                    if running.remove(&task).is_some() {
+                        if let Err(e) = result {
+                            tracing::warn!(node = %id, "while stopping: {e:#}");
+                        }
+                    }
+                }
+                Some(Err(e)) => {
+                    running.remove(&e.id());
+                }
+            },
+            _ = tokio::time::sleep_until(deadline) => {
+                let left: Vec<&str> = running.values().map(|r| r.id.as_str()).collect();
+                tracing::warn!("{left:?} still writing {SINK_DRAIN:?} after the others stopped: stopped");
+                break;
+            }
+            _ = shutdown_signal() => break,
+        }
+    }
+    tasks.shutdown().await;
 }
 
 async fn shutdown_signal() {

@@ -147,3 +147,57 @@ fn a_missing_scene_is_a_clear_error() {
         "{t}"
     );
 }
+
+/// A node that fails mid-run (the camera, on a corrupt image): the recorder still writes every
+/// frame that reached it, with a whole index and its summary; a second run into the same
+/// directory is refused, naming it, and `replace: true` overwrites it.
+#[test]
+fn a_failing_node_leaves_a_whole_recording_that_a_second_run_does_not_overwrite() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = write_scene(dir.path(), 5, 64, 48);
+    std::fs::write(scene.join("kinect/rgb/0003.png"), b"not a png").unwrap();
+    let file = dataflow(dir.path(), &scene, "");
+    let out = gasflow().arg("run").arg(&file).output().unwrap();
+    let said = text(&out);
+    assert!(!out.status.success(), "{said}");
+    assert!(said.contains("0003.png"), "{said}");
+    let recorded = dir.path().join("recorded");
+    let index = std::fs::read_to_string(recorded.join("index.jsonl")).unwrap();
+    let entries: Vec<serde_json::Value> = index
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let sequences: Vec<u64> = entries
+        .iter()
+        .map(|e| e["sequence"].as_u64().unwrap())
+        .collect();
+    assert_eq!(sequences, [0, 1, 2], "{index}");
+    let summary = std::fs::read_to_string(recorded.join("summary.json")).unwrap();
+    assert!(summary.contains("\"frames\": 3"), "{summary}");
+
+    // The same dataflow again: refused, the first recording untouched.
+    let again = gasflow().arg("run").arg(&file).output().unwrap();
+    let said = text(&again);
+    assert!(!again.status.success(), "{said}");
+    assert!(
+        said.contains("already holds a recording") && said.contains("replace: true"),
+        "{said}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(recorded.join("index.jsonl")).unwrap(),
+        index
+    );
+
+    // With `replace`, a run of the good frames only overwrites it.
+    let file = dataflow(dir.path(), &scene, ", frames: [0, 1]");
+    let yaml = std::fs::read_to_string(&file).unwrap().replace(
+        &format!("dir: {} }}", recorded.display()),
+        &format!("dir: {}, replace: true }}", recorded.display()),
+    );
+    std::fs::write(&file, yaml).unwrap();
+    let replaced = gasflow().arg("run").arg(&file).output().unwrap();
+    assert!(replaced.status.success(), "{}", text(&replaced));
+    let index = std::fs::read_to_string(recorded.join("index.jsonl")).unwrap();
+    assert_eq!(index.lines().count(), 2, "{index}");
+    assert!(!recorded.join("frames/000002.arrows").exists());
+}

@@ -115,4 +115,31 @@ impl Dataflow {
     pub fn node(&self, id: &str) -> Option<&NodeDecl> {
         self.nodes.iter().find(|n| n.id == id)
     }
+
+    /// Whether `input` of node `id` closes a cycle: its upstream is fed, through some path,
+    /// by `id` itself. Such an input does not keep its node running once its others ended.
+    pub fn feeds_back(&self, id: &str, input: &InputDecl) -> bool {
+        reaches(&self.nodes, id, &input.upstream)
+    }
+}
+
+/// Whether messages from node `from` reach node `to` through some path of inputs (`to` ==
+/// `from` only through a cycle).
+fn reaches(nodes: &[NodeDecl], from: &str, to: &str) -> bool {
+    let mut seen = std::collections::HashSet::new();
+    let mut todo = vec![from];
+    while let Some(n) = todo.pop() {
+        for consumer in nodes
+            .iter()
+            .filter(|c| c.inputs.iter().any(|i| i.upstream == n))
+        {
+            if consumer.id == to {
+                return true;
+            }
+            if seen.insert(consumer.id.as_str()) {
+                todo.push(&consumer.id);
+            }
+        }
+    }
+    false
 }

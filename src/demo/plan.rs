@@ -244,7 +244,7 @@ pub fn dataflow_yaml(plans: &[TaskPlan], s: &FlowSettings) -> String {
              \x20 - id: {t}-record\n\
              \x20   operator: record/files\n\
              \x20   inputs: {{ frames: {t}-camera/frame, truth: {t}-truth/mask, demonstrations: {t}-teacher/demonstration, masks: {t}-segment/mask, statuses: {t}-segment/status, grasps: {t}-planner/grasps, results: {t}-robot/result }}\n\
-             \x20   params: {{ dir: {record} }}\n",
+             \x20   params: {{ dir: {record}, replace: true }}\n",
             dirs = r.dirs,
             kind = p.kind.name(),
             record = yaml_path(&s.recorded.join(t)),
@@ -298,7 +298,7 @@ pub fn serve_yaml(p: &TaskPlan, s: &FlowSettings, serve: &Serve) -> String {
         "\x20 - id: {t}-record\n\
          \x20   operator: record/files\n\
          \x20   inputs: {{ demonstrations: teach/demonstration, masks: {t}-segment/mask, statuses: {t}-segment/status, grasps: {t}-planner/grasps, results: {t}-robot/result }}\n\
-         \x20   params: {{ dir: {record} }}\n",
+         \x20   params: {{ dir: {record}, replace: true }}\n",
         record = yaml_path(&s.recorded.join(t)),
     );
     y

@@ -9,7 +9,7 @@ pub mod rpc;
 pub mod spec;
 pub mod transport;
 
-pub use node::{Input, Node, NodeError, Output};
+pub use node::{Input, Node, NodeError, Output, Outputs};
 pub use params::{
     DefaultsError, ParamDefaults, ParamsError, param_defaults, parse_params, seconds,
 };

@@ -68,6 +68,8 @@ pub(crate) enum Event {
 struct PortState {
     upstream: String,
     open: bool,
+    /// Closes a cycle ([`crate::WiredInput::cyclic`]).
+    cyclic: bool,
 }
 
 /// One output: a Zenoh publisher that stamps every message with a header.
@@ -177,18 +179,19 @@ impl Node {
     pub(crate) fn new(
         id: String,
         dataflow: String,
-        inputs: impl IntoIterator<Item = (String, String)>,
+        inputs: impl IntoIterator<Item = (String, String, bool)>,
         outputs: HashMap<String, Output>,
         events: (mpsc::Sender<Event>, mpsc::Receiver<Event>),
     ) -> Self {
         let ports = inputs
             .into_iter()
-            .map(|(port, upstream)| {
+            .map(|(port, upstream, cyclic)| {
                 (
                     port,
                     PortState {
                         upstream,
                         open: true,
+                        cyclic,
                     },
                 )
             })
@@ -289,7 +292,15 @@ impl Node {
     /// for a node without inputs); an error when a producer vanished without closing.
     pub async fn recv(&mut self) -> Result<Option<Input>, NodeError> {
         loop {
-            if self.ports.values().all(|p| !p.open) {
+            // Ended: every input closed, or every input from outside a cycle this node is in
+            // (what comes back around the cycle cannot keep it alive: it would never end).
+            let fed_from_outside = self.ports.values().any(|p| !p.cyclic);
+            let ended = self
+                .ports
+                .values()
+                .filter(|p| !(fed_from_outside && p.cyclic))
+                .all(|p| !p.open);
+            if ended {
                 return Ok(None);
             }
             let Some(event) = self.events.recv().await else {

@@ -28,6 +28,9 @@ pub struct WiredInput {
     pub port: String,
     pub upstream: String,
     pub upstream_output: String,
+    /// The upstream is fed, through a cycle, by this node: the node ends once its other
+    /// inputs have ended, without waiting for this one.
+    pub cyclic: bool,
 }
 
 /// Where a node sits in its dataflow.
@@ -56,6 +59,7 @@ impl NodeWiring {
                     port: port.to_string(),
                     upstream: upstream.to_string(),
                     upstream_output: output.to_string(),
+                    cyclic: false,
                 })
                 .collect(),
             outputs: outputs
@@ -129,7 +133,7 @@ pub async fn declare_node(
     let ports = wiring
         .inputs
         .iter()
-        .map(|i| (i.port.clone(), i.upstream.clone()));
+        .map(|i| (i.port.clone(), i.upstream.clone(), i.cyclic));
     let mut node = Node::new(
         wiring.id.clone(),
         wiring.dataflow.clone(),

@@ -25,7 +25,12 @@ pub const SPEC: OperatorSpec = OperatorSpec {
             "dir",
             "path",
             "out/frames",
-            "where to write; created if missing, files already there are kept",
+            "where to write; created if missing; a directory that already holds a recording (index.jsonl) is refused unless `replace`",
+        ),
+        ParamDoc::optional(
+            "replace",
+            "bool",
+            "overwrite an earlier recording in `dir`: its index, summary and port folders are removed first (other files are kept)",
         ),
         ParamDoc::optional(
             "images",
@@ -44,6 +49,9 @@ pub struct Params {
     pub dir: PathBuf,
     #[serde(default = "yes")]
     pub images: bool,
+    /// Default false: an earlier recording in `dir` is refused, never overwritten silently.
+    #[serde(default)]
+    pub replace: bool,
 }
 
 fn yes() -> bool {
@@ -67,9 +75,12 @@ impl Operator for RecordFiles {
 }
 
 async fn record(p: Params, mut node: Node) -> anyhow::Result<()> {
+    let index_path = p.dir.join("index.jsonl");
+    if index_path.exists() {
+        clear_earlier(&p.dir, p.replace)?;
+    }
     std::fs::create_dir_all(&p.dir)
         .with_context(|| format!("record/files: cannot create {}", p.dir.display()))?;
-    let index_path = p.dir.join("index.jsonl");
     let mut index = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -91,6 +102,43 @@ async fn record(p: Params, mut node: Node) -> anyhow::Result<()> {
     let summary_path = p.dir.join("summary.json");
     std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("record/files: cannot write {}", summary_path.display()))?;
+    Ok(())
+}
+
+/// An earlier recording in `dir`: removed with `replace` (its index, summary and the port
+/// folders its index names), else refused with what to do.
+fn clear_earlier(dir: &Path, replace: bool) -> anyhow::Result<()> {
+    let index_path = dir.join("index.jsonl");
+    let text = std::fs::read_to_string(&index_path)
+        .with_context(|| format!("record/files: cannot read {}", index_path.display()))?;
+    if !replace {
+        anyhow::bail!(
+            "record/files: {} already holds a recording ({} messages in index.jsonl): give another `dir`, move it away, or set `replace: true` to overwrite it",
+            dir.display(),
+            text.lines().count()
+        );
+    }
+    let ports: std::collections::BTreeSet<String> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|e| e["port"].as_str().map(str::to_string))
+        // A port name is one path component; anything else is not ours to remove.
+        .filter(|p| !p.is_empty() && Path::new(p).components().count() == 1 && p != "..")
+        .collect();
+    for port in ports {
+        let port_dir = dir.join(&port);
+        if port_dir.is_dir() {
+            std::fs::remove_dir_all(&port_dir)
+                .with_context(|| format!("record/files: cannot remove {}", port_dir.display()))?;
+        }
+    }
+    for file in ["index.jsonl", "summary.json"] {
+        let path = dir.join(file);
+        if path.exists() {
+            std::fs::remove_file(&path)
+                .with_context(|| format!("record/files: cannot remove {}", path.display()))?;
+        }
+    }
     Ok(())
 }
 
