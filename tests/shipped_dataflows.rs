@@ -425,6 +425,61 @@ fn token_file_as_the_header_says(shipped: &Shipped, dir: &Path) -> PathBuf {
     file
 }
 
+/// One demonstration through the page, as a person gives it: the frame on
+/// `GET /api/frame.png` (which of the scene's `frames` it is), a click in the middle of its
+/// grip, accept; returns the frame's number.
+fn teach_one(
+    child: &mut std::process::Child,
+    port: u16,
+    token: &str,
+    scene: &Path,
+    frames: u32,
+) -> u32 {
+    let token = token.to_string();
+    poll(
+        child,
+        "frame on GET /api/frame.png",
+        Duration::from_secs(30),
+        || {
+            http(port, "GET", "/api/frame.png", Some(&token), None)
+                .ok()
+                .filter(|r| r.0 == 200)
+        },
+    );
+    // A fresh session on the newest frame (after an accept, too).
+    api(port, "POST", "/api/session", &token, None);
+    let (_, png) = http(port, "GET", "/api/frame.png", Some(&token), None).unwrap();
+    let frame = image::load_from_memory(&png).unwrap().to_rgb8();
+    let f = (0..frames)
+        .find(|f| {
+            let source = image::open(scene.join(format!("kinect/rgb/{f:04}.png"))).unwrap();
+            source.to_rgb8() == frame
+        })
+        .expect("GET /api/frame.png is none of the scene's frames");
+
+    let truth = grip_truth(scene, f);
+    let (x, y) = middle_of(&truth, WIDTH as usize);
+    let click = format!(r#"{{"x":{x},"y":{y},"positive":true}}"#);
+    let state = api(port, "POST", "/api/click", &token, Some(&click));
+    assert!(
+        state["area"].as_u64().unwrap() > 0,
+        "a click on the grip selects nothing: {state}"
+    );
+    let accepted = api(
+        port,
+        "POST",
+        "/api/accept",
+        &token,
+        Some(&format!(r#"{{"task":"{TASK}"}}"#)),
+    );
+    assert_eq!(
+        (&accepted["stored"], &accepted["published"]),
+        (&true.into(), &true.into()),
+        "{accepted}"
+    );
+    f
+}
+
 /// The set pixel of `mask` nearest its centroid: a click that lands on the part.
 fn middle_of(mask: &[u8], width: usize) -> (usize, usize) {
     let set: Vec<(usize, usize)> = (0..mask.len())
@@ -438,6 +493,130 @@ fn middle_of(mask: &[u8], width: usize) -> (usize, usize) {
     *set.iter()
         .min_by(|a, b| distance(a).total_cmp(&distance(b)))
         .expect("the part is visible")
+}
+
+/// `teach.yaml` killed (SIGKILL) mid-teaching and started again on the same task store: the
+/// model re-adapts to every stored demonstration, and the page says so, with no new accept.
+#[test]
+fn teach_killed_and_restarted_adapts_to_every_stored_demonstration() {
+    const FRAMES: u32 = 2;
+    let dir = tempfile::tempdir().unwrap();
+    let scene = drill_scene(dir.path(), FRAMES);
+    let tokens = token_file_as_the_header_says(&Shipped::read("teach.yaml"), dir.path());
+    let token = std::fs::read_to_string(&tokens).unwrap().trim().to_string();
+    let store = dir.path().join("tasks");
+    let start = |port: u16, recorded: &str| {
+        let shipped = Shipped::read("teach.yaml");
+        let checkpoint = repo().join(shipped.param("segment", "checkpoint"));
+        let file = shipped
+            .set_path("camera", "scene", &scene)
+            .set("teach", "listen", &format!("\"127.0.0.1:{port}\""))
+            .set_path("teach", "store", &store)
+            .set_path("teach", "tokens_file", &tokens)
+            .set_path("segment", "checkpoint", &checkpoint)
+            .set("segment", "steps", "3")
+            .set_path("record", "dir", &dir.path().join(recorded))
+            .write(dir.path());
+        gasflow()
+            .arg("run")
+            .arg(&file)
+            .current_dir(dir.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let adapted_on = |child: &mut std::process::Child, port: u16, n: u64| {
+        poll(
+            child,
+            &format!("adapted on {n} demonstrations"),
+            Duration::from_secs(120),
+            || {
+                let tasks = api(port, "GET", "/api/tasks", &token, None);
+                let task = tasks["tasks"]
+                    .as_array()?
+                    .iter()
+                    .find(|t| t["name"] == TASK)?
+                    .clone();
+                (task["adaptation"]["state"] == "adapted"
+                    && task["adaptation"]["demonstrations"] == n)
+                    .then_some(())
+            },
+        )
+    };
+    let page = |child: &mut std::process::Child, port: u16| {
+        poll(child, "the page", Duration::from_secs(60), || {
+            http(port, "GET", "/api/tasks", Some(&token), None)
+                .ok()
+                .filter(|r| r.0 == 200)
+        })
+    };
+
+    let port = free_port();
+    let mut first = start(port, "recorded-1");
+    page(&mut first, port);
+    for _ in 0..2 {
+        teach_one(&mut first, port, &token, &scene, FRAMES);
+    }
+    adapted_on(&mut first, port, 2);
+    first.kill().unwrap();
+    first.wait().unwrap();
+
+    let port = free_port();
+    let mut second = start(port, "recorded-2");
+    page(&mut second, port);
+    adapted_on(&mut second, port, 2);
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &second.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = wait_with_limit(second, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(130));
+    let sent: Vec<Demonstration> =
+        recorded_messages(&dir.path().join("recorded-2"), "demonstrations");
+    assert_eq!(
+        sent.len(),
+        2,
+        "the stored demonstrations are sent once each at start"
+    );
+}
+
+/// `teach.yaml` with a camera that does not loop ends by itself once its frames are done: the
+/// teach <-> segment cycle (demonstrations one way, predictions the other) does not keep it
+/// running, and every node ends cleanly.
+#[test]
+fn teach_with_a_finite_camera_ends_by_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = drill_scene(dir.path(), 2);
+    let shipped = Shipped::read("teach.yaml");
+    let tokens = token_file_as_the_header_says(&shipped, dir.path());
+    let checkpoint = repo().join(shipped.param("segment", "checkpoint"));
+    let recorded = dir.path().join("recorded");
+    let file = shipped
+        .set_path("camera", "scene", &scene)
+        .set("camera", "loop", "false")
+        .set("teach", "listen", &format!("\"127.0.0.1:{}\"", free_port()))
+        .set_path("teach", "store", &dir.path().join("tasks"))
+        .set_path("teach", "tokens_file", &tokens)
+        .set_path("segment", "checkpoint", &checkpoint)
+        .set_path("record", "dir", &recorded)
+        .write(dir.path());
+    let child = gasflow()
+        .arg("run")
+        .arg(&file)
+        .current_dir(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_limit(child, Duration::from_secs(180));
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        recorded.join("summary.json").is_file(),
+        "the recorder did not end cleanly: {}",
+        text(&out)
+    );
 }
 
 /// `teach.yaml`: the teaching page and its API answer on the listen address with a token made
@@ -490,44 +669,7 @@ fn teach_serves_the_page_and_stops_on_ctrl_c() {
     );
     let (code, _) = http(port, "GET", "/api/frame.png", None, None).unwrap();
     assert_eq!(code, 401, "the API answers without a token");
-    let (_, png) = poll(
-        &mut child,
-        "frame on GET /api/frame.png",
-        Duration::from_secs(30),
-        || {
-            http(port, "GET", "/api/frame.png", Some(&token), None)
-                .ok()
-                .filter(|r| r.0 == 200)
-        },
-    );
-    let frame = image::load_from_memory(&png).unwrap().to_rgb8();
-    let f = (0..FRAMES)
-        .find(|f| {
-            let source = image::open(scene.join(format!("kinect/rgb/{f:04}.png"))).unwrap();
-            source.to_rgb8() == frame
-        })
-        .expect("GET /api/frame.png is none of the scene's frames");
-
-    let truth = grip_truth(&scene, f);
-    let (x, y) = middle_of(&truth, WIDTH as usize);
-    let click = format!(r#"{{"x":{x},"y":{y},"positive":true}}"#);
-    let state = api(port, "POST", "/api/click", &token, Some(&click));
-    assert!(
-        state["area"].as_u64().unwrap() > 0,
-        "a click on the grip selects nothing: {state}"
-    );
-    let accepted = api(
-        port,
-        "POST",
-        "/api/accept",
-        &token,
-        Some(&format!(r#"{{"task":"{TASK}"}}"#)),
-    );
-    assert_eq!(
-        (&accepted["stored"], &accepted["published"]),
-        (&true.into(), &true.into()),
-        "{accepted}"
-    );
+    let f = teach_one(&mut child, port, &token, &scene, FRAMES);
     let adapted = poll(
         &mut child,
         "adaptation shown on the page",

@@ -2,7 +2,7 @@
 //! time one arrives) and predicts the grasp area on every frame once the task is adapted,
 //! with outlier elimination. The masks carry the per-pixel probability.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -190,6 +190,9 @@ struct State {
     /// The newest frames (at most `wait_frames`, oldest first) that arrived while the active
     /// task had no model yet.
     waiting: VecDeque<(Frame, u64)>,
+    /// The (task, id) of every demonstration taken: one sent again (teach/web replays its
+    /// store when it restarts) is not counted twice.
+    seen: HashSet<(String, String)>,
 }
 
 impl State {
@@ -253,6 +256,7 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
         adapting: None,
         stale: None,
         waiting: VecDeque::new(),
+        seen: HashSet::new(),
     };
     let rpc = node.declare_rpc("predict").await?;
     let mut inputs_open = true;
@@ -291,6 +295,10 @@ async fn run(p: Params, mut node: Node) -> anyhow::Result<()> {
                 if input.port == "demonstration" {
                     let d: Demonstration = input.decode()?;
                     if state.params.task.as_ref().is_some_and(|t| *t != d.task) {
+                        continue;
+                    }
+                    if !state.seen.insert((d.task.clone(), d.id.clone())) {
+                        tracing::debug!(node = %node.id(), task = %d.task, id = %d.id, "demonstration already taken: skipped");
                         continue;
                     }
                     let (Some(rgb), Some(mask)) = (

@@ -303,16 +303,13 @@ pub async fn run_on(
                 params.store.display()
             )
         })?;
+    let store = Arc::new(store);
     let (publish_tx, mut publish_rx) = mpsc::channel::<PublishRequest>(4);
-    let server = TeachServer::with_publisher(
-        tokens,
-        Arc::new(store),
-        publish_tx,
-        params.segmenter.clone(),
-    )
-    .with_max_body_bytes(params.max_body_bytes)
-    .with_http_limits(params.http)
-    .with_session_limits(params.sessions);
+    let server =
+        TeachServer::with_publisher(tokens, store.clone(), publish_tx, params.segmenter.clone())
+            .with_max_body_bytes(params.max_body_bytes)
+            .with_http_limits(params.http)
+            .with_session_limits(params.sessions);
     let address = listener.local_addr().ok();
     tracing::info!(
         node = node.id(),
@@ -329,6 +326,7 @@ pub async fn run_on(
         None => tokio::spawn(server.clone().serve(listener, stopped)),
         Some(config) => tokio::spawn(server.clone().serve_tls(listener, config, stopped)),
     };
+    send_stored(store, &node).await?;
     let mut stop = Some(stop);
     let mut deadline = None;
     let result: anyhow::Result<()> = loop {
@@ -365,6 +363,40 @@ pub async fn run_on(
     };
     http.abort();
     result
+}
+
+/// Sends every stored demonstration again, oldest first per task: after a restart (or a crash)
+/// the model downstream starts with none, and re-adapts to all that teachers gave, one stored
+/// but never published (an accept answered 502) included. Consumers skip ids they already
+/// have. A file that cannot be read is named in the log and left out.
+async fn send_stored(store: Arc<TaskStore>, node: &Node) -> anyhow::Result<()> {
+    let stored = tokio::task::spawn_blocking(move || {
+        let mut all = Vec::new();
+        for task in store.tasks()? {
+            let name = crate::web::task_name::TaskName::parse(&task.name)?;
+            let read = store.read_task(&name)?;
+            for e in &read.errors {
+                tracing::warn!("teach/web: a stored demonstration is not sent again: {e}");
+            }
+            all.extend(read.demonstrations);
+        }
+        Ok::<_, crate::web::task_store::StoreError>(all)
+    })
+    .await?
+    .context("teach/web: reading the task store")?;
+    for d in &stored {
+        node.send("demonstration", d, d.accepted_ns)
+            .await
+            .with_context(|| format!("teach/web: sending stored demonstration {} again", d.id))?;
+    }
+    if !stored.is_empty() {
+        tracing::info!(
+            node = node.id(),
+            "teach/web: the store's {} demonstrations sent again for the model to adapt to",
+            stored.len()
+        );
+    }
+    Ok(())
 }
 
 async fn sleep_until(deadline: Option<tokio::time::Instant>) {
