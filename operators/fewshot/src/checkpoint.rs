@@ -622,6 +622,45 @@ mod tests {
         assert!(from_bytes(&bytes, &device).is_ok());
     }
 
+    /// Seeded corruptions of a whole checkpoint (bit flips, overwritten bytes, huge header
+    /// lengths, truncations): each loads or is refused, none panics.
+    #[test]
+    fn corrupted_checkpoints_never_panic_the_loader() {
+        use rand::{Rng, SeedableRng};
+        let device = Device::flex();
+        let learner = MetaLearner::new(tiny_config(), &device).unwrap();
+        let bytes = to_bytes(&learner);
+        let mut panics = Vec::new();
+        for seed in 0..200u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = bytes.clone();
+            // The header (its 8-byte length, then JSON) is where structure lives: aim there
+            // half of the time.
+            let header = 8 + u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+            let span = if seed % 2 == 0 { header } else { b.len() };
+            match seed % 4 {
+                0 | 1 => {
+                    for _ in 0..rng.random_range(1..8) {
+                        let i = rng.random_range(0..span);
+                        b[i] ^= 1 << rng.random_range(0..8);
+                    }
+                }
+                2 => {
+                    let i = rng.random_range(0..span.saturating_sub(8));
+                    b[i..i + 8].copy_from_slice(&u64::MAX.to_le_bytes()[..8]);
+                }
+                _ => b.truncate(rng.random_range(0..b.len())),
+            }
+            let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let _ = from_bytes(&b, &device);
+            }));
+            if loaded.is_err() {
+                panics.push(seed);
+            }
+        }
+        assert!(panics.is_empty(), "the loader panicked on seeds {panics:?}");
+    }
+
     #[test]
     fn a_foreign_safetensors_file_is_incompatible() {
         let data = vec![0u8; 16];

@@ -291,3 +291,70 @@ async fn a_teacher_is_answered_quickly_under_200_hostile_and_busy_clients() {
     assert!(cut_off >= 150, "{summary}");
     assert!(answered > 100 * 100, "{summary}");
 }
+
+/// Malformed JSON bodies on every route that takes one (random bytes, cut-off and mutated valid
+/// bodies, deep nesting, wrong types, huge numbers): each a 4xx with a JSON error, never a 5xx,
+/// and the server answers a valid request after them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_bodies_get_a_4xx_and_leave_the_server_up() {
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+    let (addr, server, _sink, _stop) = start_with(|s| s).await;
+    server.set_frame(frame()).unwrap();
+    let valid = [
+        ("/api/click", r#"{"x":40,"y":30,"positive":true}"#),
+        ("/api/accept", r#"{"task":"cup_handle"}"#),
+        ("/api/tasks", r#"{"name":"cup_handle"}"#),
+        ("/api/tasks/rename", r#"{"from":"cup","to":"cup_handle"}"#),
+    ];
+    let mut rng = StdRng::seed_from_u64(3);
+    let mut bodies: Vec<Vec<u8>> = vec![
+        b"[".repeat(5000),
+        br#"{"x":1e400,"y":-1,"positive":"yes"}"#.to_vec(),
+        br#"{"x":4294967296,"y":0,"positive":true}"#.to_vec(),
+        br#"{"task":"../../etc"}"#.to_vec(),
+        br#"{"name":""}"#.to_vec(),
+        b"null".to_vec(),
+    ];
+    for (_, body) in valid {
+        for _ in 0..25 {
+            let mut b = body.as_bytes().to_vec();
+            match rng.random_range(0..3) {
+                0 => b.truncate(rng.random_range(0..b.len())),
+                1 => {
+                    let i = rng.random_range(0..b.len());
+                    b[i] = rng.random();
+                }
+                _ => b = (0..rng.random_range(1..64)).map(|_| rng.random()).collect(),
+            }
+            bodies.push(b);
+        }
+    }
+    for (path, _) in valid {
+        for body in &bodies {
+            let body = String::from_utf8_lossy(body);
+            let r = request(addr, "POST", path, Some(TOKEN), Some(&body)).await;
+            assert!(
+                (200..500).contains(&r.status),
+                "POST {path} {body:?}: {} {}",
+                r.status,
+                String::from_utf8_lossy(&r.body)
+            );
+            if r.status >= 400 {
+                let e: serde_json::Value = serde_json::from_slice(&r.body).unwrap_or_else(|_| {
+                    panic!(
+                        "POST {path} {body:?}: not a JSON error: {}",
+                        String::from_utf8_lossy(&r.body)
+                    )
+                });
+                assert!(e["error"].is_string(), "{e}");
+            }
+        }
+    }
+    assert_eq!(
+        request(addr, "GET", "/api/state", Some(TOKEN), None)
+            .await
+            .status,
+        200
+    );
+}
