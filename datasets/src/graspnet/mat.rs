@@ -532,6 +532,31 @@ fn matrix_element(a: &MatArray) -> Vec<u8> {
 mod tests {
     use super::*;
 
+    /// A small compressed element that inflates to far more than any real one (a zlib bomb):
+    /// inflated only up to the bound, then refused.
+    #[test]
+    fn a_zlib_bomb_stops_at_the_bound() {
+        let mut bytes = b"MATLAB 5.0 MAT-file".to_vec();
+        bytes.resize(124, b' ');
+        bytes.extend_from_slice(&0x0100u16.to_le_bytes());
+        bytes.extend_from_slice(b"IM");
+        // A matrix tag claiming 2 GiB, then zeros well past the bound.
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
+        std::io::Write::write_all(&mut z, &MI_MATRIX.to_le_bytes()).unwrap();
+        std::io::Write::write_all(&mut z, &(2u32 << 30).to_le_bytes()).unwrap();
+        let zeros = vec![0u8; 1 << 20];
+        for _ in 0..(MAX_INFLATED >> 20) + 16 {
+            std::io::Write::write_all(&mut z, &zeros).unwrap();
+        }
+        let compressed = z.finish().unwrap();
+        assert!(compressed.len() < 2 << 20, "{} bytes", compressed.len());
+        bytes.extend_from_slice(&MI_COMPRESSED.to_le_bytes());
+        bytes.extend_from_slice(&(compressed.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&compressed);
+        let e = parse_mat(&bytes).unwrap_err().to_string();
+        assert!(e.contains("claims 2147483648 bytes"), "{e}");
+    }
+
     #[test]
     fn round_trip_and_corruption() {
         let dir = tempfile::tempdir().unwrap();
