@@ -269,12 +269,7 @@ fn served_steps(child: &mut std::process::Child, port: u16) {
     let accepted = common::api(port, "POST", "/api/accept", &token, Some(&body));
     assert_eq!(accepted["stored"], true, "{accepted}");
     common::poll(child, "the adaptation", Duration::from_secs(120), || {
-        let tasks = common::api(port, "GET", "/api/tasks", &token, None);
-        let task = tasks["tasks"]
-            .as_array()?
-            .iter()
-            .find(|t| t["name"] == TASK)?
-            .clone();
+        let task = common::task_summary(port, &token, TASK)?;
         (task["adaptation"]["state"] == "adapted").then_some(())
     });
     common::poll(

@@ -532,12 +532,7 @@ fn teach_killed_and_restarted_adapts_to_every_stored_demonstration() {
             &format!("adapted on {n} demonstrations"),
             Duration::from_secs(120),
             || {
-                let tasks = api(port, "GET", "/api/tasks", &token, None);
-                let task = tasks["tasks"]
-                    .as_array()?
-                    .iter()
-                    .find(|t| t["name"] == TASK)?
-                    .clone();
+                let task = task_summary(port, &token, TASK)?;
                 (task["adaptation"]["state"] == "adapted"
                     && task["adaptation"]["demonstrations"] == n)
                     .then_some(())
@@ -675,12 +670,7 @@ fn teach_serves_the_page_and_stops_on_ctrl_c() {
         "adaptation shown on the page",
         Duration::from_secs(60),
         || {
-            let tasks = api(port, "GET", "/api/tasks", &token, None);
-            let task = tasks["tasks"]
-                .as_array()?
-                .iter()
-                .find(|t| t["name"] == TASK)?
-                .clone();
+            let task = task_summary(port, &token, TASK)?;
             (task["adaptation"]["state"] == "adapted").then_some(task)
         },
     );

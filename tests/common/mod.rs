@@ -218,6 +218,16 @@ pub fn api(
     serde_json::from_str(&reply).unwrap_or_else(|e| panic!("{method} {path}: {e}: {reply}"))
 }
 
+/// Task `name`'s entry in the page's `GET /api/tasks` (its demonstrations and adaptation).
+pub fn task_summary(port: u16, token: &str, name: &str) -> Option<serde_json::Value> {
+    let tasks = api(port, "GET", "/api/tasks", token, None);
+    tasks["tasks"]
+        .as_array()?
+        .iter()
+        .find(|t| t["name"] == name)
+        .cloned()
+}
+
 /// Polls `check` every 100 ms until it gives a value, failing after `limit` or when the run
 /// ends first.
 pub fn poll<T>(

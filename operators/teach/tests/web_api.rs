@@ -271,17 +271,7 @@ async fn task_picker_over_http_with_the_task_store() {
         store.clone(),
         SegmenterConfig::default(),
     );
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let s = server.clone();
-    tokio::spawn(async move {
-        s.serve(listener, async move {
-            let _ = stopped.await;
-        })
-        .await
-        .unwrap()
-    });
+    let (addr, stop) = common::serve_on_loopback(&server).await;
     let list = |r: Reply| -> TaskList {
         assert!(
             r.status == 200 || r.status == 201,

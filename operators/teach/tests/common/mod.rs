@@ -117,6 +117,14 @@ pub async fn start_with(
         sink.clone(),
         SegmenterConfig::default(),
     ));
+    let (addr, stop) = serve_on_loopback(&server).await;
+    (addr, server, sink, stop)
+}
+
+/// Serves `server` on a free loopback port until the returned sender is sent to or dropped.
+pub async fn serve_on_loopback(
+    server: &TeachServer,
+) -> (std::net::SocketAddr, tokio::sync::oneshot::Sender<()>) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -128,5 +136,5 @@ pub async fn start_with(
         .await
         .unwrap()
     });
-    (addr, server, sink, stop)
+    (addr, stop)
 }
