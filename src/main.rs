@@ -56,7 +56,10 @@ Examples:
     #[command(after_help = "\
 Checks: YAML syntax, unknown fields, unknown operators, unknown / missing / mistyped params,
 inputs wired to a missing node or output, connected ports whose message kinds differ,
-duplicate node ids, and nodes placed on undeclared machines.
+duplicate node ids, and nodes placed on undeclared machines. The deployment too: each
+machine's Zenoh file loads, the TLS files it names can be read (and those its tls/ endpoints
+need are named), and, with `router:`, the router's access control lets every node publish its
+outputs and subscribe to its inputs as the identity its client certificate gives it.
 
 Example:
   gasflow check dataflows/replay.yaml dataflows/replay-two-machines.yaml")]
@@ -64,6 +67,10 @@ Example:
         /// The dataflow files (YAML).
         #[arg(required = true)]
         files: Vec<PathBuf>,
+        /// Check the deployment files of this machine only (its host holds no other
+        /// machine's keys); without it, every machine's and the router's.
+        #[arg(long)]
+        machine: Option<String>,
     },
     /// Run a dataflow: the nodes of one machine, or all nodes in this process.
     #[command(after_help = "\
@@ -93,6 +100,19 @@ Examples:
         #[arg(long, default_value_t = 30.0)]
         linger: f64,
     },
+    /// Run the Zenoh router of a cloud-edge deployment (mutual TLS, access control).
+    #[command(after_help = "\
+The machines of a deployment (the robot at the edge, compute nodes in a cloud, the teaching
+page) run their sessions in client mode and connect to this router, which routes between them
+and enforces its configuration's access control: which certificate common name may publish
+or subscribe to which keys. It is the Zenoh of the nodes, built in, so versions always match.
+The configuration is checked first (its TLS files readable, those its endpoints need named).
+Ctrl-C or SIGTERM stops it. The deployment is described in docs/deploy.md.
+
+Example (test certificates, then the router on every interface, port 7447):
+  sh deploy/make-certs.sh secrets/pki router.example.org
+  gasflow router --config deploy/zenoh/router.json5")]
+    Router(gasflow::cli::router::RouterArgs),
     /// Print a dataflow as a Mermaid flowchart (paste it into any Mermaid viewer) or DOT.
     #[command(after_help = "\
 Examples:
@@ -234,10 +254,14 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             gasflow::demo::run(&args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Check { files } => {
+        Command::Check { files, machine } => {
             let mut ok = true;
             for file in &files {
-                match dataflow::load(file, registry::OPERATORS) {
+                let checked = dataflow::load(file, registry::OPERATORS).and_then(|d| {
+                    dataflow::check_deployment(&d, machine.as_deref())?;
+                    Ok(d)
+                });
+                match checked {
                     Ok(d) => println!(
                         "{}: ok (dataflow `{}`, {} nodes)",
                         file.display(),
@@ -263,6 +287,9 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             linger,
         } => {
             let d = load(&file)?;
+            if let Some(m) = &machine {
+                dataflow::check_deployment(&d, Some(m)).map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
             let startup_timeout = match startup_timeout {
                 Some(s) => gasflow_node::seconds(s, false)
                     .map_err(|e| anyhow::anyhow!("--startup-timeout: {e}"))?,
@@ -280,6 +307,10 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
                 Ending::Finished => Ok(ExitCode::SUCCESS),
                 Ending::Interrupted => Ok(ExitCode::from(130)),
             }
+        }
+        Command::Router(args) => {
+            gasflow::cli::router::run_router(&args)?;
+            Ok(ExitCode::SUCCESS)
         }
         Command::Graph { file, format } => {
             print!("{}", graph::render(&load(&file)?, format));

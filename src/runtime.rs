@@ -92,15 +92,55 @@ pub async fn run(dataflow: &Dataflow, options: &RunOptions) -> anyhow::Result<En
             );
         }
     }
-    let session = zenoh::open(config)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+    let session = open_session(dataflow, options.machine.as_deref(), config).await?;
     let result = run_on(&session, dataflow, &local, options).await;
     session
         .close()
         .await
         .map_err(|e| anyhow::anyhow!("closing the Zenoh session: {e}"))?;
     result
+}
+
+/// How often a machine that has no session yet says what it is waiting for.
+const OPEN_NAG: Duration = Duration::from_secs(10);
+
+/// Opens the machine's session. A client configured to wait for its router (`timeout_ms: -1`)
+/// can wait forever: every [`OPEN_NAG`] the log says which endpoints it is trying, from which
+/// file, and what usually keeps it out.
+async fn open_session(
+    dataflow: &Dataflow,
+    machine: Option<&str>,
+    config: zenoh::Config,
+) -> anyhow::Result<Session> {
+    let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
+    // A task of its own: zenoh's open can hold its thread while it connects.
+    let mut opening = tokio::spawn(async move { zenoh::open(config).await });
+    let started = Instant::now();
+    loop {
+        tokio::select! {
+            opened = &mut opening => {
+                return opened
+                    .context("the task opening the Zenoh session failed")?
+                    .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"));
+            }
+            _ = tokio::time::sleep(OPEN_NAG) => {
+                let name = machine.unwrap_or("(all)");
+                let file = dataflow
+                    .machines
+                    .get(name)
+                    .map(|m| match &m.zenoh {
+                        ZenohSource::File(p) => p.display().to_string(),
+                        ZenohSource::Inline { .. } => "its inline settings".into(),
+                    })
+                    .unwrap_or_default();
+                tracing::warn!(
+                    "machine `{name}`: no Zenoh session after {:.0} s, still connecting to {endpoints} ({file}): is the router running and reachable at that address, does its certificate name it, is this machine's certificate from the CA the router trusts and still valid? `gasflow check {} --machine {name}` checks the files",
+                    started.elapsed().as_secs_f64(),
+                    dataflow.file.display()
+                );
+            }
+        }
+    }
 }
 
 async fn run_on(
@@ -136,6 +176,9 @@ async fn run_on(
                 })
                 .collect(),
             outputs: decl.outputs.clone(),
+            upstream_grace: dataflow
+                .upstream_grace
+                .unwrap_or(gasflow_node::node::VANISH_GRACE),
         };
         let (node, token) = declare_node(session, &wiring)
             .await
@@ -360,7 +403,7 @@ async fn stop(
     tasks.shutdown().await;
 }
 
-async fn shutdown_signal() {
+pub(crate) async fn shutdown_signal() {
     #[cfg(unix)]
     {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())

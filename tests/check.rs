@@ -51,21 +51,118 @@ fn a_valid_dataflow_passes() {
     );
 }
 
-#[test]
-fn shipped_dataflows_pass() {
+/// A directory that looks like the repository to `gasflow check` (its folders linked), with
+/// the deployment's test certificates in `secrets/pki` when `certificates`.
+fn checkout(certificates: bool) -> tempfile::TempDir {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let files: Vec<_> = std::fs::read_dir(root.join("dataflows"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    assert!(!files.is_empty());
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(root).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name();
+        if name != "secrets" && name != "target" {
+            std::os::unix::fs::symlink(entry.path(), dir.path().join(&name)).unwrap();
+        }
+    }
+    if certificates {
+        make_certs(&dir.path().join("secrets/pki"), &[]);
+    }
+    dir
+}
+
+/// `gasflow check` of files in a [`checkout`], relative to it.
+fn check_in(dir: &Path, files: &[String]) -> (bool, String) {
     let out = gasflow()
-        .current_dir(root)
+        .current_dir(dir)
         .arg("check")
-        .args(&files)
+        .args(files)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", text(&out));
+    (out.status.success(), text(&out))
+}
+
+#[test]
+fn shipped_dataflows_pass() {
+    let dir = checkout(true);
+    let files: Vec<String> = std::fs::read_dir(dir.path().join("dataflows"))
+        .unwrap()
+        .map(|e| format!("dataflows/{}", e.unwrap().file_name().to_string_lossy()))
+        .collect();
+    assert!(!files.is_empty());
+    let (ok, out) = check_in(dir.path(), &files);
+    assert!(ok, "{out}");
+}
+
+#[test]
+fn a_deployment_without_its_certificates_is_refused_with_what_to_do() {
+    let dir = checkout(false);
+    let (ok, out) = check_in(dir.path(), &["dataflows/teach-cloud-edge.yaml".into()]);
+    assert!(!ok, "{out}");
+    let expected = "dataflows/teach-cloud-edge.yaml:21:21: machine `compute`: transport.link.tls.root_ca_certificate in deploy/cloud-edge/compute.json5: cannot read secrets/pki/ca.pem: No such file or directory (os error 2) (make the test certificates with deploy/make-certs.sh)";
+    assert!(
+        out.lines().any(|l| l == expected),
+        "expected\n  {expected}\ngot\n{out}"
+    );
+}
+
+#[test]
+fn a_certificate_of_another_ca_is_refused_before_the_handshake_would_fail() {
+    let dir = checkout(true);
+    let rogue = dir.path().join("rogue");
+    make_certs(&rogue, &[]);
+    for file in ["edge.pem", "edge.key"] {
+        std::fs::copy(rogue.join(file), dir.path().join("secrets/pki").join(file)).unwrap();
+    }
+    let (ok, out) = check_in(dir.path(), &["dataflows/teach-cloud-edge.yaml".into()]);
+    assert!(!ok, "{out}");
+    let ca = |dir: &Path| {
+        let pem = std::fs::read_to_string(dir.join("ca.pem")).unwrap();
+        let out = std::process::Command::new("openssl")
+            .args(["x509", "-noout", "-subject", "-nameopt", "RFC2253"])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .and_then(|mut c| {
+                use std::io::Write as _;
+                c.stdin.take().unwrap().write_all(pem.as_bytes())?;
+                c.wait_with_output()
+            })
+            .unwrap();
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .trim()
+            .trim_start_matches("subject=")
+            .to_string()
+    };
+    let (theirs, ours) = (ca(&rogue), ca(&dir.path().join("secrets/pki")));
+    let expected = format!(
+        "dataflows/teach-cloud-edge.yaml:20:18: machine `edge`: secrets/pki/edge.pem (this machine's client certificate) was issued by `{theirs}`, but the other side trusts only `{ours}` (secrets/pki/ca.pem): the TLS handshake will fail; use certificates of one CA"
+    );
+    assert!(
+        out.lines().any(|l| l == expected),
+        "expected\n  {expected}\ngot\n{out}"
+    );
+}
+
+#[test]
+fn a_node_the_router_would_deny_is_refused_at_its_placement() {
+    let dir = checkout(true);
+    let shipped =
+        std::fs::read_to_string(dir.path().join("dataflows/teach-cloud-edge.yaml")).unwrap();
+    // segment moved to the robot's machine: the router lets `edge` publish no masks.
+    let moved = shipped.replacen(
+        "operator: fewshot/segment\n    machine: compute",
+        "operator: fewshot/segment\n    machine: edge",
+        1,
+    );
+    assert_ne!(moved, shipped);
+    std::fs::write(dir.path().join("moved.yaml"), moved).unwrap();
+    let (ok, out) = check_in(dir.path(), &["moved.yaml".into()]);
+    assert!(!ok, "{out}");
+    let expected = "moved.yaml:35:14: node `segment` on machine `edge` (certificate common name `edge`): the router's access control (deploy/cloud-edge/router.json5) denies publishing its output `mask`, key `gasflow/teach-ce/segment/mask`: no rule allows put there (default_permission: deny)";
+    assert!(
+        out.lines().any(|l| l == expected),
+        "expected\n  {expected}\ngot\n{out}"
+    );
 }
 
 #[test]

@@ -427,7 +427,7 @@ fn token_file_as_the_header_says(shipped: &Shipped, dir: &Path) -> PathBuf {
 
 /// One demonstration through the page, as a person gives it: the frame on
 /// `GET /api/frame.png` (which of the scene's `frames` it is), a click in the middle of its
-/// grip, accept; returns the frame's number.
+/// grip, accept; returns the frame's number. It must be stored and published.
 fn teach_one(
     child: &mut std::process::Child,
     port: u16,
@@ -435,20 +435,37 @@ fn teach_one(
     scene: &Path,
     frames: u32,
 ) -> u32 {
+    let (f, accepted) = give_one(child, loopback(port), token, scene, frames);
+    assert_eq!(
+        (&accepted["stored"], &accepted["published"]),
+        (&true.into(), &true.into()),
+        "{accepted}"
+    );
+    f
+}
+
+/// [`teach_one`] on the page at `at`; returns the frame's number and the accept's answer.
+fn give_one(
+    child: &mut std::process::Child,
+    at: std::net::SocketAddr,
+    token: &str,
+    scene: &Path,
+    frames: u32,
+) -> (u32, serde_json::Value) {
     let token = token.to_string();
     poll(
         child,
         "frame on GET /api/frame.png",
         Duration::from_secs(30),
         || {
-            http(port, "GET", "/api/frame.png", Some(&token), None)
+            http_at(at, "GET", "/api/frame.png", Some(&token), None)
                 .ok()
                 .filter(|r| r.0 == 200)
         },
     );
     // A fresh session on the newest frame (after an accept, too).
-    api(port, "POST", "/api/session", &token, None);
-    let (_, png) = http(port, "GET", "/api/frame.png", Some(&token), None).unwrap();
+    api_at(at, "POST", "/api/session", &token, None);
+    let (_, png) = http_at(at, "GET", "/api/frame.png", Some(&token), None).unwrap();
     let frame = image::load_from_memory(&png).unwrap().to_rgb8();
     let f = (0..frames)
         .find(|f| {
@@ -460,24 +477,19 @@ fn teach_one(
     let truth = grip_truth(scene, f);
     let (x, y) = middle_of(&truth, WIDTH as usize);
     let click = format!(r#"{{"x":{x},"y":{y},"positive":true}}"#);
-    let state = api(port, "POST", "/api/click", &token, Some(&click));
+    let state = api_at(at, "POST", "/api/click", &token, Some(&click));
     assert!(
         state["area"].as_u64().unwrap() > 0,
         "a click on the grip selects nothing: {state}"
     );
-    let accepted = api(
-        port,
+    let accepted = api_at(
+        at,
         "POST",
         "/api/accept",
         &token,
         Some(&format!(r#"{{"task":"{TASK}"}}"#)),
     );
-    assert_eq!(
-        (&accepted["stored"], &accepted["published"]),
-        (&true.into(), &true.into()),
-        "{accepted}"
-    );
-    f
+    (f, accepted)
 }
 
 /// The set pixel of `mask` nearest its centroid: a click that lands on the part.
@@ -720,4 +732,354 @@ fn teach_serves_the_page_and_stops_on_ctrl_c() {
     assert_eq!((demos[0].task.as_str(), demos[0].frame_index), (TASK, f));
     let stored = std::fs::read_dir(store.join(TASK)).unwrap().count();
     assert_eq!(stored, 1, "the accepted demonstration is in the task store");
+}
+
+/// Three network namespaces joined by veth pairs, as a router, an edge and a compute host
+/// would be: edge 10.77.1.2 - 10.77.1.1 router 10.77.2.1 - 10.77.2.2 compute, and a link
+/// from this test's namespace to the edge (10.77.9.1 - 10.77.9.2) to reach the teaching page.
+/// Edge and compute reach each other only through the router. Removed on drop.
+struct Hosts {
+    tag: u32,
+}
+
+impl Hosts {
+    const ROUTER_FOR_EDGE: &str = "10.77.1.1";
+    const ROUTER_FOR_COMPUTE: &str = "10.77.2.1";
+    const EDGE_FOR_TESTS: &str = "10.77.9.2";
+
+    fn ns(&self, host: &str) -> String {
+        format!("gf-{host}-{}", self.tag)
+    }
+
+    /// The router's end of the edge link.
+    fn edge_link(&self) -> String {
+        format!("gfre{}", self.tag)
+    }
+
+    fn set_edge_link(&self, state: &str) {
+        ip(&[
+            "-n",
+            &self.ns("router"),
+            "link",
+            "set",
+            &self.edge_link(),
+            state,
+        ])
+        .unwrap();
+    }
+
+    fn edge_link_down(&self) {
+        self.set_edge_link("down");
+    }
+
+    fn edge_link_up(&self) {
+        self.set_edge_link("up");
+    }
+
+    fn create() -> Result<Hosts, String> {
+        let hosts = Hosts {
+            tag: std::process::id(),
+        };
+        for host in ["router", "edge", "compute"] {
+            ip(&["netns", "add", &hosts.ns(host)])?;
+            ip(&["-n", &hosts.ns(host), "link", "set", "lo", "up"])?;
+        }
+        let t = hosts.tag;
+        let (r, e, c) = (hosts.ns("router"), hosts.ns("edge"), hosts.ns("compute"));
+        hosts.pair(
+            (Some(&r), &hosts.edge_link(), "10.77.1.1/24"),
+            (&e, &format!("gfer{t}"), "10.77.1.2/24"),
+        )?;
+        hosts.pair(
+            (Some(&r), &format!("gfrc{t}"), "10.77.2.1/24"),
+            (&c, &format!("gfcr{t}"), "10.77.2.2/24"),
+        )?;
+        hosts.pair(
+            (None, &format!("gfhe{t}"), "10.77.9.1/24"),
+            (&e, &format!("gfeh{t}"), "10.77.9.2/24"),
+        )?;
+        Ok(hosts)
+    }
+
+    /// A veth pair: one end in namespace `a.0` (this one when `None`), the other in `b.0`.
+    fn pair(&self, a: (Option<&str>, &str, &str), b: (&str, &str, &str)) -> Result<(), String> {
+        ip(&["link", "add", a.1, "type", "veth", "peer", "name", b.1])?;
+        ip(&["link", "set", b.1, "netns", b.0])?;
+        ip(&["-n", b.0, "addr", "add", b.2, "dev", b.1])?;
+        ip(&["-n", b.0, "link", "set", b.1, "up"])?;
+        match a.0 {
+            Some(ns) => {
+                ip(&["link", "set", a.1, "netns", ns])?;
+                ip(&["-n", ns, "addr", "add", a.2, "dev", a.1])?;
+                ip(&["-n", ns, "link", "set", a.1, "up"])
+            }
+            None => {
+                ip(&["addr", "add", a.2, "dev", a.1])?;
+                ip(&["link", "set", a.1, "up"])
+            }
+        }
+    }
+
+    /// `gasflow ARGS` in `host`'s namespace, in `dir`, its log in `dir/<host>.log`.
+    fn gasflow(&self, host: &str, log: &str, dir: &Path, args: &[&str]) -> std::process::Child {
+        std::process::Command::new("ip")
+            .args([
+                "netns",
+                "exec",
+                &self.ns(host),
+                env!("CARGO_BIN_EXE_gasflow"),
+            ])
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .current_dir(dir)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join(format!("{log}.log"))).unwrap())
+            .spawn()
+            .unwrap()
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for host in ["router", "edge", "compute"] {
+            let _ = ip(&["netns", "del", &self.ns(host)]);
+        }
+        let _ = ip(&["link", "del", &format!("gfhe{}", self.tag)]);
+    }
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = std::process::Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run `ip` (iproute2): {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("`ip {}`: {}", args.join(" "), text(&out).trim()))
+    }
+}
+
+/// `teach-cloud-edge.yaml` as deployed: a router, the edge (camera, executor, recorder), the
+/// teaching page and a compute node (segment, planner) in network namespaces of their own,
+/// over mutual TLS with `make-certs.sh`'s certificates and the shipped router's access
+/// control. Frames go edge -> compute, masks and grasp sets come back, demonstrations come
+/// from the page. The edge's link is cut for 10 s while a demonstration is accepted: after it
+/// comes back the dataflow goes on without a restart, the model adapts to both demonstrations,
+/// the robot executes again, and no grasp set older than its time-to-live is executed.
+#[test]
+fn teach_across_network_namespaces_survives_a_cut_edge_link() {
+    const FRAMES: u32 = 2;
+    let hosts = Hosts::create().unwrap_or_else(|e| {
+        panic!("this test runs the deployment in network namespaces, which needs root and `ip netns` (iproute2): {e}")
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let scene = drill_scene(dir.path(), FRAMES);
+    make_certs(
+        &dir.path().join("secrets/pki"),
+        &[Hosts::ROUTER_FOR_EDGE, Hosts::ROUTER_FOR_COMPUTE],
+    );
+    // The shipped Zenoh files, each machine connecting to the router's address on its link.
+    let deploy = dir.path().join("deploy/cloud-edge");
+    std::fs::create_dir_all(&deploy).unwrap();
+    for (file, router) in [
+        ("router.json5", None),
+        ("edge.json5", Some(Hosts::ROUTER_FOR_EDGE)),
+        ("teach.json5", Some(Hosts::ROUTER_FOR_EDGE)),
+        ("compute.json5", Some(Hosts::ROUTER_FOR_COMPUTE)),
+    ] {
+        let text = std::fs::read_to_string(repo().join("deploy/cloud-edge").join(file)).unwrap();
+        let text = match router {
+            Some(a) => text.replace("tls/localhost:7447", &format!("tls/{a}:7447")),
+            None => text,
+        };
+        std::fs::write(deploy.join(file), text).unwrap();
+    }
+    let shipped = Shipped::read("teach-cloud-edge.yaml");
+    let tokens = token_file_as_the_header_says(&shipped, dir.path());
+    let token = std::fs::read_to_string(&tokens).unwrap().trim().to_string();
+    let checkpoint = repo().join(shipped.param("segment", "checkpoint"));
+    let recorded = dir.path().join("recorded");
+    let page: std::net::SocketAddr = format!("{}:8080", Hosts::EDGE_FOR_TESTS).parse().unwrap();
+    let file = shipped
+        .set_path("camera", "scene", &scene)
+        .set("teach", "listen", &format!("\"{page}\""))
+        .set_path("teach", "store", &dir.path().join("tasks"))
+        .set_path("teach", "tokens_file", &tokens)
+        .set_path("segment", "checkpoint", &checkpoint)
+        .set("segment", "steps", "3")
+        .set_path("robot", "scene", &scene)
+        .set_path("record", "dir", &recorded)
+        .write(dir.path());
+    let file = file.to_str().unwrap();
+
+    let check = gasflow()
+        .arg("check")
+        .arg(file)
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", text(&check));
+    let mut router = hosts.gasflow(
+        "router",
+        "router",
+        dir.path(),
+        &["router", "--config", "deploy/cloud-edge/router.json5"],
+    );
+    let mut machines: Vec<(&str, std::process::Child)> =
+        [("compute", "compute"), ("edge", "teach"), ("edge", "edge")]
+            .into_iter()
+            .map(|(host, machine)| {
+                (
+                    machine,
+                    hosts.gasflow(
+                        host,
+                        machine,
+                        dir.path(),
+                        &["run", file, "--machine", machine],
+                    ),
+                )
+            })
+            .collect();
+    let logs = |dir: &Path| {
+        ["router", "compute", "teach", "edge"]
+            .iter()
+            .map(|m| {
+                format!(
+                    "--- {m}:\n{}",
+                    std::fs::read_to_string(dir.join(format!("{m}.log"))).unwrap_or_default()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let steps = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let teach = &mut machines[1].1;
+        let adapted_on = |child: &mut std::process::Child, n: u64, limit: u64| {
+            poll(
+                child,
+                &format!("adapted on {n} demonstrations"),
+                Duration::from_secs(limit),
+                || {
+                    let task = task_summary_at(page, &token, TASK)?;
+                    (task["adaptation"]["state"] == "adapted"
+                        && task["adaptation"]["demonstrations"] == n)
+                        .then_some(())
+                },
+            )
+        };
+        poll(teach, "the page", Duration::from_secs(120), || {
+            http_at(page, "GET", "/api/tasks", Some(&token), None)
+                .ok()
+                .filter(|r| r.0 == 200)
+        });
+        let (_, accepted) = give_one(teach, page, &token, &scene, FRAMES);
+        assert_eq!(accepted["published"], true, "{accepted}");
+        adapted_on(teach, 1, 120);
+        executed_after(&recorded, 0, Duration::from_secs(60));
+
+        // The edge's link goes down for 10 s; a demonstration is accepted meanwhile.
+        let cut = std::time::Instant::now();
+        hosts.edge_link_down();
+        let (_, accepted) = give_one(teach, page, &token, &scene, FRAMES);
+        assert_eq!(accepted["stored"], true, "{accepted}");
+        std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
+        hosts.edge_link_up();
+        let back = now_ns();
+
+        adapted_on(teach, 2, 180);
+        executed_after(&recorded, back, Duration::from_secs(120));
+    }));
+    let mut ended = Vec::new();
+    for (machine, child) in &mut machines {
+        let _ = std::process::Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status();
+        ended.push((*machine, child));
+    }
+    let statuses: Vec<_> = ended
+        .into_iter()
+        .map(|(m, c)| (m, wait_child(c, Duration::from_secs(30))))
+        .collect();
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &router.id().to_string()])
+        .status();
+    let router_status = wait_child(&mut router, Duration::from_secs(10));
+    if let Err(e) = steps {
+        eprintln!("{}", logs(dir.path()));
+        std::panic::resume_unwind(e);
+    }
+    for (m, status) in &statuses {
+        assert_eq!(
+            status.code(),
+            Some(130),
+            "machine `{m}` did not run until Ctrl-C:\n{}",
+            logs(dir.path())
+        );
+    }
+    assert!(router_status.success(), "{}", logs(dir.path()));
+
+    // No grasp set older than its time-to-live was executed (the executor's records).
+    let ttl_ns = 10_000_000_000u64;
+    let results: Vec<ExecutionResult> = recorded_messages(&recorded, "results");
+    let times = recorded_times(&recorded, "results");
+    assert_eq!(results.len(), times.len());
+    for (r, (captured, received)) in results.iter().zip(&times) {
+        if r.grasp_rank.is_some() {
+            assert!(
+                received.saturating_sub(*captured) <= ttl_ns + 1_000_000_000,
+                "a grasp set {:.1} s old was executed: {r:?}",
+                (received - captured) as f64 / 1e9
+            );
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    gasflow_node::now_ns()
+}
+
+/// The (capture, receive) times of `port`'s messages in a recording's index, in sequence order.
+fn recorded_times(recorded: &Path, port: &str) -> Vec<(u64, u64)> {
+    let index = std::fs::read_to_string(recorded.join("index.jsonl")).unwrap_or_default();
+    let mut times: Vec<(u64, u64, u64)> = index
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["port"] == port)
+        .map(|e| {
+            let n = |k: &str| e[k].as_u64().unwrap();
+            (n("sequence"), n("capture_time_ns"), n("received_ns"))
+        })
+        .collect();
+    times.sort_unstable();
+    times.into_iter().map(|(_, c, r)| (c, r)).collect()
+}
+
+/// Waits until the recorder got an execution result for a frame captured after `since_ns`.
+fn executed_after(recorded: &Path, since_ns: u64, limit: Duration) {
+    let start = std::time::Instant::now();
+    while !recorded_times(recorded, "results")
+        .iter()
+        .any(|(c, _)| *c > since_ns)
+    {
+        assert!(
+            start.elapsed() < limit,
+            "no execution result for a frame captured after {since_ns} within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn wait_child(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            return child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

@@ -4,11 +4,13 @@
 //! - [`train`], [`eval`], [`tune`]: meta-training, evaluation and the choice of adaptation
 //!   steps of the few-shot U-Net;
 //! - [`dataset`]: generating and inspecting datasets;
-//! - [`progress`]: the progress bars of long work.
+//! - [`progress`]: the progress bars of long work;
+//! - [`router`]: the Zenoh router of a cloud-edge deployment.
 
 pub mod dataset;
 pub mod eval;
 pub mod progress;
+pub mod router;
 pub mod train;
 pub mod tune;
 

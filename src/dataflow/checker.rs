@@ -207,6 +207,7 @@ impl Reader {
         let inputs = self.inputs(d, wiring);
         NodeDecl {
             id: d.id.clone(),
+            pos: Pos::of(d.map.get_node("machine").map_or(d.map.span(), |m| m.span())),
             operator: d.spec,
             machine,
             inputs,

@@ -81,6 +81,8 @@ pub enum ZenohSource {
 pub struct Machine {
     pub name: String,
     pub zenoh: ZenohSource,
+    /// Where its `zenoh` setting is in the dataflow file.
+    pub pos: Pos,
 }
 
 #[derive(Clone, Debug)]
@@ -94,6 +96,8 @@ pub struct InputDecl {
 #[derive(Clone, Debug)]
 pub struct NodeDecl {
     pub id: String,
+    /// Where the node is placed in the dataflow file (its `machine`, else the node).
+    pub pos: Pos,
     pub operator: &'static OperatorSpec,
     pub machine: Option<String>,
     pub inputs: Vec<InputDecl>,
@@ -107,6 +111,11 @@ pub struct Dataflow {
     pub file: PathBuf,
     pub name: String,
     pub startup_timeout: Option<Duration>,
+    /// How long a node waits for a vanished upstream to come back before it fails.
+    pub upstream_grace: Option<Duration>,
+    /// The router the machines connect through, when the dataflow names it: `gasflow check`
+    /// checks its access control against the nodes' placement.
+    pub router: Option<Machine>,
     pub machines: BTreeMap<String, Machine>,
     pub nodes: Vec<NodeDecl>,
 }

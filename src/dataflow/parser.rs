@@ -40,6 +40,7 @@ pub fn parse(
             None
         }
     };
+
     match dataflow {
         Some(d) if r.items.is_empty() => Ok(d),
         _ => {
@@ -104,6 +105,8 @@ const TOP_KEYS: &[&str] = &[
     "name",
     "description",
     "startup_timeout_s",
+    "upstream_grace_s",
+    "router",
     "machines",
     "nodes",
 ];
@@ -201,7 +204,13 @@ impl Reader {
         };
         let startup_timeout = top
             .get_node("startup_timeout_s")
-            .and_then(|n| self.startup_timeout(n));
+            .and_then(|n| self.seconds(n, "startup_timeout_s"));
+        let upstream_grace = top
+            .get_node("upstream_grace_s")
+            .and_then(|n| self.seconds(n, "upstream_grace_s"));
+        let router = top
+            .get_node("router")
+            .and_then(|n| self.machine("router", n));
         let machines = match top.get_node("machines") {
             Some(n) => self.machines(n),
             None => BTreeMap::new(),
@@ -217,13 +226,15 @@ impl Reader {
             file: file.to_path_buf(),
             name: name?,
             startup_timeout,
+            upstream_grace,
+            router,
             machines,
             nodes,
         })
     }
 
-    fn startup_timeout(&mut self, node: &Node) -> Option<Duration> {
-        let s = self.scalar(node, "startup_timeout_s")?;
+    fn seconds(&mut self, node: &Node, key: &str) -> Option<Duration> {
+        let s = self.scalar(node, key)?;
         match s
             .parse::<f64>()
             .map_err(|_| format!("`{s}` is not a number"))
@@ -231,7 +242,7 @@ impl Reader {
         {
             Ok(d) => Some(d),
             Err(e) => {
-                self.error(node.span(), format!("startup_timeout_s: {e}"));
+                self.error(node.span(), format!("{key}: {e}"));
                 None
             }
         }
@@ -246,24 +257,34 @@ impl Reader {
             let Some(name) = self.name(&Node::Scalar(key.clone()), "a machine name") else {
                 continue;
             };
-            if let Some(zenoh) = self.machine(&name, value) {
-                out.insert(name.clone(), Machine { name, zenoh });
+            if let Some(machine) = self.machine(&name, value) {
+                out.insert(name, machine);
             }
         }
         out
     }
 
-    /// One machine's declaration: where its Zenoh configuration comes from.
-    fn machine(&mut self, name: &str, value: &Node) -> Option<ZenohSource> {
+    /// One machine's declaration (or the router's): where its Zenoh configuration comes from.
+    fn machine(&mut self, name: &str, value: &Node) -> Option<Machine> {
         let decl = self.mapping(value, &format!("machine `{name}`"))?;
         self.known_keys(decl, MACHINE_KEYS, &format!("machine `{name}`"));
+        let machine = |zenoh, span: &Span| Machine {
+            name: name.to_string(),
+            zenoh,
+            pos: Pos::of(span),
+        };
         match decl.get_node("zenoh") {
             None => {
                 self.error(value.span(), format!("machine `{name}` needs a `zenoh` configuration (a JSON5 file or inline settings)"));
                 None
             }
-            Some(Node::Scalar(path)) => Some(ZenohSource::File(PathBuf::from(path.as_str()))),
-            Some(inline @ Node::Mapping(z)) => Some(self.inline_zenoh(name, inline, z)),
+            Some(Node::Scalar(path)) => Some(machine(
+                ZenohSource::File(PathBuf::from(path.as_str())),
+                path.span(),
+            )),
+            Some(inline @ Node::Mapping(z)) => {
+                Some(machine(self.inline_zenoh(name, inline, z), z.span()))
+            }
             Some(other) => {
                 self.error(
                     other.span(),

@@ -62,6 +62,19 @@ pub fn write_scene(root: &Path, frames: u32, width: u32, height: u32) -> PathBuf
     scene
 }
 
+/// Runs `deploy/make-certs.sh` into `dir`: the deployment's test CA and certificates, the
+/// router's naming `router_names`.
+pub fn make_certs(dir: &Path, router_names: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/make-certs.sh");
+    let out = Command::new("sh")
+        .arg(script)
+        .arg(dir)
+        .args(router_names)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "make-certs.sh: {}", text(&out));
+}
+
 pub fn gasflow() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_gasflow"));
     c.env("RUST_LOG", "info,zenoh=warn");
@@ -174,10 +187,20 @@ pub fn http(
     token: Option<&str>,
     body: Option<&str>,
 ) -> std::io::Result<(u16, Vec<u8>)> {
-    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
+    http_at(loopback(port), method, path, token, body)
+}
+
+/// [`http`] to any address.
+pub fn http_at(
+    address: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: Option<&str>,
+) -> std::io::Result<(u16, Vec<u8>)> {
+    let mut stream = TcpStream::connect_timeout(&address, Duration::from_secs(5))?;
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    let mut head =
-        format!("{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n");
+    let mut head = format!("{method} {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\n");
     if let Some(t) = token {
         head += &format!("Authorization: Bearer {t}\r\n");
     }
@@ -212,7 +235,18 @@ pub fn api(
     token: &str,
     body: Option<&str>,
 ) -> serde_json::Value {
-    let (code, reply) = http(port, method, path, Some(token), body).unwrap();
+    api_at(loopback(port), method, path, token, body)
+}
+
+/// [`api`] to any address.
+pub fn api_at(
+    address: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    token: &str,
+    body: Option<&str>,
+) -> serde_json::Value {
+    let (code, reply) = http_at(address, method, path, Some(token), body).unwrap();
     let reply = String::from_utf8_lossy(&reply);
     assert_eq!(code, 200, "{method} {path}: {reply}");
     serde_json::from_str(&reply).unwrap_or_else(|e| panic!("{method} {path}: {e}: {reply}"))
@@ -220,12 +254,25 @@ pub fn api(
 
 /// Task `name`'s entry in the page's `GET /api/tasks` (its demonstrations and adaptation).
 pub fn task_summary(port: u16, token: &str, name: &str) -> Option<serde_json::Value> {
-    let tasks = api(port, "GET", "/api/tasks", token, None);
+    task_summary_at(loopback(port), token, name)
+}
+
+/// [`task_summary`] of the page at `address`.
+pub fn task_summary_at(
+    address: std::net::SocketAddr,
+    token: &str,
+    name: &str,
+) -> Option<serde_json::Value> {
+    let tasks = api_at(address, "GET", "/api/tasks", token, None);
     tasks["tasks"]
         .as_array()?
         .iter()
         .find(|t| t["name"] == name)
         .cloned()
+}
+
+pub fn loopback(port: u16) -> std::net::SocketAddr {
+    ([127, 0, 0, 1], port).into()
 }
 
 /// Polls `check` every 100 ms until it gives a value, failing after `limit` or when the run

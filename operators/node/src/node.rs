@@ -13,8 +13,8 @@ use zenoh::bytes::ZBytes;
 use zenoh::pubsub::Publisher;
 
 /// How long a vanished upstream's end-of-stream marker may still be in flight before its
-/// disappearance counts as a failure.
-pub(crate) const VANISH_GRACE: Duration = Duration::from_secs(2);
+/// disappearance counts as a failure: the default of [`crate::NodeWiring::upstream_grace`].
+pub const VANISH_GRACE: Duration = Duration::from_secs(2);
 
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
@@ -62,7 +62,8 @@ pub(crate) enum Event {
     Data(Input),
     End { port: String },
     UpstreamGone { upstream: String },
-    UpstreamGoneConfirmed { upstream: String },
+    UpstreamGoneConfirmed { upstream: String, change: u64 },
+    UpstreamBack { upstream: String },
 }
 
 struct PortState {
@@ -173,6 +174,13 @@ pub struct Node {
     outputs: Arc<Outputs>,
     pub(crate) tasks: Vec<JoinHandle<()>>,
     pub(crate) session: Option<zenoh::Session>,
+    /// How long an upstream may be gone (its process died, or the link to its machine is
+    /// down) before the node fails; within it, a returning upstream is taken back.
+    pub(crate) upstream_grace: Duration,
+    /// Per upstream: how many times it went or came back (a confirmation of a loss is stale
+    /// once this moved), and whether it is gone now.
+    liveliness: HashMap<String, (u64, bool)>,
+    returns: tokio::sync::watch::Sender<u64>,
 }
 
 impl Node {
@@ -206,6 +214,9 @@ impl Node {
             outputs,
             tasks: Vec::new(),
             session: None,
+            upstream_grace: VANISH_GRACE,
+            liveliness: HashMap::new(),
+            returns: tokio::sync::watch::channel(0).0,
         }
     }
 
@@ -227,6 +238,13 @@ impl Node {
     /// built without one.
     pub fn session(&self) -> Option<&zenoh::Session> {
         self.session.as_ref()
+    }
+
+    /// Counts the upstreams that came back after they were gone (a restarted process, a
+    /// link that came back up): an operator that must re-send state its consumers may have
+    /// missed waits on `changed()`. Counted while the operator calls [`Node::recv`].
+    pub fn upstream_returns(&self) -> tokio::sync::watch::Receiver<u64> {
+        self.returns.subscribe()
     }
 
     /// The outputs, for the runtime to close after the operator returns.
@@ -318,13 +336,29 @@ impl Node {
                     }
                 }
                 Event::UpstreamGone { upstream } => {
-                    let tx = self.events_tx.clone();
+                    let state = self.liveliness.entry(upstream.clone()).or_default();
+                    *state = (state.0 + 1, true);
+                    let (tx, change, grace) =
+                        (self.events_tx.clone(), state.0, self.upstream_grace);
                     tokio::spawn(async move {
-                        tokio::time::sleep(VANISH_GRACE).await;
-                        let _ = tx.send(Event::UpstreamGoneConfirmed { upstream }).await;
+                        tokio::time::sleep(grace).await;
+                        let _ = tx
+                            .send(Event::UpstreamGoneConfirmed { upstream, change })
+                            .await;
                     });
                 }
-                Event::UpstreamGoneConfirmed { upstream } => {
+                Event::UpstreamBack { upstream } => {
+                    let state = self.liveliness.entry(upstream.clone()).or_default();
+                    if state.1 {
+                        tracing::info!(node = %self.id, "upstream `{upstream}` is back");
+                        self.returns.send_modify(|n| *n += 1);
+                    }
+                    *state = (state.0 + 1, false);
+                }
+                Event::UpstreamGoneConfirmed { upstream, change } => {
+                    if self.liveliness.get(&upstream).map(|s| s.0) != Some(change) {
+                        continue; // it came back (and maybe went again) since
+                    }
                     let mut open: Vec<&str> = self
                         .ports
                         .iter()

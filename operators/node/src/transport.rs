@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::ptr::NonNull;
 use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
+use std::time::Duration;
 
 use arrow_buffer::Buffer;
 use gasflow_schemas::{Header, MessageKind, keys};
@@ -40,6 +41,10 @@ pub struct NodeWiring {
     pub id: String,
     pub inputs: Vec<WiredInput>,
     pub outputs: Vec<(String, MessageKind)>,
+    /// How long an upstream may be gone before the node fails ([`crate::node::VANISH_GRACE`]
+    /// unless the dataflow says otherwise): across machines, a link that is down for less
+    /// than this is survived.
+    pub upstream_grace: Duration,
 }
 
 impl NodeWiring {
@@ -66,6 +71,7 @@ impl NodeWiring {
                 .iter()
                 .map(|(name, kind)| (name.to_string(), *kind))
                 .collect(),
+            upstream_grace: crate::node::VANISH_GRACE,
         }
     }
 }
@@ -142,6 +148,7 @@ pub async fn declare_node(
         (tx.clone(), rx),
     );
     node.session = Some(session.clone());
+    node.upstream_grace = wiring.upstream_grace;
 
     for input in &wiring.inputs {
         let key = keys::output(&wiring.dataflow, &input.upstream, &input.upstream_output);
@@ -149,7 +156,7 @@ pub async fn declare_node(
             .declare_subscriber(key.clone())
             .with(FifoChannel::new(INPUT_QUEUE))
             .await?;
-        let (tx, port) = (tx.clone(), input.port.clone());
+        let (tx, port, upstream) = (tx.clone(), input.port.clone(), input.upstream.clone());
         node.tasks.push(tokio::spawn(async move {
             while let Ok(sample) = subscriber.recv_async().await {
                 let header = match sample.attachment().map(|a| Header::from_bytes(&a.to_bytes())) {
@@ -163,6 +170,12 @@ pub async fn declare_node(
                         continue;
                     }
                 };
+                // Only the node the dataflow names may feed this port (a peer that reaches the
+                // key could otherwise inject data or forge an end of stream).
+                if header.producer != upstream {
+                    tracing::warn!(key = %key, producer = %header.producer, "ignoring a message from `{}` on input `{port}`: its upstream is `{upstream}`", header.producer);
+                    continue;
+                }
                 let event = if header.end_of_stream {
                     Event::End { port: port.clone() }
                 } else {
@@ -185,23 +198,20 @@ pub async fn declare_node(
         let dataflow = wiring.dataflow.clone();
         node.tasks.push(tokio::spawn(async move {
             while let Ok(sample) = watch.recv_async().await {
-                if sample.kind() != SampleKind::Delete {
-                    continue;
-                }
                 let Some(id) = keys::node_of_liveliness(&dataflow, sample.key_expr().as_str())
                 else {
                     continue;
                 };
-                if upstreams.iter().any(|u| u == id) {
-                    if tx
-                        .send(Event::UpstreamGone {
-                            upstream: id.to_string(),
-                        })
-                        .await
-                        .is_err()
-                    {
-                        break;
-                    }
+                if !upstreams.iter().any(|u| u == id) {
+                    continue;
+                }
+                let upstream = id.to_string();
+                let event = match sample.kind() {
+                    SampleKind::Delete => Event::UpstreamGone { upstream },
+                    SampleKind::Put => Event::UpstreamBack { upstream },
+                };
+                if tx.send(event).await.is_err() {
+                    break;
                 }
             }
         }));

@@ -326,7 +326,10 @@ pub async fn run_on(
         None => tokio::spawn(server.clone().serve(listener, stopped)),
         Some(config) => tokio::spawn(server.clone().serve_tls(listener, config, stopped)),
     };
-    send_stored(store, &node).await?;
+    send_stored(store.clone(), &node).await?;
+    // An upstream that comes back (segment restarted, or the link to its machine was down)
+    // may have missed demonstrations: they are all sent again, and it skips those it has.
+    let mut returns = node.upstream_returns();
     let mut stop = Some(stop);
     let mut deadline = None;
     let result: anyhow::Result<()> = loop {
@@ -340,6 +343,12 @@ pub async fn run_on(
                 }
                 Err(e) => break Err(anyhow::Error::from(e).context("teach/web")),
             },
+            Ok(()) = returns.changed() => {
+                tracing::info!(node = node.id(), "teach/web: an upstream came back: sending the stored demonstrations again");
+                if let Err(e) = send_stored(store.clone(), &node).await {
+                    break Err(e);
+                }
+            }
             Some(request) = publish_rx.recv() => {
                 let d = &request.demonstration;
                 let sent = node.send("demonstration", d, d.accepted_ns).await.map_err(|e| e.to_string());
