@@ -24,6 +24,7 @@ nodes:
   - id: camera
     operator: camera/graspnet
     machine: edge
+    compression: { frame: zstd }   # the WAN link: 47 % of the bytes (docs/deploy.md)
     params: { scene: out/demo/graspnet/scenes/scene_0000, loop: true, rate_hz: 1 }
   - id: teach
     operator: teach/web

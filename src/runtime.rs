@@ -179,6 +179,7 @@ async fn run_on(
             upstream_grace: dataflow
                 .upstream_grace
                 .unwrap_or(gasflow_node::node::VANISH_GRACE),
+            compression: decl.compression.clone().into_iter().collect(),
         };
         let (node, token) = declare_node(session, &wiring)
             .await

@@ -158,10 +158,29 @@ fn a_node_the_router_would_deny_is_refused_at_its_placement() {
     std::fs::write(dir.path().join("moved.yaml"), moved).unwrap();
     let (ok, out) = check_in(dir.path(), &["moved.yaml".into()]);
     assert!(!ok, "{out}");
-    let expected = "moved.yaml:35:14: node `segment` on machine `edge` (certificate common name `edge`): the router's access control (deploy/cloud-edge/router.json5) denies publishing its output `mask`, key `gasflow/teach-ce/segment/mask`: no rule allows put there (default_permission: deny)";
+    let expected = "moved.yaml:36:14: node `segment` on machine `edge` (certificate common name `edge`): the router's access control (deploy/cloud-edge/router.json5) denies publishing its output `mask`, key `gasflow/teach-ce/segment/mask`: no rule allows put there (default_permission: deny)";
     assert!(
         out.lines().any(|l| l == expected),
         "expected\n  {expected}\ngot\n{out}"
+    );
+}
+
+#[test]
+fn compression_of_an_unknown_output_or_with_an_unknown_codec() {
+    let with = |c: &str| {
+        VALID.replace(
+            "    operator: camera/graspnet\n",
+            &format!("    operator: camera/graspnet\n    compression: {c}\n"),
+        )
+    };
+    assert!(check(&with("{ frame: lz4 }")).0);
+    assert_error(
+        &with("{ frame: jpeg }"),
+        "FILE:5:27: compression `jpeg` of output `frame`: expected one of none, lz4, zstd",
+    );
+    assert_error(
+        &with("{ depth: zstd }"),
+        "FILE:5:20: compression: node `camera` has no output `depth` (outputs: frame)",
     );
 }
 
@@ -254,7 +273,7 @@ fn node_on_an_undeclared_machine() {
 fn unknown_field() {
     assert_error(
         &VALID.replace("    inputs:", "    input:"),
-        "FILE:8:5: unknown field `input` in a node (expected one of: id, operator, machine, inputs, outputs, params, description)",
+        "FILE:8:5: unknown field `input` in a node (expected one of: id, operator, machine, inputs, outputs, compression, params, description)",
     );
 }
 

@@ -49,6 +49,35 @@ fn frames_reach_the_sink_byte_exact_and_the_run_ends() {
     assert!(summary.contains("\"frames\": 5"), "{summary}");
 }
 
+/// `compression: { frame: zstd }` on the camera: the recorder gets the same frames, byte-exact
+/// once decoded, in fewer bytes on the wire (its files are the messages as received).
+#[test]
+fn compressed_frames_reach_the_sink_exact_in_fewer_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = write_scene(dir.path(), 3, 64, 48);
+    let plain = dataflow(dir.path(), &scene, "");
+    let yaml = std::fs::read_to_string(&plain).unwrap().replacen(
+        "    operator: camera/graspnet\n",
+        "    operator: camera/graspnet\n    compression: { frame: zstd }\n",
+        1,
+    );
+    let file = dir.path().join("compressed.yaml");
+    std::fs::write(&file, yaml).unwrap();
+    let out = gasflow().arg("run").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let recorded = dir.path().join("recorded");
+    assert_recorded_frames_exact(&scene, &recorded, "frames", 3);
+    let wire = std::fs::metadata(recorded.join("frames/000001.arrows"))
+        .unwrap()
+        .len();
+    let frame: gasflow_schemas::Frame = recorded_messages(&recorded, "frames").remove(1);
+    let uncompressed = gasflow_schemas::encode(&frame).len() as u64;
+    assert!(
+        wire < uncompressed,
+        "{wire} bytes compressed, {uncompressed} not"
+    );
+}
+
 /// A list of scenes is replayed one after another, with frames picked per scene by name; a
 /// selection naming a scene the list lacks, and two scenes of the same name, are refused.
 #[test]

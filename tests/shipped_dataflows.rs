@@ -987,8 +987,15 @@ fn teach_across_network_namespaces_survives_a_cut_edge_link() {
         hosts.edge_link_up();
         let back = now_ns();
 
+        let up = std::time::Instant::now();
         adapted_on(teach, 2, 180);
+        let adapted = up.elapsed();
         executed_after(&recorded, back, Duration::from_secs(120));
+        eprintln!(
+            "link back: the demonstration of the cut adapted to after {:.2} s, a new frame executed after {:.2} s",
+            adapted.as_secs_f64(),
+            up.elapsed().as_secs_f64()
+        );
     }));
     let mut ended = Vec::new();
     for (machine, child) in &mut machines {

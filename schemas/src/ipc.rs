@@ -59,13 +59,63 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
     encode_batch(&message.to_batch())
 }
 
+/// Arrow IPC buffer compression of a message, for outputs that cross a slow link. Lossless;
+/// any Arrow IPC reader (pyarrow too) decompresses it, and [`decode`] does so on its own.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Compression {
+    /// Buffers as they are: zero-copy, for links inside a machine or a LAN.
+    #[default]
+    None,
+    /// LZ4 frames: fast, about half the bytes of camera images.
+    Lz4,
+    /// Zstandard (level 1): slower, fewer bytes.
+    Zstd,
+}
+
+impl Compression {
+    pub const NAMES: [&str; 3] = ["none", "lz4", "zstd"];
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "none" => Some(Self::None),
+            "lz4" => Some(Self::Lz4),
+            "zstd" => Some(Self::Zstd),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Lz4 => "lz4",
+            Self::Zstd => "zstd",
+        }
+    }
+}
+
 /// Encodes a message as the segments of an Arrow IPC stream, without copying its buffers:
 /// the large arrays (pixels, depth) are shared with the message. Concatenated, the segments
 /// are exactly [`encode`]'s bytes.
 pub fn encode_segments<M: Message>(message: &M) -> Vec<Buffer> {
+    encode_segments_compressed(message, Compression::None)
+}
+
+/// [`encode_segments`] with the stream's buffers compressed (copied, then, as compressed).
+pub fn encode_segments_compressed<M: Message>(
+    message: &M,
+    compression: Compression,
+) -> Vec<Buffer> {
     let batch = message.to_batch();
-    let mut encoder =
-        StreamEncoder::try_new(&batch.schema()).expect("message schemas are IPC-compatible");
+    let codec = match compression {
+        Compression::None => None,
+        Compression::Lz4 => Some(arrow_ipc::CompressionType::LZ4_FRAME),
+        Compression::Zstd => Some(arrow_ipc::CompressionType::ZSTD),
+    };
+    let options = arrow_ipc::writer::IpcWriteOptions::default()
+        .try_with_compression(codec)
+        .expect("the IPC version supports buffer compression");
+    let mut encoder = StreamEncoder::try_new_with_options(&batch.schema(), options)
+        .expect("message schemas are IPC-compatible");
     let mut segments = encoder
         .encode(&batch)
         .expect("a message batch always encodes");

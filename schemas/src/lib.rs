@@ -13,7 +13,10 @@ pub mod messages;
 pub mod metatrain;
 
 pub use header::{Header, HeaderError};
-pub use ipc::{DecodeError, decode, decode_batch, encode, encode_batch, encode_segments, kind_of};
+pub use ipc::{
+    Compression, DecodeError, decode, decode_batch, encode, encode_batch, encode_segments,
+    encode_segments_compressed, kind_of,
+};
 pub use messages::{
     AdaptationState, AdaptationStatus, Click, Clicks, Demonstration, ExecutionResult, Frame,
     GRASP_ARRAY_LEN, GraspSet, Mask, Message, MessageKind,

@@ -134,6 +134,31 @@ fn segments_concatenate_to_the_stream() {
 }
 
 #[test]
+fn compressed_frames_decode_to_the_same_frame_in_fewer_bytes() {
+    let f = frame(160, 120);
+    let plain = encode(&f).len();
+    for codec in [Compression::Lz4, Compression::Zstd] {
+        let bytes: Vec<u8> = encode_segments_compressed(&f, codec)
+            .iter()
+            .flat_map(|b| b.as_slice().to_vec())
+            .collect();
+        assert!(
+            bytes.len() * 2 < plain,
+            "{codec:?}: {} of {plain} bytes",
+            bytes.len()
+        );
+        let back: Frame = decode(Buffer::from_vec(bytes)).unwrap();
+        assert_eq!(back, f, "{codec:?}");
+    }
+    assert_eq!(Compression::from_name("zstd"), Some(Compression::Zstd));
+    assert!(
+        Compression::NAMES
+            .iter()
+            .all(|n| Compression::from_name(n).unwrap().name() == *n)
+    );
+}
+
+#[test]
 fn every_kind_round_trips_and_declares_its_kind() {
     for (kind, bytes) in samples() {
         let batch = decode_batch(Buffer::from_vec(bytes.clone())).unwrap();

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use arrow_buffer::{Buffer, ScalarBuffer};
 use gasflow_node::{NodeWiring, declare_node, now_ns, zenoh_config};
-use gasflow_schemas::{Frame, MessageKind, encode};
+use gasflow_schemas::{Compression, Frame, MessageKind, encode, encode_segments_compressed};
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
 use zenoh::handlers::FifoChannel;
@@ -38,6 +38,15 @@ pub struct TransportArgs {
     /// Frame height in pixels.
     #[arg(long, default_value_t = 720)]
     pub height: u32,
+    /// A real frame instead of the generated one: a folder with `color.png` and `depth.png`
+    /// (16-bit, millimetres), e.g. tests/fixtures/graspnet-example (--width/--height then
+    /// come from it). Generated frames are patterns that compress unrealistically well.
+    #[arg(long)]
+    pub frame: Option<std::path::PathBuf>,
+    /// Compression of the gasflow path's frames, as a dataflow's `compression:` would set it:
+    /// none, lz4 or zstd.
+    #[arg(long, default_value = "none")]
+    pub compression: String,
     /// Write the figures as JSON to this file too.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
@@ -57,6 +66,9 @@ pub struct Latency {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Report {
     pub payload_bytes: usize,
+    /// The gasflow path's compression, and the bytes of one of its messages.
+    pub compression: String,
+    pub runtime_bytes: usize,
     pub rounds: usize,
     pub raw_zenoh: Latency,
     pub runtime: Latency,
@@ -84,6 +96,33 @@ fn test_frame(width: u32, height: u32) -> Frame {
     }
 }
 
+/// The frame in `dir` (`color.png`, 16-bit `depth.png`).
+fn real_frame(dir: &std::path::Path) -> anyhow::Result<Frame> {
+    let color = image::open(dir.join("color.png"))
+        .with_context(|| format!("cannot read {}", dir.join("color.png").display()))?
+        .to_rgb8();
+    let depth = image::open(dir.join("depth.png"))
+        .with_context(|| format!("cannot read {}", dir.join("depth.png").display()))?
+        .to_luma16();
+    if color.dimensions() != depth.dimensions() {
+        bail!("{}: color.png and depth.png differ in size", dir.display());
+    }
+    let (width, height) = color.dimensions();
+    let mut frame = test_frame(width, height);
+    frame.rgb = Buffer::from_vec(color.into_raw());
+    frame.depth = ScalarBuffer::from(depth.into_raw());
+    Ok(frame)
+}
+
+fn codec(name: &str) -> anyhow::Result<Compression> {
+    Compression::from_name(name).with_context(|| {
+        format!(
+            "--compression {name}: expected one of {}",
+            Compression::NAMES.join(", ")
+        )
+    })
+}
+
 fn latency(mut rtts: Vec<Duration>) -> Latency {
     rtts.sort_unstable();
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / 2.0;
@@ -101,10 +140,15 @@ fn z(e: zenoh::Error) -> anyhow::Error {
 
 /// Runs the benchmark (spawning the echoing peer) and prints the figures.
 pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
+    let compression = codec(&args.compression)?;
     if let Some(endpoint) = &args.echo {
-        echo(endpoint).await?;
+        echo(endpoint, compression).await?;
         bail!("echo peer finished");
     }
+    let frame = match &args.frame {
+        Some(dir) => real_frame(dir)?,
+        None => test_frame(args.width, args.height),
+    };
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -124,12 +168,13 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
         .with(FifoChannel::new(16))
         .await
         .map_err(z)?;
-    let wiring = NodeWiring::new(
+    let mut wiring = NodeWiring::new(
         DATAFLOW,
         "ping",
         &[("frame", "echo", "frame")],
         &[("frame", MessageKind::Frame)],
     );
+    wiring.compression.insert("frame".into(), compression);
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
     let echo_alive = session
         .liveliness()
@@ -141,6 +186,7 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     let exe = std::env::current_exe().context("cannot find the gasflow executable")?;
     let mut child = tokio::process::Command::new(exe)
         .args(["bench", "transport", "--echo", &endpoint])
+        .args(["--compression", compression.name()])
         .stdin(Stdio::null())
         .kill_on_drop(true)
         .spawn()
@@ -150,9 +196,12 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
         .context("the echoing peer did not come up within 20 s")?
         .map_err(z)?;
 
-    let frame = test_frame(args.width, args.height);
     let raw_payload = ZBytes::from(encode(&frame));
     let payload_bytes = raw_payload.len();
+    let runtime_bytes = encode_segments_compressed(&frame, compression)
+        .iter()
+        .map(|b| b.len())
+        .sum();
     let (mut raw, mut runtime) = (Vec::new(), Vec::new());
     let pb =
         indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message("round trips");
@@ -174,8 +223,8 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
             .context("the echoing peer closed its output early")?;
         let back: Frame = input.decode()?;
         let runtime_rtt = t.elapsed();
-        if back.rgb.len() != frame.rgb.len() {
-            bail!("the echoed frame differs in size");
+        if back.rgb.len() != frame.rgb.len() || (round == 0 && back != frame) {
+            bail!("the echoed frame differs from the one sent");
         }
         if round >= args.warmup {
             raw.push(raw_rtt);
@@ -197,6 +246,8 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     let (raw, runtime) = (latency(raw), latency(runtime));
     Ok(Report {
         payload_bytes,
+        compression: compression.name().into(),
+        runtime_bytes,
         rounds: args.rounds,
         ratio_p50: runtime.p50_ms / raw.p50_ms,
         ratio_p99: runtime.p99_ms / raw.p99_ms,
@@ -206,7 +257,7 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
 }
 
 /// The echoing peer: sends every raw message and every frame straight back.
-async fn echo(endpoint: &str) -> anyhow::Result<()> {
+async fn echo(endpoint: &str, compression: Compression) -> anyhow::Result<()> {
     let session =
         zenoh::open(zenoh_config("peer", &[], &[endpoint.to_string()], false).map_err(z)?)
             .await
@@ -222,12 +273,13 @@ async fn echo(endpoint: &str) -> anyhow::Result<()> {
         .express(true)
         .await
         .map_err(z)?;
-    let wiring = NodeWiring::new(
+    let mut wiring = NodeWiring::new(
         DATAFLOW,
         "echo",
         &[("frame", "ping", "frame")],
         &[("frame", MessageKind::Frame)],
     );
+    wiring.compression.insert("frame".into(), compression);
     let (mut node, _token) = declare_node(&session, &wiring).await.map_err(z)?;
     let raw = async {
         while let Ok(sample) = raw_sub.recv_async().await {
@@ -277,7 +329,25 @@ pub fn print(report: &Report) {
         );
     }
     println!(
-        "ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x)",
+        "ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x uncompressed)",
         report.ratio_p50, report.ratio_p99
     );
+    let mbit = |bytes: usize, rate: f64| bytes as f64 * 8.0 / rate * 1e3;
+    println!(
+        "gasflow path compression {}: {:.2} MB a frame ({:.0} % of {:.2} MB)",
+        report.compression,
+        report.runtime_bytes as f64 / 1e6,
+        100.0 * report.runtime_bytes as f64 / report.payload_bytes as f64,
+        report.payload_bytes as f64 / 1e6,
+    );
+    // No link emulation here: the link's share is the bytes at its rate, added to the
+    // loopback figure (which holds the encoding and decoding).
+    for rate in [1e8, 1e9] {
+        println!(
+            "  over a {} link, about {:.0} ms one-way (loopback p50 + the bytes at that rate; uncompressed bytes alone: {:.0} ms)",
+            if rate < 5e8 { "100 Mbit/s" } else { "1 Gbit/s" },
+            report.runtime.p50_ms + mbit(report.runtime_bytes, rate),
+            mbit(report.payload_bytes, rate),
+        );
+    }
 }

@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 
 use gasflow_node::{OperatorSpec, PortSpec, Ports};
-use gasflow_schemas::{MessageKind, keys};
+use gasflow_schemas::{Compression, MessageKind, keys};
 use marked_yaml::Node;
 use marked_yaml::types::{MarkedMappingNode, MarkedScalarNode};
 
@@ -19,6 +19,7 @@ const NODE_KEYS: &[&str] = &[
     "machine",
     "inputs",
     "outputs",
+    "compression",
     "params",
     "description",
 ];
@@ -205,6 +206,7 @@ impl Reader {
         let machine = self.placement(d, machines);
         let params = self.params(d);
         let inputs = self.inputs(d, wiring);
+        let compression = self.compression(d);
         NodeDecl {
             id: d.id.clone(),
             pos: Pos::of(d.map.get_node("machine").map_or(d.map.span(), |m| m.span())),
@@ -212,8 +214,51 @@ impl Reader {
             machine,
             inputs,
             outputs: d.outputs.clone(),
+            compression,
             params,
         }
+    }
+
+    /// `compression: { OUTPUT: CODEC }`: how the node's outputs are compressed on the wire.
+    fn compression(&mut self, d: &Declared<'_>) -> BTreeMap<String, Compression> {
+        let mut out = BTreeMap::new();
+        let Some(node) = d.map.get_node("compression") else {
+            return out;
+        };
+        let Some(map) = self.mapping(node, "compression") else {
+            return out;
+        };
+        for (output, codec) in map.iter() {
+            if !d.outputs.iter().any(|(name, _)| name == output.as_str()) {
+                let outputs = list_or_none(d.outputs.iter().map(|(n, _)| n.as_str()));
+                self.error(
+                    output.span(),
+                    format!(
+                        "compression: node `{}` has no output `{}` (outputs: {outputs})",
+                        d.id,
+                        output.as_str()
+                    ),
+                );
+                continue;
+            }
+            let Some(name) = self.scalar(codec, "a compression") else {
+                continue;
+            };
+            match Compression::from_name(name) {
+                Some(c) => {
+                    out.insert(output.as_str().to_string(), c);
+                }
+                None => self.error(
+                    codec.span(),
+                    format!(
+                        "compression `{name}` of output `{}`: expected one of {}",
+                        output.as_str(),
+                        Compression::NAMES.join(", ")
+                    ),
+                ),
+            }
+        }
+        out
     }
 
     /// The machine a node runs on: one the dataflow declares, named when any is.

@@ -18,6 +18,7 @@
 //!     machine: edge
 //!     params: { scene: data/scenes/scene_0000 }
 //!     outputs: [frame]                          # optional: defaults to all the operator's
+//!     compression: { frame: zstd }              # optional: none | lz4 | zstd per output
 //!   - id: record
 //!     operator: record/files
 //!     machine: compute

@@ -102,6 +102,8 @@ pub struct NodeDecl {
     pub machine: Option<String>,
     pub inputs: Vec<InputDecl>,
     pub outputs: Vec<(String, MessageKind)>,
+    /// How outputs are compressed on the wire (absent: not compressed).
+    pub compression: BTreeMap<String, gasflow_schemas::Compression>,
     pub params: Node,
 }
 

@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use arrow_buffer::Buffer;
-use gasflow_schemas::{DecodeError, Header, Message, MessageKind, encode_segments};
+use gasflow_schemas::{
+    Compression, DecodeError, Header, Message, MessageKind, encode_segments_compressed,
+};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 use zenoh::bytes::ZBytes;
@@ -81,6 +83,7 @@ pub struct Output {
     pub(crate) producer: String,
     pub(crate) publisher: Publisher<'static>,
     pub(crate) sequence: AtomicU64,
+    pub(crate) compression: Compression,
 }
 
 impl Output {
@@ -106,7 +109,7 @@ impl Output {
             });
         }
         let mut payload = ZBytes::writer();
-        for segment in encode_segments(message) {
+        for segment in encode_segments_compressed(message, self.compression) {
             payload.append(ZBytes::from(bytes::Bytes::from_owner(segment)));
         }
         self.put(Some(M::KIND), payload.finish(), capture_time_ns)

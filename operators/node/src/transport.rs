@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicU64;
 use std::time::Duration;
 
 use arrow_buffer::Buffer;
-use gasflow_schemas::{Header, MessageKind, keys};
+use gasflow_schemas::{Compression, Header, MessageKind, keys};
 use tokio::sync::mpsc;
 use zenoh::Session;
 use zenoh::bytes::ZBytes;
@@ -45,6 +45,8 @@ pub struct NodeWiring {
     /// unless the dataflow says otherwise): across machines, a link that is down for less
     /// than this is survived.
     pub upstream_grace: Duration,
+    /// Outputs whose messages are compressed (the others are not).
+    pub compression: HashMap<String, Compression>,
 }
 
 impl NodeWiring {
@@ -72,6 +74,7 @@ impl NodeWiring {
                 .map(|(name, kind)| (name.to_string(), *kind))
                 .collect(),
             upstream_grace: crate::node::VANISH_GRACE,
+            compression: HashMap::new(),
         }
     }
 }
@@ -132,6 +135,7 @@ pub async fn declare_node(
                 producer: wiring.id.clone(),
                 publisher,
                 sequence: AtomicU64::new(0),
+                compression: wiring.compression.get(name).copied().unwrap_or_default(),
             },
         );
     }
