@@ -1,6 +1,8 @@
-//! `gasflow bench transport`: one-way latency of RGB-D frames between two processes on
-//! loopback TCP, through the gasflow runtime (Arrow IPC encode, header, Zenoh, decode) and
-//! through raw Zenoh pub/sub of the same number of bytes, measured in the same run.
+//! `gasflow bench transport`: one-way latency of RGB-D frames between two processes on one
+//! host, through the gasflow runtime (Arrow IPC encode, header, Zenoh, decode) and through raw
+//! Zenoh pub/sub of the same number of bytes, measured in the same run: first between
+//! sessions over loopback TCP, then between sessions with Zenoh's shared memory on (large
+//! payloads then travel as references to a shared segment).
 //!
 //! This process publishes and times the round trip; a second `gasflow` process echoes every
 //! message back (raw: the bytes it read; runtime: a decoded and re-sent `Frame`). One-way
@@ -53,6 +55,9 @@ pub struct TransportArgs {
     /// Internal: run as the echoing peer, connecting to this endpoint.
     #[arg(long, hide = true)]
     pub echo: Option<String>,
+    /// Internal: the echoing peer's shared memory.
+    #[arg(long, hide = true)]
+    pub shared_memory: bool,
 }
 
 /// Latency figures of one path, milliseconds one-way.
@@ -74,6 +79,11 @@ pub struct Report {
     pub runtime: Latency,
     pub ratio_p50: f64,
     pub ratio_p99: f64,
+    /// The same two paths between sessions with Zenoh's shared memory on (same host).
+    pub raw_zenoh_shm: Latency,
+    pub runtime_shm: Latency,
+    /// runtime over shared memory / runtime over TCP, p50.
+    pub shm_ratio_p50: f64,
 }
 
 fn test_frame(width: u32, height: u32) -> Frame {
@@ -142,18 +152,47 @@ fn z(e: zenoh::Error) -> anyhow::Error {
 pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     let compression = codec(&args.compression)?;
     if let Some(endpoint) = &args.echo {
-        echo(endpoint, compression).await?;
+        echo(endpoint, compression, args.shared_memory).await?;
         bail!("echo peer finished");
     }
     let frame = match &args.frame {
         Some(dir) => real_frame(dir)?,
         None => test_frame(args.width, args.height),
     };
+    let (raw, runtime, payload_bytes, runtime_bytes) =
+        measure(args, &frame, compression, false).await?;
+    let (raw_shm, runtime_shm, ..) = measure(args, &frame, compression, true).await?;
+    let (raw, runtime) = (latency(raw), latency(runtime));
+    let (raw_shm, runtime_shm) = (latency(raw_shm), latency(runtime_shm));
+    Ok(Report {
+        payload_bytes,
+        compression: compression.name().into(),
+        runtime_bytes,
+        rounds: args.rounds,
+        ratio_p50: runtime.p50_ms / raw.p50_ms,
+        ratio_p99: runtime.p99_ms / raw.p99_ms,
+        shm_ratio_p50: runtime_shm.p50_ms / runtime.p50_ms,
+        raw_zenoh: raw,
+        runtime,
+        raw_zenoh_shm: raw_shm,
+        runtime_shm,
+    })
+}
+
+/// Round trips through one pair of sessions (Zenoh's shared memory on or off in both, the
+/// echoing peer a process of its own): raw and runtime round-trip times, the raw payload's
+/// bytes and the runtime message's bytes.
+async fn measure(
+    args: &TransportArgs,
+    frame: &Frame,
+    compression: Compression,
+    shared_memory: bool,
+) -> anyhow::Result<(Vec<Duration>, Vec<Duration>, usize, usize)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let session = zenoh::open(zenoh_config("peer", &[endpoint.clone()], &[], false).map_err(z)?)
+    let session = zenoh::open(config("peer", &[endpoint.clone()], &[], shared_memory)?)
         .await
         .map_err(z)?;
 
@@ -187,6 +226,7 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     let mut child = tokio::process::Command::new(exe)
         .args(["bench", "transport", "--echo", &endpoint])
         .args(["--compression", compression.name()])
+        .args(shared_memory.then_some("--shared-memory"))
         .stdin(Stdio::null())
         .kill_on_drop(true)
         .spawn()
@@ -196,15 +236,20 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
         .context("the echoing peer did not come up within 20 s")?
         .map_err(z)?;
 
-    let raw_payload = ZBytes::from(encode(&frame));
+    let raw_payload = ZBytes::from(encode(frame));
     let payload_bytes = raw_payload.len();
-    let runtime_bytes = encode_segments_compressed(&frame, compression)
+    let runtime_bytes = encode_segments_compressed(frame, compression)
         .iter()
         .map(|b| b.len())
         .sum();
     let (mut raw, mut runtime) = (Vec::new(), Vec::new());
-    let pb =
-        indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message("round trips");
+    let pb = indicatif::ProgressBar::new((args.warmup + args.rounds) as u64).with_message(
+        if shared_memory {
+            "round trips, shared memory"
+        } else {
+            "round trips, TCP"
+        },
+    );
     for round in 0..args.warmup + args.rounds {
         let t = Instant::now();
         raw_pub.put(raw_payload.clone()).await.map_err(z)?;
@@ -216,14 +261,14 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
         }
 
         let t = Instant::now();
-        node.send("frame", &frame, now_ns()).await?;
+        node.send("frame", frame, now_ns()).await?;
         let input = node
             .recv()
             .await?
             .context("the echoing peer closed its output early")?;
         let back: Frame = input.decode()?;
         let runtime_rtt = t.elapsed();
-        if back.rgb.len() != frame.rgb.len() || (round == 0 && back != frame) {
+        if back.rgb.len() != frame.rgb.len() || (round == 0 && back != *frame) {
             bail!("the echoed frame differs from the one sent");
         }
         if round >= args.warmup {
@@ -243,25 +288,30 @@ pub async fn run(args: &TransportArgs) -> anyhow::Result<Report> {
     }
     session.close().wait().map_err(z)?;
 
-    let (raw, runtime) = (latency(raw), latency(runtime));
-    Ok(Report {
-        payload_bytes,
-        compression: compression.name().into(),
-        runtime_bytes,
-        rounds: args.rounds,
-        ratio_p50: runtime.p50_ms / raw.p50_ms,
-        ratio_p99: runtime.p99_ms / raw.p99_ms,
-        raw_zenoh: raw,
-        runtime,
-    })
+    Ok((raw, runtime, payload_bytes, runtime_bytes))
+}
+
+/// A peer's Zenoh configuration, with shared memory on or off.
+fn config(
+    mode: &str,
+    listen: &[String],
+    connect: &[String],
+    shared_memory: bool,
+) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh_config(mode, listen, connect, false).map_err(z)?;
+    c.insert_json5(
+        "transport/shared_memory/enabled",
+        &shared_memory.to_string(),
+    )
+    .map_err(z)?;
+    Ok(c)
 }
 
 /// The echoing peer: sends every raw message and every frame straight back.
-async fn echo(endpoint: &str, compression: Compression) -> anyhow::Result<()> {
-    let session =
-        zenoh::open(zenoh_config("peer", &[], &[endpoint.to_string()], false).map_err(z)?)
-            .await
-            .map_err(z)?;
+async fn echo(endpoint: &str, compression: Compression, shared_memory: bool) -> anyhow::Result<()> {
+    let session = zenoh::open(config("peer", &[], &[endpoint.to_string()], shared_memory)?)
+        .await
+        .map_err(z)?;
     let raw_sub = session
         .declare_subscriber(RAW_PING)
         .with(FifoChannel::new(16))
@@ -311,25 +361,31 @@ async fn echo(endpoint: &str, compression: Compression) -> anyhow::Result<()> {
 
 pub fn print(report: &Report) {
     println!(
-        "frames of {:.2} MB, {} round trips per path, two processes on loopback TCP (one-way = RTT / 2)",
+        "frames of {:.2} MB, {} round trips per path, two processes on one host (one-way = RTT / 2)",
         report.payload_bytes as f64 / 1e6,
         report.rounds
     );
     println!(
-        "{:<12} {:>10} {:>10} {:>10}",
+        "{:<26} {:>10} {:>10} {:>10}",
         "path", "p50 ms", "p99 ms", "mean ms"
     );
     for (name, l) in [
-        ("raw zenoh", &report.raw_zenoh),
-        ("gasflow", &report.runtime),
+        ("raw zenoh, TCP loopback", &report.raw_zenoh),
+        ("gasflow, TCP loopback", &report.runtime),
+        ("raw zenoh, shared memory", &report.raw_zenoh_shm),
+        ("gasflow, shared memory", &report.runtime_shm),
     ] {
         println!(
-            "{:<12} {:>10.3} {:>10.3} {:>10.3}",
+            "{:<26} {:>10.3} {:>10.3} {:>10.3}",
             name, l.p50_ms, l.p99_ms, l.mean_ms
         );
     }
     println!(
-        "ratio gasflow / raw zenoh: p50 {:.3}x, p99 {:.3}x (target: within 1.1x uncompressed)",
+        "gasflow over shared memory / over TCP loopback: p50 {:.3}x (target: at most 0.5 ms one-way)",
+        report.shm_ratio_p50
+    );
+    println!(
+        "ratio gasflow / raw zenoh over TCP: p50 {:.3}x, p99 {:.3}x (target: within 1.1x uncompressed)",
         report.ratio_p50, report.ratio_p99
     );
     let mbit = |bytes: usize, rate: f64| bytes as f64 * 8.0 / rate * 1e3;
@@ -344,7 +400,7 @@ pub fn print(report: &Report) {
     // loopback figure (which holds the encoding and decoding).
     for rate in [1e8, 1e9] {
         println!(
-            "  over a {} link, about {:.0} ms one-way (loopback p50 + the bytes at that rate; uncompressed bytes alone: {:.0} ms)",
+            "  over a {} link, about {:.0} ms one-way (TCP loopback p50 + the bytes at that rate; uncompressed bytes alone: {:.0} ms)",
             if rate < 5e8 { "100 Mbit/s" } else { "1 Gbit/s" },
             report.runtime.p50_ms + mbit(report.runtime_bytes, rate),
             mbit(report.payload_bytes, rate),
