@@ -47,7 +47,16 @@ fn write_dataflow(
     port: u16,
     resume: bool,
 ) -> PathBuf {
-    let shipped = std::fs::read_to_string(repo().join("dataflows/metatrain.yaml")).unwrap();
+    let text = shipped_dataflow("metatrain.yaml", shards, run, config, resume)
+        .replace("7460", &port.to_string());
+    let path = dir.join(format!("metatrain-{port}-{resume}.yaml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Shipped dataflow `name` with its data paths replaced and `resume` set as given.
+fn shipped_dataflow(name: &str, shards: &Path, run: &Path, config: &Path, resume: bool) -> String {
+    let shipped = std::fs::read_to_string(repo().join("dataflows").join(name)).unwrap();
     let text = shipped
         .replace("shards: data/gas", &format!("shards: {}", shards.display()))
         .replace("out: runs/metatrain", &format!("out: {}", run.display()))
@@ -60,12 +69,9 @@ fn write_dataflow(
         .replace(
             &format!("{{ shards: {} }}", shards.display()),
             &format!("{{ shards: {}, coordinator_wait_s: 10 }}", shards.display()),
-        )
-        .replace("7460", &port.to_string());
+        );
     assert_ne!(text, shipped);
-    let path = dir.join(format!("metatrain-{port}-{resume}.yaml"));
-    std::fs::write(&path, text).unwrap();
-    path
+    text
 }
 
 fn spawn(file: &Path, machine: Option<&str>) -> Child {
@@ -162,6 +168,65 @@ fn one_carried_worker_equals_gasflow_train() {
     assert!(
         log.contains("\"workers\":1") && log.contains("val_miou"),
         "{log}"
+    );
+}
+
+/// `metatrain-cloud.yaml`: a coordinator and two workers, each its own process, through the
+/// deployment's router (as shipped, on a free port of loopback) over mutual TLS and its access
+/// control, end on `gasflow train`'s weights.
+#[test]
+fn two_workers_through_the_deployment_s_router_end_on_gasflow_train_s_weights() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 32, [4, 2, 1]);
+    let config = write_config(root.path(), "per_iteration", 3, 32, 2);
+    let local = root.path().join("local");
+    train_locally(&shards, &local, &config);
+
+    let port = free_port();
+    common::make_certs(&root.path().join("secrets/pki"), &["127.0.0.1"]);
+    let deploy = root.path().join("deploy/cloud-edge");
+    std::fs::create_dir_all(&deploy).unwrap();
+    for file in ["router.json5", "compute.json5", "worker.json5"] {
+        let text = std::fs::read_to_string(repo().join("deploy/cloud-edge").join(file)).unwrap();
+        let text = text
+            .replace("tls/0.0.0.0:7447", &format!("tls/127.0.0.1:{port}"))
+            .replace("tls/localhost:7447", &format!("tls/127.0.0.1:{port}"));
+        std::fs::write(deploy.join(file), text).unwrap();
+    }
+    let run = root.path().join("distributed");
+    let file = root.path().join("metatrain-cloud.yaml");
+    std::fs::write(
+        &file,
+        shipped_dataflow("metatrain-cloud.yaml", &shards, &run, &config, false),
+    )
+    .unwrap();
+    let start = |args: &[&str]| {
+        gasflow()
+            .args(args)
+            .current_dir(root.path())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let f = file.to_str().unwrap();
+    let mut router = start(&["router", "--config", "deploy/cloud-edge/router.json5"]);
+    let coordinator = start(&["run", f, "--machine", "coordinator"]);
+    let workers: Vec<Child> = (0..2)
+        .map(|_| start(&["run", f, "--machine", "worker"]))
+        .collect();
+    finish(coordinator);
+    for w in workers {
+        finish(w);
+    }
+    router.kill().unwrap();
+    router.wait().unwrap();
+    assert_same_weights(&local, &run);
+    let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
+    assert!(
+        log.contains("\"workers\":2"),
+        "both workers took tasks: {log}"
     );
 }
 
