@@ -128,10 +128,7 @@ async fn open_session(
                 let file = dataflow
                     .machines
                     .get(name)
-                    .map(|m| match &m.zenoh {
-                        ZenohSource::File(p) => p.display().to_string(),
-                        ZenohSource::Inline { .. } => "its inline settings".into(),
-                    })
+                    .map(|m| m.zenoh.describe())
                     .unwrap_or_default();
                 tracing::warn!(
                     "machine `{name}`: no Zenoh session after {:.0} s, still connecting to {endpoints} ({file}): is the router running and reachable at that address, does its certificate name it, is this machine's certificate from the CA the router trusts and still valid? `gasflow check {} --machine {name}` checks the files",

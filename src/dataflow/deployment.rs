@@ -102,10 +102,7 @@ pub fn check(d: &Dataflow, machine: Option<&str>) -> Vec<Diagnostic> {
             return out;
         }
     };
-    let file = match &router.zenoh {
-        ZenohSource::File(p) => p.display().to_string(),
-        ZenohSource::Inline { .. } => "its settings".into(),
-    };
+    let file = router.zenoh.describe();
     for node in &d.nodes {
         let Some(machine) = node.machine.as_ref().filter(|m| machines.contains_key(*m)) else {
             continue;

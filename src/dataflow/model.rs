@@ -77,6 +77,16 @@ pub enum ZenohSource {
     },
 }
 
+impl ZenohSource {
+    /// Where the configuration is, for messages: the file, or "its inline settings".
+    pub fn describe(&self) -> String {
+        match self {
+            ZenohSource::File(p) => p.display().to_string(),
+            ZenohSource::Inline { .. } => "its inline settings".into(),
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Machine {
     pub name: String,
