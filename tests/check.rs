@@ -144,6 +144,31 @@ fn a_certificate_of_another_ca_is_refused_before_the_handshake_would_fail() {
 }
 
 #[test]
+fn an_expired_certificate_is_refused_with_its_date() {
+    let dir = checkout(true);
+    let mut params = rcgen::CertificateParams::new(vec!["edge".to_string()]).unwrap();
+    params
+        .distinguished_name
+        .push(rcgen::DnType::CommonName, "edge");
+    params.not_before = rcgen::date_time_ymd(2020, 1, 1);
+    params.not_after = rcgen::date_time_ymd(2021, 1, 1);
+    let key = rcgen::KeyPair::generate().unwrap();
+    let cert = params.self_signed(&key).unwrap();
+    let pki = dir.path().join("secrets/pki");
+    std::fs::write(pki.join("edge.pem"), cert.pem()).unwrap();
+    std::fs::write(pki.join("edge.key"), key.serialize_pem()).unwrap();
+    let (ok, out) = check_in(dir.path(), &["dataflows/teach-cloud-edge.yaml".into()]);
+    assert!(!ok, "{out}");
+    let prefix = "dataflows/teach-cloud-edge.yaml:20:18: machine `edge`: transport.link.tls.connect_certificate in deploy/cloud-edge/edge.json5: secrets/pki/edge.pem expired on ";
+    assert!(
+        out.lines().any(|l| l.starts_with(prefix)
+            && l.contains("2021")
+            && l.ends_with("the other side refuses it; make a new one (deploy/make-certs.sh)")),
+        "expected a line starting\n  {prefix}\ngot\n{out}"
+    );
+}
+
+#[test]
 fn a_node_the_router_would_deny_is_refused_at_its_placement() {
     let dir = checkout(true);
     let shipped =
