@@ -111,7 +111,7 @@ Ctrl-C or SIGTERM stops it. The deployment is described in docs/deploy.md.
 
 Example (test certificates, then the router on every interface, port 7447):
   sh deploy/make-certs.sh secrets/pki router.example.org
-  gasflow router --config deploy/zenoh/router.json5")]
+  gasflow router --config deploy/cloud-edge/router.json5")]
     Router(gasflow::cli::router::RouterArgs),
     /// Print a dataflow as a Mermaid flowchart (paste it into any Mermaid viewer) or DOT.
     #[command(after_help = "\

@@ -241,3 +241,27 @@ async fn a_session_without_a_certificate_of_the_deployment_cannot_connect() {
         .unwrap_or_else(|e| panic!("{e}: {}", std::fs::read_to_string(&router.log).unwrap()));
     edge.close().await.unwrap();
 }
+
+#[test]
+fn the_router_refuses_to_start_without_its_certificates_and_says_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("router.json5");
+    std::fs::write(
+        &config,
+        shipped_config("router.json5", &dir.path().join("no-pki"), free_port()),
+    )
+    .unwrap();
+    let out = gasflow()
+        .args(["router", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let said = text(&out);
+    assert!(
+        said.contains("transport.link.tls.listen_certificate")
+            && said.contains("no-pki/router.pem")
+            && said.contains("deploy/make-certs.sh"),
+        "{said}"
+    );
+}

@@ -10,7 +10,7 @@ use anyhow::{Context, bail};
 #[derive(clap::Args)]
 pub struct RouterArgs {
     /// The router's Zenoh configuration (JSON5): listen endpoints, TLS files, access control.
-    #[arg(long, default_value = "deploy/zenoh/router.json5")]
+    #[arg(long, default_value = "deploy/cloud-edge/router.json5")]
     pub config: PathBuf,
 }
 

@@ -7,7 +7,7 @@
 //! startup_timeout_s: 30                         # optional: how long `run` waits for all nodes
 //! upstream_grace_s: 30                          # optional (2): how long a node waits for a
 //!                                               # vanished upstream (a link down) to come back
-//! router: { zenoh: deploy/zenoh/router.json5 }  # optional: the router the machines go through;
+//! router: { zenoh: deploy/cloud-edge/router.json5 }   # optional: the router the machines use;
 //!                                               # `check` checks its access control
 //! machines:                                     # optional; when present every node names one
 //!   edge:    { zenoh: deploy/zenoh/edge.json5 } # a Zenoh JSON5 file ...
