@@ -133,7 +133,8 @@ async fn the_router_hears_each_key_only_from_the_identity_allowed_to_publish_it(
         .declare_subscriber("gasflow/teach-ce/teach/demonstration")
         .await
         .unwrap();
-    tokio::time::sleep(Duration::from_secs(1)).await;
+    // Time for the declarations to reach the router and the other sessions.
+    tokio::time::sleep(Duration::from_secs(3)).await;
 
     compute
         .put("gasflow/teach-ce/camera/frame", "forged by compute")

@@ -212,10 +212,12 @@ fn two_workers_through_the_deployment_s_router_end_on_gasflow_train_s_weights() 
     };
     let f = file.to_str().unwrap();
     let mut router = start(&["router", "--config", "deploy/cloud-edge/router.json5"]);
-    let coordinator = start(&["run", f, "--machine", "coordinator"]);
+    // The workers first, so that both are up when the first iteration is handed out.
     let workers: Vec<Child> = (0..2)
         .map(|_| start(&["run", f, "--machine", "worker"]))
         .collect();
+    std::thread::sleep(Duration::from_secs(3));
+    let coordinator = start(&["run", f, "--machine", "coordinator"]);
     finish(coordinator);
     for w in workers {
         finish(w);
