@@ -1,7 +1,8 @@
 //! `execute/sim` over a real in-process Zenoh session, on a scene the generator makes in a
 //! temporary directory: grasps planned inside the drill grip's true mask are simulated on the
-//! scene's meshes; a stale set is refused; an empty set gives `no_grasp`; the operator ends
-//! when its input closes. Also the executor's plain logic on hand-made grasps.
+//! scene's meshes; a stale set is refused; an empty set gives `no_grasp`; a set of a listed
+//! scene that cannot be read gives `error` and the node goes on; the operator ends when its
+//! input closes. Also the executor's plain logic on hand-made grasps.
 
 mod tiny_scene;
 
@@ -70,9 +71,14 @@ async fn executes_planned_grasps_over_zenoh() {
             .await
             .unwrap();
 
+    // A second scene that cannot be read: its sets fail, the node goes on.
+    let elsewhere = tempfile::tempdir().unwrap();
+    let broken = elsewhere.path().join("scene_0009");
+    std::fs::create_dir(&broken).unwrap();
     let yaml = format!(
-        "scene: {}\nkind: drill\npart: grip\nattempts: 3\n",
-        tiny.scene_dir.display()
+        "scene: [{}, {}]\nkind: drill\npart: grip\nattempts: 3\n",
+        tiny.scene_dir.display(),
+        broken.display()
     );
     let params = marked_yaml::parse_yaml(0, yaml.as_str()).unwrap();
     let operator = (SPEC.build)(&params).unwrap();
@@ -95,6 +101,12 @@ async fn executes_planned_grasps_over_zenoh() {
         .await
         .unwrap();
     feeder.send("grasps", &empty, now_ns()).await.unwrap();
+    let unreadable = GraspSet {
+        scene: "scene_0009".into(),
+        ..planned.clone()
+    };
+    feeder.send("grasps", &unreadable, now_ns()).await.unwrap();
+    feeder.send("grasps", &planned, now_ns()).await.unwrap();
     feeder.outputs_handle().close_all().await.unwrap();
 
     let recv = |m: Option<gasflow_node::Input>| -> ExecutionResult {
@@ -140,6 +152,24 @@ async fn executes_planned_grasps_over_zenoh() {
         none.detail.contains("no valid candidate"),
         "{}",
         none.detail
+    );
+
+    let failed = recv(sink.recv().await.unwrap());
+    assert_eq!(
+        (
+            failed.scene.as_str(),
+            failed.outcome.as_str(),
+            failed.grasp_rank
+        ),
+        ("scene_0009", "error", None),
+        "{failed:?}"
+    );
+    assert!(failed.detail.contains("scene_0009"), "{}", failed.detail);
+    let again = recv(sink.recv().await.unwrap());
+    assert_eq!(
+        (again.scene.as_str(), again.success),
+        ("scene_0000", true),
+        "{again:?}"
     );
 
     assert!(

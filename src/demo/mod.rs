@@ -276,14 +276,20 @@ fn ensure_custom_set(
         .with_context(|| format!("generating the demo's scenes in {}", dir.display()))
 }
 
+/// The figures on stdout. Written, not `println!`: a reader that went away (`| head -3`) must
+/// not panic the run at its very end.
 fn summarise(r: &report::Report, html: &Path) {
-    println!(
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
         "{:<20} {:>6} {:>6} {:>9} {:>7} {:>8}",
         "task", "demos", "clicks", "held-out", "mIoU", "grasped"
     );
     for t in &r.tasks {
         let clicks: usize = t.taught.iter().map(|d| d.clicks).sum();
-        println!(
+        let _ = writeln!(
+            out,
             "{:<20} {:>6} {:>6} {:>9} {:>7} {:>5} of {}",
             t.name,
             t.taught.len(),
@@ -294,11 +300,12 @@ fn summarise(r: &report::Report, html: &Path) {
             t.held_out.len()
         );
         if let Some(e) = &t.adaptation_error {
-            println!("  adaptation failed: {e}");
+            let _ = writeln!(out, "  adaptation failed: {e}");
         }
     }
     if r.tasks.iter().any(|t| !t.effort.is_empty()) {
-        println!(
+        let _ = writeln!(
+            out,
             "teaching effort, clicks until held-out mIoU {} (else at the best mIoU reached):",
             effort::TARGET_MIOU
         );
@@ -318,18 +325,20 @@ fn summarise(r: &report::Report, html: &Path) {
                     })
                 })
                 .collect();
-            println!("  {:<20} {}", t.name, cells.join("; "));
+            let _ = writeln!(out, "  {:<20} {}", t.name, cells.join("; "));
         }
     }
     let interval = r
         .miou_interval
         .map_or(String::new(), |i| format!(" [{:.3}, {:.3}]", i.lo, i.hi));
-    println!(
+    let _ = writeln!(
+        out,
         "held-out mIoU {}{interval}; {} of {} held-out scenes grasped in simulation; dataflow {:.0} s",
         r.miou.map_or("-".into(), |m| format!("{m:.3}")),
         r.grasped,
         r.held_out,
         r.run.run_seconds
     );
-    println!("report: {}", html.display());
+    let _ = writeln!(out, "report: {}", html.display());
+    let _ = std::io::Write::write_all(&mut std::io::stdout(), out.as_bytes());
 }

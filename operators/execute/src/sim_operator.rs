@@ -15,7 +15,7 @@ use gasflow_node::{
     Node, Operator, OperatorFuture, OperatorSpec, ParamDoc, ParamsError, PortSpec, Ports, now_ns,
     param_defaults, parse_params,
 };
-use gasflow_schemas::{GraspSet, MessageKind};
+use gasflow_schemas::{ExecutionResult, GraspSet, MessageKind};
 use serde::{Deserialize, Serialize};
 
 use crate::scene_geometry::SceneGeometry;
@@ -233,7 +233,26 @@ async fn run(op: SimOperator, mut node: Node) -> anyhow::Result<()> {
         let key = match p.scene.find(&set.scene) {
             Some(dir) => {
                 if !executors.contains_key(&set.scene) {
-                    executors.insert(set.scene.clone(), open(dir)?);
+                    match open(dir) {
+                        Ok(executor) => {
+                            executors.insert(set.scene.clone(), executor);
+                        }
+                        // A scene that cannot be read fails its sets, not the node: the
+                        // other scenes' sets are still executed (and it is tried again).
+                        Err(e) => {
+                            tracing::error!(node = node.id(), "{e:#}");
+                            let result = ExecutionResult {
+                                scene: set.scene.clone(),
+                                frame_index: set.frame_index,
+                                grasp_rank: None,
+                                success: false,
+                                outcome: "error".into(),
+                                detail: format!("{e:#}"),
+                            };
+                            node.send("result", &result, captured).await?;
+                            continue;
+                        }
+                    }
                 }
                 set.scene.clone()
             }
