@@ -309,7 +309,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             }
         }
         Command::Router(args) => {
-            gasflow::cli::router::run_router(&args)?;
+            tokio_runtime()?.block_on(gasflow::cli::router::run_router(&args))?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Graph { file, format } => {

@@ -24,6 +24,11 @@ fn check(yaml: &str) -> (bool, String) {
 fn assert_error(yaml: &str, expected: &str) {
     let (ok, out) = check(yaml);
     assert!(!ok, "accepted:\n{yaml}");
+    assert_line(&out, expected);
+}
+
+/// `out` holds the line `expected`.
+fn assert_line(out: &str, expected: &str) {
     assert!(
         out.lines().any(|l| l == expected),
         "expected the line\n  {expected}\ngot\n{out}"
@@ -98,10 +103,7 @@ fn a_deployment_without_its_certificates_is_refused_with_what_to_do() {
     let (ok, out) = check_in(dir.path(), &["dataflows/teach-cloud-edge.yaml".into()]);
     assert!(!ok, "{out}");
     let expected = "dataflows/teach-cloud-edge.yaml:21:21: machine `compute`: transport.link.tls.root_ca_certificate in deploy/cloud-edge/compute.json5: cannot read secrets/pki/ca.pem: No such file or directory (os error 2) (make the test certificates with deploy/make-certs.sh)";
-    assert!(
-        out.lines().any(|l| l == expected),
-        "expected\n  {expected}\ngot\n{out}"
-    );
+    assert_line(&out, &expected);
 }
 
 #[test]
@@ -137,10 +139,7 @@ fn a_certificate_of_another_ca_is_refused_before_the_handshake_would_fail() {
     let expected = format!(
         "dataflows/teach-cloud-edge.yaml:20:18: machine `edge`: secrets/pki/edge.pem (this machine's client certificate) was issued by `{theirs}`, but the other side trusts only `{ours}` (secrets/pki/ca.pem): the TLS handshake will fail; use certificates of one CA"
     );
-    assert!(
-        out.lines().any(|l| l == expected),
-        "expected\n  {expected}\ngot\n{out}"
-    );
+    assert_line(&out, &expected);
 }
 
 #[test]
@@ -184,10 +183,7 @@ fn a_node_the_router_would_deny_is_refused_at_its_placement() {
     let (ok, out) = check_in(dir.path(), &["moved.yaml".into()]);
     assert!(!ok, "{out}");
     let expected = "moved.yaml:36:14: node `segment` on machine `edge` (certificate common name `edge`): the router's access control (deploy/cloud-edge/router.json5) denies publishing its output `mask`, key `gasflow/teach-ce/segment/mask`: no rule allows put there (default_permission: deny)";
-    assert!(
-        out.lines().any(|l| l == expected),
-        "expected\n  {expected}\ngot\n{out}"
-    );
+    assert_line(&out, &expected);
 }
 
 #[test]

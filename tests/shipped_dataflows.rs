@@ -985,7 +985,7 @@ fn teach_across_network_namespaces_survives_a_cut_edge_link() {
         assert_eq!(accepted["stored"], true, "{accepted}");
         std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
         hosts.edge_link_up();
-        let back = now_ns();
+        let back = gasflow_node::now_ns();
 
         let up = std::time::Instant::now();
         adapted_on(teach, 2, 180);
@@ -997,20 +997,14 @@ fn teach_across_network_namespaces_survives_a_cut_edge_link() {
             up.elapsed().as_secs_f64()
         );
     }));
-    let mut ended = Vec::new();
-    for (machine, child) in &mut machines {
-        let _ = std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status();
-        ended.push((*machine, child));
+    for (_, child) in &machines {
+        interrupt(child);
     }
-    let statuses: Vec<_> = ended
-        .into_iter()
-        .map(|(m, c)| (m, wait_child(c, Duration::from_secs(30))))
+    let statuses: Vec<_> = machines
+        .iter_mut()
+        .map(|(m, c)| (*m, wait_child(c, Duration::from_secs(30))))
         .collect();
-    let _ = std::process::Command::new("kill")
-        .args(["-INT", &router.id().to_string()])
-        .status();
+    interrupt(&router);
     let router_status = wait_child(&mut router, Duration::from_secs(10));
     if let Err(e) = steps {
         eprintln!("{}", logs(dir.path()));
@@ -1042,8 +1036,11 @@ fn teach_across_network_namespaces_survives_a_cut_edge_link() {
     }
 }
 
-fn now_ns() -> u64 {
-    gasflow_node::now_ns()
+/// Ctrl-C to `child` (SIGINT).
+fn interrupt(child: &std::process::Child) {
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
 }
 
 /// The (capture, receive) times of `port`'s messages in a recording's index, in sequence order.

@@ -73,15 +73,10 @@ pub enum Compression {
 }
 
 impl Compression {
-    pub const NAMES: [&str; 3] = ["none", "lz4", "zstd"];
+    pub const ALL: [Compression; 3] = [Self::None, Self::Lz4, Self::Zstd];
 
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "none" => Some(Self::None),
-            "lz4" => Some(Self::Lz4),
-            "zstd" => Some(Self::Zstd),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|c| c.name() == name)
     }
 
     pub fn name(self) -> &'static str {
@@ -90,6 +85,11 @@ impl Compression {
             Self::Lz4 => "lz4",
             Self::Zstd => "zstd",
         }
+    }
+
+    /// The names, for messages: "none, lz4, zstd".
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
     }
 }
 

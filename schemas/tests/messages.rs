@@ -152,9 +152,9 @@ fn compressed_frames_decode_to_the_same_frame_in_fewer_bytes() {
     }
     assert_eq!(Compression::from_name("zstd"), Some(Compression::Zstd));
     assert!(
-        Compression::NAMES
+        Compression::ALL
             .iter()
-            .all(|n| Compression::from_name(n).unwrap().name() == *n)
+            .all(|c| Compression::from_name(c.name()) == Some(*c))
     );
 }
 

@@ -128,7 +128,7 @@ fn codec(name: &str) -> anyhow::Result<Compression> {
     Compression::from_name(name).with_context(|| {
         format!(
             "--compression {name}: expected one of {}",
-            Compression::NAMES.join(", ")
+            Compression::names()
         )
     })
 }

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 
 #[derive(clap::Args)]
 pub struct RouterArgs {
@@ -14,7 +14,7 @@ pub struct RouterArgs {
     pub config: PathBuf,
 }
 
-pub fn run_router(args: &RouterArgs) -> anyhow::Result<()> {
+pub async fn run_router(args: &RouterArgs) -> anyhow::Result<()> {
     let problems = crate::dataflow::deployment::config_problems("router", &args.config);
     if !problems.is_empty() {
         bail!("{}: {}", args.config.display(), problems.join("; "));
@@ -39,24 +39,18 @@ pub fn run_router(args: &RouterArgs) -> anyhow::Result<()> {
     let acl = config
         .get_json("access_control/enabled")
         .is_ok_and(|v| v == "true");
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")?;
-    runtime.block_on(async {
-        let session = zenoh::open(config)
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot start the router: {e}"))?;
-        tracing::info!(
-            zid = %session.zid(),
-            "router up, listening on {listen}, access control {}",
-            if acl { "on" } else { "OFF: every session may publish and subscribe to anything" }
-        );
-        crate::runtime::shutdown_signal().await;
-        tracing::info!("router: stopping");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the router: {e}"))
-    })
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot start the router: {e}"))?;
+    tracing::info!(
+        zid = %session.zid(),
+        "router up, listening on {listen}, access control {}",
+        if acl { "on" } else { "OFF: every session may publish and subscribe to anything" }
+    );
+    crate::runtime::shutdown_signal().await;
+    tracing::info!("router: stopping");
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the router: {e}"))
 }

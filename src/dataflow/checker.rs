@@ -253,7 +253,7 @@ impl Reader {
                     format!(
                         "compression `{name}` of output `{}`: expected one of {}",
                         output.as_str(),
-                        Compression::NAMES.join(", ")
+                        Compression::names()
                     ),
                 ),
             }

@@ -107,7 +107,7 @@ pub fn check(d: &Dataflow, machine: Option<&str>) -> Vec<Diagnostic> {
         let Some(machine) = node.machine.as_ref().filter(|m| machines.contains_key(*m)) else {
             continue;
         };
-        let identity = machines[machine].identity.clone();
+        let identity = machines[machine].identity();
         let who = match &identity {
             Some(cn) => format!("certificate common name `{cn}`"),
             None => "no client certificate".into(),
@@ -177,8 +177,6 @@ pub fn config_problems(name: &str, path: &Path) -> Vec<String> {
 
 /// What a machine's configuration file says about TLS and access control.
 struct MachineTls {
-    /// The common name of its client certificate, when it has one.
-    identity: Option<String>,
     /// Its certificates that could be read, by setting name, with their file.
     certs: BTreeMap<&'static str, (String, Cert)>,
     /// Its `access_control`, when enabled.
@@ -190,7 +188,6 @@ struct MachineTls {
 fn machine_tls(m: &Machine, files: bool, out: &mut Vec<Diagnostic>) -> Option<MachineTls> {
     let ZenohSource::File(path) = &m.zenoh else {
         return Some(MachineTls {
-            identity: None,
             certs: BTreeMap::new(),
             acl: None,
         });
@@ -235,7 +232,7 @@ fn machine_tls(m: &Machine, files: bool, out: &mut Vec<Diagnostic>) -> Option<Ma
         get(&format!("transport/link/tls/{name}")).and_then(|v| v.as_str().map(str::to_string))
     };
     let mut needed: Vec<(&str, &str)> = Vec::new();
-    if listen_tls {
+    if files && listen_tls {
         needed.push(("listen_certificate", "it listens on a tls/ endpoint"));
         needed.push(("listen_private_key", "it listens on a tls/ endpoint"));
         if mtls {
@@ -245,7 +242,7 @@ fn machine_tls(m: &Machine, files: bool, out: &mut Vec<Diagnostic>) -> Option<Ma
             ));
         }
     }
-    if connect_tls && mtls {
+    if files && connect_tls && mtls {
         needed.push((
             "connect_certificate",
             "enable_mtls: it shows the router a certificate",
@@ -254,9 +251,6 @@ fn machine_tls(m: &Machine, files: bool, out: &mut Vec<Diagnostic>) -> Option<Ma
             "connect_private_key",
             "enable_mtls: it shows the router a certificate",
         ));
-    }
-    if !files {
-        needed.clear();
     }
     for (name, why) in needed {
         if file_of(name).is_none() && get(&format!("transport/link/tls/{name}_base64")).is_none() {
@@ -300,20 +294,22 @@ fn machine_tls(m: &Machine, files: bool, out: &mut Vec<Diagnostic>) -> Option<Ma
             )),
         }
     }
-    let identity = certs
-        .get("connect_certificate")
-        .and_then(|(_, c)| c.common_name.clone());
     let acl = match get("access_control") {
         Some(v) if v.get("enabled").and_then(|e| e.as_bool()) == Some(true) => {
             Some(serde_json::from_value::<Acl>(v).map_err(|e| e.to_string()))
         }
         _ => None,
     };
-    Some(MachineTls {
-        identity,
-        certs,
-        acl,
-    })
+    Some(MachineTls { certs, acl })
+}
+
+impl MachineTls {
+    /// The identity the machine shows the router: its client certificate's common name.
+    fn identity(&self) -> Option<String> {
+        self.certs
+            .get("connect_certificate")
+            .and_then(|(_, c)| c.common_name.clone())
+    }
 }
 
 #[derive(Deserialize)]
@@ -495,7 +491,7 @@ impl Acl {
                     })
             })
         };
-        let (mut allowed, mut denied) = (None, None);
+        let (mut allowed, mut denied) = (false, None);
         for policy in self
             .policies
             .iter()
@@ -519,15 +515,15 @@ impl Acl {
             {
                 match rule.permission.as_str() {
                     "deny" => denied = Some(rule.id.clone()),
-                    _ => allowed = Some(rule.id.clone()),
+                    _ => allowed = true,
                 }
             }
         }
         match (denied, allowed) {
             (Some(rule), _) => Verdict::Deny(format!("rule `{rule}`")),
-            (None, Some(_)) => Verdict::Allow,
-            (None, None) if self.default_permission == "allow" => Verdict::Allow,
-            (None, None) => Verdict::Deny(format!(
+            (None, true) => Verdict::Allow,
+            (None, false) if self.default_permission == "allow" => Verdict::Allow,
+            (None, false) => Verdict::Deny(format!(
                 "no rule allows {} there (default_permission: deny)",
                 message.name()
             )),
