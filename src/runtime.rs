@@ -277,6 +277,10 @@ async fn run_on(
             },
         );
     }
+    // One signal listener for the whole loop: one made afresh on each turn would miss a Ctrl-C
+    // that arrives between two turns.
+    let interrupted = shutdown_signal();
+    tokio::pin!(interrupted);
     let ending = loop {
         tokio::select! {
             joined = tasks.join_next_with_id() => match joined {
@@ -295,7 +299,7 @@ async fn run_on(
                     bail!("node `{id}` panicked: {e}");
                 }
             },
-            _ = shutdown_signal() => {
+            _ = &mut interrupted => {
                 tracing::info!("interrupted: stopping {} node(s)", tasks.len());
                 stop(&mut tasks, &mut running).await;
                 return Ok(Ending::Interrupted);
@@ -375,6 +379,9 @@ async fn stop(
     }
     running.retain(|_, r| r.sink);
     let deadline = tokio::time::Instant::now() + SINK_DRAIN;
+    // A Ctrl-C during the drain ends it (one listener for the whole loop, as in `run`).
+    let again = shutdown_signal();
+    tokio::pin!(again);
     while !running.is_empty() {
         tokio::select! {
             joined = tasks.join_next_with_id() => match joined {
@@ -395,7 +402,7 @@ async fn stop(
                 tracing::warn!("{left:?} still writing {SINK_DRAIN:?} after the others stopped: stopped");
                 break;
             }
-            _ = shutdown_signal() => break,
+            _ = &mut again => break,
         }
     }
     tasks.shutdown().await;

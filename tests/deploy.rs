@@ -88,8 +88,44 @@ async fn open(config: zenoh::Config) -> zenoh::Result<zenoh::Session> {
     zenoh::open(config).await
 }
 
-/// What a subscriber got on `key` within `wait`, as text.
+/// The payload of the messages that only show a route is up.
+const PROBE: &str = "probe";
+
+/// Puts `PROBE` (with `put`) until `sub` hears it, within 30 s, then drains what else came.
+async fn routed<F: std::future::IntoFuture<Output = zenoh::Result<()>>>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    put: impl Fn() -> F,
+) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        put().await.unwrap();
+        if received(sub, Duration::from_millis(300))
+            .await
+            .iter()
+            .any(|m| m == PROBE)
+        {
+            return;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no route through the router within 30 s"
+        );
+    }
+}
+
+/// What a subscriber got within `wait`, as text, probes left out.
 async fn heard(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    wait: Duration,
+) -> Vec<String> {
+    let mut got = received(sub, wait).await;
+    // A probe may still arrive after its route was seen to carry one.
+    got.retain(|m| m != PROBE);
+    got
+}
+
+/// Every payload `sub` received within `wait`, as text.
+async fn received(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     wait: Duration,
 ) -> Vec<String> {
@@ -133,32 +169,54 @@ async fn the_router_hears_each_key_only_from_the_identity_allowed_to_publish_it(
         .declare_subscriber("gasflow/teach-ce/teach/demonstration")
         .await
         .unwrap();
-    // Time for the declarations to reach the router and the other sessions.
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    // The declarations reach the router and the other sessions in their own time (longer on a
+    // loaded machine): each allowed route is probed until it carries a message.
+    routed(&frames, || edge.put("gasflow/teach-ce/camera/frame", PROBE)).await;
+    routed(&at_edge, || edge.put("gasflow/grasp_pose", PROBE)).await;
+    routed(&demos, || {
+        teach.put("gasflow/teach-ce/teach/demonstration", PROBE)
+    })
+    .await;
 
-    compute
-        .put("gasflow/teach-ce/camera/frame", "forged by compute")
-        .await
-        .unwrap();
-    edge.put("gasflow/teach-ce/camera/frame", "from the edge")
-        .await
-        .unwrap();
-    edge.put("gasflow/grasp_pose", "pose from the edge")
-        .await
-        .unwrap();
-    edge.put("gasflow/teach-ce/teach/demonstration", "forged by the edge")
-        .await
-        .unwrap();
-    teach
-        .put("gasflow/teach-ce/teach/demonstration", "from the page")
-        .await
-        .unwrap();
-
-    let wait = Duration::from_secs(2);
-    assert_eq!(heard(&frames, wait).await, ["from the edge"]);
-    assert_eq!(heard(&at_edge, wait).await, ["pose from the edge"]);
-    assert_eq!(heard(&at_compute, wait).await, Vec::<String>::new());
-    assert_eq!(heard(&demos, wait).await, ["from the page"]);
+    // Each round puts the forged messages and the allowed ones, until every allowed one has been
+    // heard (a put can still be lost on a loaded machine): the forged ones must never be.
+    let (mut at_page, mut at_bridge, mut at_node, mut at_segment) =
+        (vec![], vec![], vec![], vec![]);
+    for _round in 0..5 {
+        compute
+            .put("gasflow/teach-ce/camera/frame", "forged by compute")
+            .await
+            .unwrap();
+        edge.put("gasflow/teach-ce/camera/frame", "from the edge")
+            .await
+            .unwrap();
+        edge.put("gasflow/grasp_pose", "pose from the edge")
+            .await
+            .unwrap();
+        edge.put("gasflow/teach-ce/teach/demonstration", "forged by the edge")
+            .await
+            .unwrap();
+        teach
+            .put("gasflow/teach-ce/teach/demonstration", "from the page")
+            .await
+            .unwrap();
+        let wait = Duration::from_secs(1);
+        at_page.extend(heard(&frames, wait).await);
+        at_bridge.extend(heard(&at_edge, wait).await);
+        at_node.extend(heard(&at_compute, wait).await);
+        at_segment.extend(heard(&demos, wait).await);
+        if [&at_page, &at_bridge, &at_segment]
+            .iter()
+            .all(|h| !h.is_empty())
+        {
+            break;
+        }
+    }
+    let only = |got: &[String], want: &str| !got.is_empty() && got.iter().all(|m| m == want);
+    assert!(only(&at_page, "from the edge"), "{at_page:?}");
+    assert!(only(&at_bridge, "pose from the edge"), "{at_bridge:?}");
+    assert_eq!(at_node, Vec::<String>::new());
+    assert!(only(&at_segment, "from the page"), "{at_segment:?}");
 
     // Nobody may query segment's endpoint through the router.
     let _endpoint = compute

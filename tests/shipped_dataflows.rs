@@ -1000,6 +1000,22 @@ fn teach_across_network_namespaces_survives_a_cut_edge_link() {
     for (_, child) in &machines {
         interrupt(child);
     }
+    // A machine that has not stopped 20 s after Ctrl-C gets a second one, and says so: once in a
+    // few CI runs the edge logged nothing of the first (cause not found; see issue 17's notes).
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while std::time::Instant::now() < deadline
+        && machines
+            .iter_mut()
+            .any(|(_, c)| c.try_wait().unwrap().is_none())
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    for (m, child) in &mut machines {
+        if child.try_wait().unwrap().is_none() {
+            eprintln!("machine `{m}` still running 20 s after Ctrl-C: a second Ctrl-C");
+            interrupt(child);
+        }
+    }
     let statuses: Vec<_> = machines
         .iter_mut()
         .map(|(m, c)| (*m, wait_child(c, Duration::from_secs(30))))
