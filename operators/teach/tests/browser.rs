@@ -200,6 +200,18 @@ impl Browser {
         browser
     }
 
+    /// `start`, tried up to three times: on a fresh machine the first Chromium start has once
+    /// ended in chromedriver resetting the session request's connection.
+    fn start_with_retries(profile: &Path) -> Self {
+        for attempt in 1..3 {
+            match std::panic::catch_unwind(|| Browser::start(profile)) {
+                Ok(browser) => return browser,
+                Err(_) => eprintln!("starting the browser failed (try {attempt} of 3): again"),
+            }
+        }
+        Browser::start(profile)
+    }
+
     fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
         webdriver(
             self.addr,
@@ -387,7 +399,7 @@ fn click_accept_and_find_the_demonstration_in_the_store() {
     );
     let image = frame();
     let profile = tempfile::tempdir().unwrap();
-    let browser = Browser::start(profile.path());
+    let browser = Browser::start_with_retries(profile.path());
     page.open(&browser);
     // The token went from the fragment to sessionStorage and out of the address bar.
     assert_eq!(browser.script("return location.hash", json!([])), json!(""));
@@ -507,7 +519,7 @@ fn a_duplicated_tab_gets_its_own_click_session() {
     // take a new one, or two people's clicks would land in one session.
     let page = Page::serve();
     let profile = tempfile::tempdir().unwrap();
-    let browser = Browser::start(profile.path());
+    let browser = Browser::start_with_retries(profile.path());
     page.open(&browser);
     const ID: &str = "return sessionStorage.getItem('gasflow-session')";
     let first = browser.script(ID, json!([]));
