@@ -58,6 +58,38 @@ fn ground_truth_and_predicted_masks_are_judged_on_the_true_part() {
             .any(|t| t.part.is_none() && t.object == Some(1))
     );
     assert!((r.summary.in_area_rate - 1.0).abs() < 1e-6);
+    // The second judge saw every returned grasp: GraspNet's rules pass the drill's grip too,
+    // and a task the rules fail names why.
+    assert!(grips.iter().any(|t| t.rules_top1_success), "{grips:?}");
+    for t in r.tasks.iter().filter(|t| t.error.is_none()) {
+        assert!((0.0..=1.0).contains(&t.rules_ap) && (0.0..=1.0).contains(&t.judges_agreement));
+        assert_eq!(
+            t.rules_top1_success,
+            t.rules_top1_failure.is_none(),
+            "{t:?}"
+        );
+    }
+    assert!(r.summary.judges_top1_agreement > 0.0);
+
+    // Side by side with itself: every target pairs, and both columns are equal.
+    let same = gasflow::bench::grasp::scenes::side_by_side(&r, &r);
+    assert_eq!(
+        (same.paired, same.only_first, same.only_second),
+        (r.tasks.len(), 0, 0)
+    );
+    let all = same.kinds.last().expect("an `all` row");
+    assert_eq!((all.kind.as_str(), all.targets), ("all", r.tasks.len()));
+    for c in &same.kinds {
+        assert_eq!(c.top1[0], c.top1[1]);
+        assert_eq!(c.rules_ap[0], c.rules_ap[1]);
+    }
+    assert!((all.top1[0] - r.summary.top1_success).abs() < 1e-6);
+    // A rendering that lacks a frame pairs only what both have.
+    let mut half = r.clone();
+    half.tasks.retain(|t| t.frame == r.tasks[0].frame);
+    let partial = gasflow::bench::grasp::scenes::side_by_side(&r, &half);
+    assert_eq!(partial.paired, half.tasks.len());
+    assert_eq!(partial.only_first, r.tasks.len() - half.tasks.len());
     assert!(r.summary.frame_planning_time_median_s.is_some());
 
     // One scene directory, and only whole objects.

@@ -6,8 +6,7 @@ use gasflow::bench::grasp::scenes::{default_targets, read_frame, truth_mask};
 use gasflow_execute::scene_geometry::SceneGeometry;
 use gasflow_grasp::jaw_contacts::{ClosingParams, LocalPoint, close_jaws};
 use gasflow_grasp::normals::pca_normal_among;
-use gasflow_grasp::planner::sample_grasp_points;
-use gasflow_grasp::point_cloud::{CloudParams, build_scene_cloud};
+use gasflow_grasp::planner::{sample_grasp_points, scene_cloud_for};
 use gasflow_grasp::voxel_grid::VoxelGrid;
 use gasflow_grasp::{PlannerConfig, plan_grasps};
 use gasflow_hand::grasp::approach_basis;
@@ -81,17 +80,7 @@ fn main() -> anyhow::Result<()> {
     }
     // Why the jaws fail square to the support plane.
     let k = &inputs.intrinsics;
-    let cloud = build_scene_cloud(
-        &inputs.depth,
-        &mask,
-        k,
-        &CloudParams {
-            voxel_size: cfg.voxel_size,
-            min_depth: cfg.min_depth,
-            max_depth: cfg.max_depth,
-            pixel_stride: cfg.pixel_stride,
-        },
-    );
+    let cloud = scene_cloud_for(&inputs.depth, &mask, k, &cfg);
     let grid = VoxelGrid::new(&cloud.points, 0.02);
     let params = ClosingParams {
         clearance: cfg.clearance,

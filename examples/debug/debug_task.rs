@@ -49,16 +49,11 @@ fn main() -> anyhow::Result<()> {
         );
         println!("   planned contacts {:.3?}", c.contacts);
         if o.collision.is_some() {
-            let cloud = gasflow_grasp::point_cloud::build_scene_cloud(
+            let cloud = gasflow_grasp::planner::scene_cloud_for(
                 &scene.depth,
                 &mask,
                 &scene.intrinsics,
-                &gasflow_grasp::point_cloud::CloudParams {
-                    voxel_size: 0.004,
-                    min_depth: 0.1,
-                    max_depth: 2.5,
-                    pixel_stride: 1,
-                },
+                &gasflow_grasp::PlannerConfig::default(),
             );
             let local: Vec<[f32; 3]> = cloud
                 .points

@@ -23,19 +23,8 @@ fn main() -> anyhow::Result<()> {
     };
     println!("threads: {}", rayon::current_num_threads());
     {
-        use gasflow_grasp::planner::{support_band, support_plane_of};
-        use gasflow_grasp::point_cloud::{CloudParams, build_scene_cloud};
-        let cloud = build_scene_cloud(
-            &depth,
-            &mask,
-            &k,
-            &CloudParams {
-                voxel_size: cfg.voxel_size,
-                min_depth: cfg.min_depth,
-                max_depth: cfg.max_depth,
-                pixel_stride: cfg.pixel_stride,
-            },
-        );
+        use gasflow_grasp::planner::{scene_cloud_for, support_band, support_plane_of};
+        let cloud = scene_cloud_for(&depth, &mask, &k, &cfg);
         let plane = support_plane_of(&cloud, &cfg);
         if let Some(pl) = plane {
             let on = |t: bool| {

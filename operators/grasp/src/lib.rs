@@ -20,4 +20,4 @@ pub mod support_plane;
 pub mod voxel_grid;
 
 pub use gasflow_hand::{DepthImage, Grasp, Intrinsics, Mask, PandaHand, PandaPose, Pose4};
-pub use planner::{GraspSet, PlanError, PlannedGrasp, PlannerConfig, plan_grasps};
+pub use planner::{GraspSet, PlanError, PlannedGrasp, PlannerConfig, PreparedFrame, plan_grasps};

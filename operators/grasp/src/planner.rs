@@ -45,8 +45,15 @@ pub struct PlannerConfig {
     /// Depth readings outside [min_depth, max_depth] metres are ignored (0.1, 2.5).
     pub min_depth: f32,
     pub max_depth: f32,
-    /// Back-project every n-th pixel in each direction (1).
-    pub pixel_stride: u32,
+    /// Back-project pixels at most this far apart on the target's surface, metres: every n-th
+    /// pixel in each direction, n = this x fx / the target's median depth rounded down, at
+    /// least 1 (0.0025: at 640 x 360 every pixel beyond 0.4 m, at 1280 x 720 every second one
+    /// up to 0.8 m, so that the cloud, and the time it takes, do not depend on the camera's
+    /// resolution; 0: every pixel). Chosen on the generated scenes at 1280 x 720
+    /// (`gasflow bench grasp --scenes 20`): 0 and 0.002 give the same top-1 (98.3 %) at 0.30 and
+    /// 0.27 s of CPU / 2 a plan, 0.0025 gives it at 0.17 s (the 640 x 360 time), 0.003 loses
+    /// two tasks (95.0 %).
+    pub cloud_spacing: f32,
     /// Neighbourhood radius of the PCA normals, metres (0.012).
     pub normal_radius: f32,
     /// Fewest neighbours for a normal (6).
@@ -105,14 +112,17 @@ pub struct PlannerConfig {
     /// pad may meet something else: custom scenes 90.6 -> 91.2 % (a mug handle), synthetic
     /// 96.7 -> 98.3 %.
     pub swept_penalty: f32,
-    /// A depth pixel without a reading takes the nearest reading within this many pixels for
-    /// the unseen-space test (3): such holes lie on silhouettes, where the surface is.
-    pub occlusion_hole_px: u32,
+    /// A depth pixel without a reading takes the nearest reading within this distance for the
+    /// unseen-space test, metres at the frame's median depth, rounded to whole pixels (0.006:
+    /// 3 pixels at 640 x 360 with half-Kinect intrinsics at 0.6 m, 6 at 1280 x 720): such holes
+    /// lie on silhouettes, where the surface is.
+    pub occlusion_hole: f32,
     /// The fingers are grown by this on every side for the collision test, metres (0.003).
     pub collision_margin: f32,
-    /// Contacts may lie up to this many pixels outside the mask, for masks (predicted ones)
-    /// that stop short of the object's outline where the jaws touch (0: strictly inside).
-    pub mask_tolerance_px: u32,
+    /// Contacts may lie up to this far outside the mask, metres at the target's median depth
+    /// (the mask is grown by that many pixels, rounded), for masks (predicted ones) that stop short of
+    /// the object's outline where the jaws touch (0: strictly inside).
+    pub mask_tolerance: f32,
     /// Free space each finger needs beside the object, metres (0.005).
     pub clearance: f32,
     /// ... or what the opening leaves, down to this, where the object is too wide for
@@ -143,7 +153,7 @@ impl Default for PlannerConfig {
             coarse_voxel_size: 0.01,
             min_depth: 0.1,
             max_depth: 2.5,
-            pixel_stride: 1,
+            cloud_spacing: 0.0025,
             normal_radius: 0.012,
             normal_min_neighbours: 6,
             num_samples: 128,
@@ -159,11 +169,11 @@ impl Default for PlannerConfig {
             support_approach: true,
             support_gap: 0.002,
             occlusion_margin: 0.01,
-            occlusion_hole_px: 3,
+            occlusion_hole: 0.006,
             hidden_penalty: 0.1,
             swept_penalty: 0.1,
             collision_margin: 0.003,
-            mask_tolerance_px: 0,
+            mask_tolerance: 0.0,
             clearance: 0.005,
             min_clearance: 0.0015,
             empty_threshold: 10,
@@ -310,12 +320,15 @@ impl GraspSet {
     }
 }
 
-fn validate(
-    depth: &DepthImage,
-    mask: &Mask,
-    k: &Intrinsics,
-    cfg: &PlannerConfig,
-) -> Result<(), PlanError> {
+fn validate_frame(depth: &DepthImage, k: &Intrinsics) -> Result<(), PlanError> {
+    check_len("depth", depth.data.len(), depth)?;
+    if !k.is_valid() {
+        return Err(PlanError::BadIntrinsics(*k));
+    }
+    Ok(())
+}
+
+fn validate_mask(depth: &DepthImage, mask: &Mask) -> Result<(), PlanError> {
     if mask.width != depth.width || mask.height != depth.height {
         return Err(PlanError::SizeMismatch {
             mask_width: mask.width,
@@ -324,25 +337,20 @@ fn validate(
             depth_height: depth.height,
         });
     }
+    check_len("mask", mask.data.len(), depth)
+}
+
+/// A buffer of `len` values must hold one per pixel of `depth`.
+fn check_len(what: &'static str, len: usize, depth: &DepthImage) -> Result<(), PlanError> {
     let expected = depth.width as usize * depth.height as usize;
-    if depth.data.len() != expected {
+    if len != expected {
         return Err(PlanError::BadBuffer {
-            what: "depth",
-            len: depth.data.len(),
+            what,
+            len,
             expected,
         });
     }
-    if mask.data.len() != expected {
-        return Err(PlanError::BadBuffer {
-            what: "mask",
-            len: mask.data.len(),
-            expected,
-        });
-    }
-    if !k.is_valid() {
-        return Err(PlanError::BadIntrinsics(*k));
-    }
-    cfg.validate()
+    Ok(())
 }
 
 impl PlannerConfig {
@@ -418,8 +426,17 @@ fn validate_config(cfg: &PlannerConfig) -> Result<(), PlanError> {
     if !(0.0..=0.05).contains(&cfg.clearance) || !(0.0..=0.05).contains(&cfg.min_clearance) {
         return bad("clearance and min_clearance must lie in 0..0.05 m");
     }
-    if cfg.mask_tolerance_px > 50 {
-        return bad("mask_tolerance_px must be at most 50");
+    if !(0.0..=0.05).contains(&cfg.mask_tolerance) || !(0.0..=0.05).contains(&cfg.occlusion_hole) {
+        return bad("mask_tolerance and occlusion_hole must lie in 0..0.05 m");
+    }
+    if [cfg.hidden_penalty, cfg.swept_penalty]
+        .iter()
+        .any(|p| !(0.0..=10.0).contains(p))
+    {
+        return bad("hidden_penalty and swept_penalty must lie in 0..10");
+    }
+    if !(0.0..=cfg.voxel_size).contains(&cfg.cloud_spacing) {
+        return bad("cloud_spacing must lie in 0..voxel_size");
     }
     if cfg.num_angles > 360 || cfg.num_views > 100_000 || cfg.num_samples > 1_000_000 {
         return bad("num_angles <= 360, num_views <= 100000, num_samples <= 1000000");
@@ -428,8 +445,10 @@ fn validate_config(cfg: &PlannerConfig) -> Result<(), PlanError> {
 }
 
 /// Plans grasps on the masked area of a depth image. Both contacts of every returned grasp
-/// project onto a masked pixel (of the mask grown by `mask_tolerance_px`, 0 by default). Never
+/// project onto a masked pixel (of the mask grown by `mask_tolerance`, 0 by default). Never
 /// panics on bad input: every failure is a [`PlanError`] that says why.
+///
+/// Several targets of one frame: [`PreparedFrame`] does the frame's own work once.
 pub fn plan_grasps(
     depth: &DepthImage,
     mask: &Mask,
@@ -437,92 +456,204 @@ pub fn plan_grasps(
     cfg: &PlannerConfig,
 ) -> Result<GraspSet, PlanError> {
     let t0 = Instant::now();
-    validate(depth, mask, k, cfg)?;
-    let mask_pixels = mask.area();
-    if mask_pixels == 0 {
-        return Err(PlanError::EmptyMask);
-    }
-    // The area contacts must lie in: the mask, grown by the tolerance.
-    let grown;
-    let mask = if cfg.mask_tolerance_px > 0 {
-        grown = mask.grown(cfg.mask_tolerance_px as i32);
-        &grown
-    } else {
-        mask
-    };
-    let cloud = build_scene_cloud(
-        depth,
-        mask,
-        k,
-        &CloudParams {
-            voxel_size: cfg.voxel_size,
-            min_depth: cfg.min_depth,
-            max_depth: cfg.max_depth,
-            pixel_stride: cfg.pixel_stride,
-        },
-    );
-    if cloud.is_empty() {
-        return Err(PlanError::NoDepth {
-            min_depth: cfg.min_depth,
-            max_depth: cfg.max_depth,
-        });
-    }
-    let target_points = cloud.target_count();
-    if target_points == 0 {
-        return Err(PlanError::NoDepthInMask { mask_pixels });
-    }
-    let t_cloud = t0.elapsed().as_secs_f64();
+    let frame = PreparedFrame::new(depth, k, cfg)?;
+    let prepare = t0.elapsed().as_secs_f64();
+    let mut set = frame.plan(mask, cfg)?;
+    set.timings.cloud += prepare;
+    set.timings.total += prepare;
+    Ok(set)
+}
 
-    let free_space = FreeSpace::new(
-        depth,
-        k,
-        cfg.occlusion_margin,
-        cfg.collision_margin,
-        cfg.occlusion_hole_px,
-    );
-    let candidates = plan_on_cloud(&cloud, Some(&free_space), cfg);
-    let t_cand = t0.elapsed().as_secs_f64();
-    let (grasps, counts) = candidates;
+/// A depth frame ready for planning on any number of its targets: what does not depend on the
+/// mask (the unseen-space map with its holes filled) is done once.
+pub struct PreparedFrame<'a> {
+    depth: &'a DepthImage,
+    k: Intrinsics,
+    free_space: FreeSpace,
+}
 
-    // The guarantee: both contacts project onto masked pixels (holds by construction; checked).
-    let grasps: Vec<Grasp> = grasps
-        .into_iter()
-        .filter(|g| g.contacts.iter().all(|&c| k.projects_into(c, mask)))
-        .collect();
-    let kept = non_maximum_suppression(
-        grasps,
-        cfg.nms_translation,
-        cfg.nms_rotation_deg.to_radians(),
-        cfg.top_k,
-    );
-    if kept.is_empty() {
-        return Err(PlanError::NoValidCandidate(counts));
-    }
-    let planned = kept
-        .into_iter()
-        .map(|g| {
-            let base = g.transformed(&cfg.base_from_camera);
-            PlannedGrasp {
-                panda_camera: g.panda_pose(&cfg.hand),
-                panda_base: base.panda_pose(&cfg.hand),
-                camera: g,
-                base,
-            }
+impl<'a> PreparedFrame<'a> {
+    /// Checks the frame and the configuration and builds the frame's unseen-space map.
+    pub fn new(
+        depth: &'a DepthImage,
+        k: &Intrinsics,
+        cfg: &PlannerConfig,
+    ) -> Result<PreparedFrame<'a>, PlanError> {
+        validate_frame(depth, k)?;
+        cfg.validate()?;
+        let (lo, hi) = (cfg.min_depth, cfg.max_depth);
+        // Hole filling reaches `occlusion_hole` at the frame's median depth.
+        let hole_px = median_depth(depth, None, lo, hi, 7)
+            .map_or(0, |z| pixels_at(cfg.occlusion_hole, k, z).round() as u32);
+        let free_space = FreeSpace::new(
+            depth,
+            k,
+            cfg.occlusion_margin,
+            cfg.collision_margin,
+            hole_px,
+        );
+        Ok(PreparedFrame {
+            depth,
+            k: *k,
+            free_space,
         })
+    }
+
+    /// The frame's unseen-space map (holes filled).
+    pub fn free_space(&self) -> &FreeSpace {
+        &self.free_space
+    }
+
+    /// Plans grasps on one target of the frame (see [`plan_grasps`]).
+    pub fn plan(&self, mask: &Mask, cfg: &PlannerConfig) -> Result<GraspSet, PlanError> {
+        let t0 = Instant::now();
+        let (depth, k) = (self.depth, &self.k);
+        validate_mask(depth, mask)?;
+        cfg.validate()?;
+        let mask_pixels = mask.area();
+        if mask_pixels == 0 {
+            return Err(PlanError::EmptyMask);
+        }
+        let Some(target_depth) = median_depth(depth, Some(mask), cfg.min_depth, cfg.max_depth, 1)
+        else {
+            return Err(
+                if median_depth(depth, None, cfg.min_depth, cfg.max_depth, 1).is_none() {
+                    PlanError::NoDepth {
+                        min_depth: cfg.min_depth,
+                        max_depth: cfg.max_depth,
+                    }
+                } else {
+                    PlanError::NoDepthInMask { mask_pixels }
+                },
+            );
+        };
+        // The area contacts must lie in: the mask, grown by the tolerance.
+        let grow = pixels_at(cfg.mask_tolerance, k, target_depth).round() as u32;
+        let grown;
+        let mask = if grow > 0 {
+            grown = mask.grown(grow as i32);
+            &grown
+        } else {
+            mask
+        };
+        let cloud = build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, target_depth));
+        if cloud.is_empty() {
+            return Err(PlanError::NoDepth {
+                min_depth: cfg.min_depth,
+                max_depth: cfg.max_depth,
+            });
+        }
+        let target_points = cloud.target_count();
+        if target_points == 0 {
+            return Err(PlanError::NoDepthInMask { mask_pixels });
+        }
+        let t_cloud = t0.elapsed().as_secs_f64();
+
+        let (grasps, counts) = plan_on_cloud(&cloud, Some(&self.free_space), cfg);
+        let t_cand = t0.elapsed().as_secs_f64();
+
+        // The guarantee: both contacts project onto masked pixels (holds by construction;
+        // checked).
+        let grasps: Vec<Grasp> = grasps
+            .into_iter()
+            .filter(|g| g.contacts.iter().all(|&c| k.projects_into(c, mask)))
+            .collect();
+        let kept = non_maximum_suppression(
+            grasps,
+            cfg.nms_translation,
+            cfg.nms_rotation_deg.to_radians(),
+            cfg.top_k,
+        );
+        if kept.is_empty() {
+            return Err(PlanError::NoValidCandidate(counts));
+        }
+        let planned = kept
+            .into_iter()
+            .map(|g| {
+                let base = g.transformed(&cfg.base_from_camera);
+                PlannedGrasp {
+                    panda_camera: g.panda_pose(&cfg.hand),
+                    panda_base: base.panda_pose(&cfg.hand),
+                    camera: g,
+                    base,
+                }
+            })
+            .collect();
+        let total = t0.elapsed().as_secs_f64();
+        Ok(GraspSet {
+            grasps: planned,
+            counts,
+            cloud_points: cloud.len(),
+            target_points,
+            timings: PlanTimings {
+                cloud: t_cloud,
+                candidates: t_cand - t_cloud,
+                nms: total - t_cand,
+                total,
+            },
+        })
+    }
+}
+
+impl PlannerConfig {
+    /// How the cloud is built for a target at `target_depth` metres: the whole pixel stride
+    /// that puts back-projected pixels at most `cloud_spacing` apart there.
+    pub fn cloud_params(&self, k: &Intrinsics, target_depth: f32) -> CloudParams {
+        CloudParams {
+            voxel_size: self.voxel_size,
+            min_depth: self.min_depth,
+            max_depth: self.max_depth,
+            pixel_stride: (pixels_at(self.cloud_spacing, k, target_depth) as u32).max(1),
+        }
+    }
+}
+
+/// The scene cloud the planner builds for `mask` (the examples' and debug tools' view of it).
+pub fn scene_cloud_for(
+    depth: &DepthImage,
+    mask: &Mask,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+) -> SceneCloud {
+    let z = median_depth(depth, Some(mask), cfg.min_depth, cfg.max_depth, 1).unwrap_or(1.0);
+    build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, z))
+}
+
+/// Pixels that `metres` spans at depth `z` (the smaller focal length), in 0..=1000.
+fn pixels_at(metres: f32, k: &Intrinsics, z: f32) -> f32 {
+    let px = metres * k.fx.min(k.fy) / z.max(1e-3);
+    if px.is_finite() {
+        px.clamp(0.0, 1000.0)
+    } else {
+        0.0
+    }
+}
+
+/// The median of the valid depth readings (metres; within `lo..=hi`) of the masked pixels, or
+/// of every `step`-th pixel of the image without a mask; `None` when there is none.
+fn median_depth(
+    depth: &DepthImage,
+    mask: Option<&Mask>,
+    lo: f32,
+    hi: f32,
+    step: usize,
+) -> Option<f32> {
+    let (lo_mm, hi_mm) = ((lo * 1000.0).max(1.0), hi * 1000.0);
+    let mut zs: Vec<u16> = depth
+        .data
+        .iter()
+        .enumerate()
+        .step_by(step.max(1))
+        .filter(|&(i, &d)| {
+            mask.is_none_or(|m| m.data[i] != 0) && (d as f32) >= lo_mm && (d as f32) <= hi_mm
+        })
+        .map(|(_, &d)| d)
         .collect();
-    let total = t0.elapsed().as_secs_f64();
-    Ok(GraspSet {
-        grasps: planned,
-        counts,
-        cloud_points: cloud.len(),
-        target_points,
-        timings: PlanTimings {
-            cloud: t_cloud,
-            candidates: t_cand - t_cloud,
-            nms: total - t_cand,
-            total,
-        },
-    })
+    if zs.is_empty() {
+        return None;
+    }
+    let mid = zs.len() / 2;
+    Some(*zs.select_nth_unstable(mid).1 as f32 * 0.001)
 }
 
 /// The support plane under `cloud`'s target, fitted as the planner fits it (RANSAC on the points

@@ -40,7 +40,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ParamDoc::optional(
             "planner",
             "mapping",
-            "any PlannerConfig field, e.g. { top_k: 10, mask_tolerance_px: 2 }",
+            "any PlannerConfig field, e.g. { top_k: 10, mask_tolerance: 0.004 }",
         ),
         ParamDoc::optional(
             "base_from_frame_pose",

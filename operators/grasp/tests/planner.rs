@@ -238,6 +238,28 @@ fn bad_input_is_a_reason_not_a_panic() {
         plan_grasps(&scene.depth, &mask, &k, &bad),
         Err(PlanError::BadConfig(_))
     ));
+    // The metric settings and the penalties are bounded.
+    for bad in [
+        PlannerConfig {
+            cloud_spacing: 0.01,
+            ..cfg.clone()
+        },
+        PlannerConfig {
+            occlusion_hole: -0.001,
+            ..cfg.clone()
+        },
+        PlannerConfig {
+            mask_tolerance: f32::NAN,
+            ..cfg.clone()
+        },
+        PlannerConfig {
+            swept_penalty: -1.0,
+            ..cfg.clone()
+        },
+    ] {
+        let r = plan_grasps(&scene.depth, &mask, &k, &bad);
+        assert!(matches!(r, Err(PlanError::BadConfig(_))), "{r:?}");
+    }
 }
 
 #[test]
@@ -262,13 +284,22 @@ fn a_mask_short_of_the_outline_needs_the_tolerance() {
         matches!(strict, Err(PlanError::NoValidCandidate(_))),
         "{strict:?}"
     );
+    // 8 mm at the mask's median depth: that many pixels, rounded.
     let cfg = PlannerConfig {
-        mask_tolerance_px: 4,
+        mask_tolerance: 0.008,
         ..Default::default()
     };
+    let mut zs: Vec<u16> = (0..mask.data.len())
+        .filter(|&i| mask.data[i] != 0 && scene.depth.data[i] > 0)
+        .map(|i| scene.depth.data[i])
+        .collect();
+    zs.sort_unstable();
+    let z = zs[zs.len() / 2] as f32 * 0.001;
+    let px = (0.008 * scene.k.fx.min(scene.k.fy) / z).round() as i32;
+    assert!((3..=6).contains(&px), "{px} px");
     let set =
         plan_grasps(&scene.depth, &mask, &scene.k, &cfg).expect("grasps within the tolerance");
-    let area = mask.grown(4);
+    let area = mask.grown(px);
     for g in &set.grasps {
         for c in g.camera.contacts {
             assert!(
@@ -537,4 +568,91 @@ fn pads_on_the_contacts_rank_above_contacts_the_sweep_carries_down() {
         "without the penalty the top grasp reaches below both contacts"
     );
     assert_eq!(with, 0, "the top grasp's pads lie on its contacts");
+}
+
+/// A flat surface at 0.5 m seen at `scale` x 640 x 360 (half-Kinect intrinsics times `scale`)
+/// with a round hole of `hole_m` metres across at its centre.
+fn holed_plane(scale: f32, hole_m: f32) -> (DepthImage, Intrinsics) {
+    let k = Intrinsics {
+        fx: 315.8 * scale,
+        fy: 315.6 * scale,
+        cx: 320.0 * scale,
+        cy: 180.0 * scale,
+    };
+    let (w, h) = ((640.0 * scale) as u32, (360.0 * scale) as u32);
+    let r_px = 0.5 * hole_m * k.fx / 0.5;
+    let data = (0..w * h)
+        .map(|i| {
+            let (u, v) = ((i % w) as f32 - k.cx, (i / w) as f32 - k.cy);
+            if (u * u + v * v).sqrt() <= r_px {
+                0
+            } else {
+                500
+            }
+        })
+        .collect();
+    (
+        DepthImage {
+            width: w,
+            height: h,
+            data,
+        },
+        k,
+    )
+}
+
+#[test]
+fn a_depth_hole_is_filled_as_far_in_metres_at_any_resolution() {
+    // An 8 mm hole: its centre is 4 mm from a reading, within the 6 mm `occlusion_hole`. In
+    // pixels that is 2.5 at 640 x 360 and 5 at 1280 x 720: a fixed 3-pixel reach (the setting
+    // this replaced) left the larger image's hole open.
+    let cfg = PlannerConfig::default();
+    for scale in [1.0f32, 2.0] {
+        let (depth, k) = holed_plane(scale, 0.008);
+        let frame = gasflow_grasp::PreparedFrame::new(&depth, &k, &cfg).expect("a valid frame");
+        // 5 cm behind the hole's centre: hidden by the surface around it.
+        assert!(
+            frame.free_space().occluded([0.0, 0.0, 0.55]),
+            "at {scale} x 640 x 360 the hole reads as free space"
+        );
+        assert!(!frame.free_space().occluded([0.0, 0.0, 0.45]));
+    }
+    // A 2 cm hole stays open at both: 1 cm from any reading, past the reach.
+    for scale in [1.0f32, 2.0] {
+        let (depth, k) = holed_plane(scale, 0.02);
+        let frame = gasflow_grasp::PreparedFrame::new(&depth, &k, &cfg).expect("a valid frame");
+        assert!(!frame.free_space().occluded([0.0, 0.0, 0.55]));
+    }
+}
+
+#[test]
+fn a_scene_at_twice_the_resolution_is_grasped_as_well() {
+    use gasflow_sim::synthetic_scene::{SceneParams, generate_scene};
+    let cfg = PlannerConfig::default();
+    let large = SceneParams {
+        width: 1280,
+        height: 720,
+        ..SceneParams::default()
+    };
+    for seed in [1u64, 2] {
+        let a = generate_scene(seed, &SceneParams::default()).expect("scene");
+        let b = generate_scene(seed, &large).expect("scene");
+        for (ta, tb) in a.tasks.iter().zip(&b.tasks) {
+            let (ma, mb) = (a.mask(ta), b.mask(tb));
+            let (pa, pb) = (
+                plan_grasps(&a.depth, &ma, &a.intrinsics, &cfg).expect("plans at 640 x 360"),
+                plan_grasps(&b.depth, &mb, &b.intrinsics, &cfg).expect("plans at 1280 x 720"),
+            );
+            // The best grasp holds at both.
+            let (ga, gb) = (&pa.grasps[0].camera, &pb.grasps[0].camera);
+            for (scene, t, g) in [(&a, ta, ga), (&b, tb, gb)] {
+                let o = scene.sim.simulate(g, t, &cfg.hand);
+                assert!(
+                    o.success_at(0.6),
+                    "scene {seed} {}: {o:?}",
+                    scene.task_name(t)
+                );
+            }
+        }
+    }
 }

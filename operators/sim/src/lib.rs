@@ -6,11 +6,17 @@
 //! - [`trial`]: a grasp's trial against the true meshes: the Panda hand collision-free, the
 //!   pads closing on the target part, the contacts in force closure.
 //!
+//! - [`graspnet_rules`]: a second, independent judge after GraspNet-1Billion's evaluation
+//!   rules (box fingers against the sampled scene, empty grasps, contacts on the target object,
+//!   force closure over the friction ladder).
+//!
 //! Used by `execute/sim` and the grasp benchmark; it knows nothing of the planner.
 
+pub mod graspnet_rules;
 pub mod mesh;
 pub mod synthetic_scene;
 pub mod trial;
 
+pub use graspnet_rules::{GraspNetRules, RulesFailure, RulesOutcome};
 pub use mesh::MeshObject;
 pub use trial::{SimError, SimOutcome, SimScene, TargetPart};

@@ -124,7 +124,7 @@ pub fn box_mesh(name: &str, size: [f32; 3], pose: Pose4) -> MeshObject {
 pub fn table_mesh(pose: Pose4) -> MeshObject {
     let mut b = Builder::default();
     add_box(&mut b, [-0.5, -0.5, -0.05], [0.5, 0.5, 0.0], 0);
-    b.finish("table", pose)
+    b.finish(crate::graspnet_rules::TABLE_NAME, pose)
 }
 
 /// Adds a closed cylinder along `axis` (0 = x, 2 = z) from `base` for `length`.

@@ -154,23 +154,56 @@ impl SimScene {
 
     /// The nearest hit of a ray (unit `dir`) within `max_distance`.
     pub fn cast_ray(&self, origin: [f32; 3], dir: [f32; 3], max_distance: f32) -> Option<SceneHit> {
-        let ray = Ray::new(v3(origin), v3(dir));
         let mut best: Option<SceneHit> = None;
-        for (object, mesh) in self.meshes.iter().enumerate() {
+        for object in 0..self.meshes.len() {
             let limit = best.map_or(max_distance, |b| b.distance);
-            if let Some(hit) = mesh.cast_local_ray_and_get_normal(&ray, limit, false) {
-                let tri = hit.subshape as usize % self.parts[object].len().max(1);
-                let p = ray.point_at(hit.time_of_impact);
-                best = Some(SceneHit {
-                    distance: hit.time_of_impact,
-                    point: [p.x, p.y, p.z],
-                    normal: [hit.normal.x, hit.normal.y, hit.normal.z],
-                    object,
-                    part: self.parts[object].get(tri).copied().unwrap_or(0),
-                });
+            if let Some(hit) = self.cast_ray_on(object, origin, dir, limit) {
+                best = Some(hit);
             }
         }
         best
+    }
+
+    /// The nearest hit of a ray (unit `dir`) on object `object` alone within `max_distance`.
+    pub fn cast_ray_on(
+        &self,
+        object: usize,
+        origin: [f32; 3],
+        dir: [f32; 3],
+        max_distance: f32,
+    ) -> Option<SceneHit> {
+        let ray = Ray::new(v3(origin), v3(dir));
+        let hit = self.meshes[object].cast_local_ray_and_get_normal(&ray, max_distance, false)?;
+        let tri = hit.subshape as usize % self.parts[object].len().max(1);
+        let p = ray.point_at(hit.time_of_impact);
+        Some(SceneHit {
+            distance: hit.time_of_impact,
+            point: [p.x, p.y, p.z],
+            normal: [hit.normal.x, hit.normal.y, hit.normal.z],
+            object,
+            part: self.parts[object].get(tri).copied().unwrap_or(0),
+        })
+    }
+
+    /// Object `object`'s triangles, placed.
+    pub fn triangles(&self, object: usize) -> impl Iterator<Item = [[f32; 3]; 3]> + '_ {
+        let m = &self.meshes[object];
+        m.indices()
+            .iter()
+            .map(|f| f.map(|i| m.vertices()[i as usize].to_array()))
+    }
+
+    /// Object `object`'s axis-aligned bounding box (min, max), placed.
+    pub fn bounds(&self, object: usize) -> ([f32; 3], [f32; 3]) {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for v in self.meshes[object].vertices() {
+            for (k, c) in v.to_array().into_iter().enumerate() {
+                lo[k] = lo[k].min(c);
+                hi[k] = hi[k].max(c);
+            }
+        }
+        (lo, hi)
     }
 
     /// The first hand box that touches or sits inside a mesh, as "box / object".

@@ -4,21 +4,22 @@
 use gasflow_grasp::{GraspSet, PlanError, PlannerConfig, plan_grasps};
 use gasflow_hand::friction::MU_LADDER;
 use gasflow_hand::{Grasp, Intrinsics, Mask};
-use gasflow_sim::SimOutcome;
 use gasflow_sim::synthetic_scene::{SceneParams, SyntheticScene, generate_scene};
+use gasflow_sim::{GraspNetRules, RulesOutcome, SimOutcome};
 use serde::{Deserialize, Serialize};
 
 /// GraspNet's AP: for each mu of {0.2, ..., 1.2}, precision@k for k = 1..=50 (a grasp counts
 /// when it succeeds at that mu; missing grasps count as failures, so fewer than k grasps lower
 /// precision@k), averaged over k; then averaged over mu. Returns (AP, AP per mu).
-pub fn average_precision(ranked: &[SimOutcome]) -> (f32, [f32; 6]) {
+/// `success(i, mu)`: whether grasp `i` of `n` (best first) succeeds at `mu`.
+pub fn average_precision(n: usize, success: impl Fn(usize, f32) -> bool) -> (f32, [f32; 6]) {
     const K: usize = 50;
     let mut per_mu = [0.0f32; 6];
     for (m, &mu) in MU_LADDER.iter().enumerate() {
         let mut hits = 0usize;
         let mut sum = 0.0f32;
         for k in 1..=K {
-            if ranked.get(k - 1).is_some_and(|o| o.success_at(mu)) {
+            if k <= n && success(k - 1, mu) {
                 hits += 1;
             }
             sum += hits as f32 / k as f32;
@@ -75,6 +76,19 @@ pub struct TaskResult {
     /// Share of all returned grasps that succeed: the success of a random pick from the set,
     /// the baseline the ranking is measured against.
     pub returned_success_rate: f32,
+    /// The second judge, GraspNet's rules ([`gasflow_sim::graspnet_rules`]): top-1 success,
+    /// why the top-1 failed, AP.
+    #[serde(default)]
+    pub rules_top1_success: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rules_top1_failure: Option<String>,
+    #[serde(default)]
+    pub rules_ap: f32,
+    #[serde(default)]
+    pub rules_ap_per_mu: [f32; 6],
+    /// Share of the returned grasps on which both judges give the same verdict at `success_mu`.
+    #[serde(default)]
+    pub judges_agreement: f32,
 }
 
 /// Means over tasks.
@@ -94,6 +108,20 @@ pub struct EvalSummary {
     /// Mean of [`TaskResult::returned_success_rate`] over all tasks (a task that planned
     /// nothing counts 0, as it does for top-1), so the two compare.
     pub returned_success_rate: f32,
+    /// The GraspNet-rules judge's top-1 success and AP (means over all tasks).
+    #[serde(default)]
+    pub rules_top1_success: f32,
+    #[serde(default)]
+    pub rules_ap: f32,
+    #[serde(default)]
+    pub rules_ap_per_mu: [f32; 6],
+    /// Tasks whose top-1 grasp both judges call the same (success or failure), of all tasks
+    /// that planned.
+    #[serde(default)]
+    pub judges_top1_agreement: f32,
+    /// Mean over the tasks that planned of [`TaskResult::judges_agreement`].
+    #[serde(default)]
+    pub judges_grasp_agreement: f32,
     pub planning_time_mean_s: f64,
     pub planning_time_median_s: f64,
     #[serde(default)]
@@ -159,6 +187,7 @@ pub fn evaluate_scene(
         let truth = scene.mask(target);
         let mask = change_mask(&truth, opts.mask_change_px);
         let mut r = TaskResult::new(scene_id, scene.task_name(target));
+        let rules = GraspNetRules::new(&scene.sim, *target);
         r.target_pixels = truth.area();
         r.mask_pixels = mask.area();
         let cpu0 = process_cpu_seconds();
@@ -173,6 +202,7 @@ pub fn evaluate_scene(
             &scene.intrinsics,
             success_mu,
             |g| scene.sim.simulate(g, target, &planner.hand),
+            |g| rules.judge(g),
         );
         out.push(r);
     }
@@ -204,6 +234,11 @@ impl TaskResult {
             ap_per_mu: [0.0; 6],
             top1_failure: None,
             returned_success_rate: 0.0,
+            rules_top1_success: false,
+            rules_top1_failure: None,
+            rules_ap: 0.0,
+            rules_ap_per_mu: [0.0; 6],
+            judges_agreement: 0.0,
         }
     }
 }
@@ -223,8 +258,9 @@ pub fn mask_iou(a: &Mask, b: &Mask) -> f32 {
 }
 
 /// Fills a task's figures from one plan: every returned grasp is executed by `simulate`
-/// (on the true geometry, against the true target part); the in-area rate is measured against
-/// `mask`, the mask the planner was given. A failed plan records its reason.
+/// (on the true geometry, against the true target part) and judged by `rules` (GraspNet's
+/// rules, the second judge); the in-area rate is measured against `mask`, the mask the planner
+/// was given. A failed plan records its reason.
 pub fn score_plan(
     r: &mut TaskResult,
     planned: &Result<GraspSet, PlanError>,
@@ -232,6 +268,7 @@ pub fn score_plan(
     k: &Intrinsics,
     success_mu: f32,
     simulate: impl Fn(&Grasp) -> SimOutcome,
+    rules: impl Fn(&Grasp) -> RulesOutcome,
 ) {
     let set = match planned {
         Err(e) => {
@@ -264,7 +301,23 @@ pub fn score_plan(
         outcomes.iter().filter(|o| o.success_at(success_mu)).count() as f32 / n.max(1) as f32;
     r.true_contacts_on_target_rate =
         outcomes.iter().filter(|o| o.on_target).count() as f32 / n.max(1) as f32;
-    (r.ap, r.ap_per_mu) = average_precision(&outcomes);
+    (r.ap, r.ap_per_mu) = average_precision(n, |i, mu| outcomes[i].success_at(mu));
+    let verdicts: Vec<RulesOutcome> = set.grasps.iter().map(|g| rules(&g.camera)).collect();
+    r.rules_top1_success = verdicts.first().is_some_and(|o| o.success_at(success_mu));
+    r.rules_top1_failure = verdicts
+        .first()
+        .filter(|o| !o.success_at(success_mu))
+        .map(|o| match &o.failure {
+            Some(f) => f.to_string(),
+            None => format!("holds from mu {:.1}", o.score_mu.unwrap_or(f32::INFINITY)),
+        });
+    (r.rules_ap, r.rules_ap_per_mu) = average_precision(n, |i, mu| verdicts[i].success_at(mu));
+    let agree = outcomes
+        .iter()
+        .zip(&verdicts)
+        .filter(|(o, v)| o.success_at(success_mu) == v.success_at(success_mu))
+        .count();
+    r.judges_agreement = agree as f32 / n.max(1) as f32;
 }
 
 /// The `q`-quantile (0..=1, nearest rank) of sorted values, 0 when empty.
@@ -307,10 +360,13 @@ pub fn summarise(tasks: &[TaskResult], scenes: usize, success_mu: f32) -> EvalSu
     let mut frame_times: Vec<f64> = per_frame.values().copied().collect();
     frame_times.sort_by(f64::total_cmp);
     let ious: Vec<f32> = tasks.iter().filter_map(|t| t.mask_iou).collect();
-    let mut ap_per_mu = [0.0; 6];
-    for (m, v) in ap_per_mu.iter_mut().enumerate() {
-        *v = mean(&|t| t.ap_per_mu[m]);
-    }
+    let per_mu = |f: &dyn Fn(&TaskResult) -> [f32; 6]| {
+        let mut v = [0.0; 6];
+        for (m, x) in v.iter_mut().enumerate() {
+            *x = mean(&|t| f(t)[m]);
+        }
+        v
+    };
     EvalSummary {
         scenes,
         tasks: tasks.len(),
@@ -322,8 +378,15 @@ pub fn summarise(tasks: &[TaskResult], scenes: usize, success_mu: f32) -> EvalSu
         in_area_rate: planned_mean(&|t| t.in_area_rate),
         true_contacts_on_target_rate: planned_mean(&|t| t.true_contacts_on_target_rate),
         ap: mean(&|t| t.ap),
-        ap_per_mu,
+        ap_per_mu: per_mu(&|t| t.ap_per_mu),
         returned_success_rate: mean(&|t| t.returned_success_rate),
+        rules_top1_success: mean(&|t| t.rules_top1_success as u8 as f32),
+        rules_ap: mean(&|t| t.rules_ap),
+        rules_ap_per_mu: per_mu(&|t| t.rules_ap_per_mu),
+        judges_top1_agreement: planned_mean(&|t| {
+            (t.top1_success == t.rules_top1_success) as u8 as f32
+        }),
+        judges_grasp_agreement: planned_mean(&|t| t.judges_agreement),
         planning_time_mean_s: times.iter().sum::<f64>() / times.len().max(1) as f64,
         planning_time_median_s: quantile(&times, 0.5),
         planning_time_p90_s: quantile(&times, 0.9),
@@ -391,20 +454,21 @@ mod tests {
     #[test]
     fn ap_averages_precision_over_k_and_mu() {
         // 50 grasps that all hold at mu 0.2: every precision is 1.
-        let (ap, per_mu) = average_precision(&vec![outcome(0.1); 50]);
+        let ap_of = |o: &[SimOutcome]| average_precision(o.len(), |i, mu| o[i].success_at(mu));
+        let (ap, per_mu) = ap_of(&vec![outcome(0.1); 50]);
         assert!((ap - 1.0).abs() < 1e-6 && per_mu.iter().all(|&p| (p - 1.0).abs() < 1e-6));
         // Nothing: 0.
-        assert_eq!(average_precision(&[]).0, 0.0);
+        assert_eq!(ap_of(&[]).0, 0.0);
         // One grasp that holds from mu 0.6 on: precision@k = 1/k at mu >= 0.6, else 0.
         let h50: f32 = (1..=50).map(|k| 1.0 / k as f32).sum::<f32>() / 50.0;
-        let (ap, per_mu) = average_precision(&[outcome(0.5)]);
+        let (ap, per_mu) = ap_of(&[outcome(0.5)]);
         assert_eq!(&per_mu[..2], &[0.0, 0.0]);
         assert!((per_mu[2] - h50).abs() < 1e-6);
         assert!((ap - 4.0 * h50 / 6.0).abs() < 1e-6);
         // A colliding grasp never counts.
         let mut c = outcome(0.0);
         c.collision = Some("left finger / table".into());
-        assert_eq!(average_precision(&[c]).0, 0.0);
+        assert_eq!(ap_of(&[c]).0, 0.0);
     }
 }
 

@@ -39,7 +39,13 @@ impl std::str::FromStr for ScenesArg {
 Examples:
   gasflow bench grasp --scenes 20                       # synthetic scenes it generates
   gasflow bench grasp --scenes data/custom --frames 4   # GraspNet-format scenes, true part masks
-  gasflow bench grasp --scenes data/custom --masks out/predicted --json out/bench-grasp.json")]
+  gasflow bench grasp --scenes data/custom --masks out/predicted --json out/bench-grasp.json
+  gasflow bench grasp --scenes data/custom-640 --compare data/custom --frames 2   # 640x360 | 1280x720
+
+Every returned grasp is judged twice: by the simulator (the Panda hand on the true meshes) and by
+GraspNet's evaluation rules (box fingers against the sampled scene, empty grasps, force closure
+over the friction ladder); the report gives both judges' top-1 and AP, their agreement, and the
+targets on which their top-1 verdicts differ.")]
 pub struct BenchGraspArgs {
     /// A number: synthetic scenes to generate and evaluate (each has a mug handle and two
     /// other objects). A directory: GraspNet-format scenes (a dataset root with scenes/, the
@@ -71,9 +77,16 @@ pub struct BenchGraspArgs {
     /// without a task part). Default: every object's task part, or the whole object.
     #[arg(long, value_delimiter = ',')]
     pub parts: Option<Vec<String>>,
-    /// Targets with fewer visible pixels than this are skipped as not visible (`--scenes DIR`).
-    #[arg(long, default_value_t = 50)]
-    pub min_target_px: usize,
+    /// Targets with less visible area than this, square centimetres (each pixel's footprint
+    /// at its depth), are skipped as not visible (`--scenes DIR`; metric, so that renderings of
+    /// one scene set at two resolutions bench the same targets).
+    #[arg(long, default_value_t = 1.5)]
+    pub min_target_cm2: f32,
+    /// The same scenes rendered at another resolution (`gasflow dataset custom --size WxH`
+    /// with the same seed): benched as well, and the two printed side by side per object kind
+    /// (`--scenes DIR`).
+    #[arg(long, value_name = "DIR")]
+    pub compare: Option<PathBuf>,
     /// Camera folder of the scenes (`--scenes DIR`).
     #[arg(long, default_value = "kinect")]
     pub camera: String,
@@ -87,7 +100,8 @@ pub struct BenchGraspArgs {
     /// workspace_mask.png, Kinect intrinsics (GraspNet's example frame).
     #[arg(long)]
     pub real_frame: Option<PathBuf>,
-    /// Write the full report (every task) as JSON here.
+    /// Write the full report (every task) as JSON here; with `--compare`, both reports and
+    /// the per-kind table as `{"reports": [first, second], "side_by_side": ...}`.
     #[arg(long, visible_alias = "out")]
     pub json: Option<PathBuf>,
 }
@@ -159,6 +173,7 @@ fn run_synthetic(args: &BenchGraspArgs, scenes: usize) -> anyhow::Result<()> {
                 ""
             }
     });
+    print_disagreements(&report.tasks);
     if let Some(out) = &args.json {
         write_report(out, &report)?;
     }
@@ -184,6 +199,14 @@ pub fn write_report(out: &std::path::Path, report: &impl serde::Serialize) -> an
         .with_context(|| format!("writing {}", out.display()))?;
     println!("report: {}", out.display());
     Ok(())
+}
+
+/// AP per rung of the friction ladder, as printed.
+fn per_mu(ap: &[f32; 6]) -> String {
+    ap.iter()
+        .map(|v| format!("{v:.3}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Prints the summary's figures, the ranking against its same-run baseline (a random grasp of
@@ -218,11 +241,16 @@ pub fn print_summary(s: &EvalSummary) {
     println!(
         "  AP                      {:.3}  (mu 0.2..1.2: {})",
         s.ap,
-        s.ap_per_mu
-            .iter()
-            .map(|v| format!("{v:.3}"))
-            .collect::<Vec<_>>()
-            .join(" ")
+        per_mu(&s.ap_per_mu)
+    );
+    println!(
+        "  second judge (GraspNet rules): top-1 {:.1} %, AP {:.3} (mu 0.2..1.2: {}); the judges \
+         agree on {:.1} % of top-1 grasps, {:.1} % of returned grasps",
+        100.0 * s.rules_top1_success,
+        s.rules_ap,
+        per_mu(&s.rules_ap_per_mu),
+        100.0 * s.judges_top1_agreement,
+        100.0 * s.judges_grasp_agreement
     );
     print!(
         "  planning time per plan  mean {:.3} s, median {:.3} s, p90 {:.3} s, max {:.3} s wall",
@@ -246,17 +274,60 @@ pub fn print_summary(s: &EvalSummary) {
     }
 }
 
-/// Prints top-1 successes per group of tasks (`key` names a task's group).
+/// Prints top-1 successes per group of tasks (`key` names a task's group), by both judges.
 pub fn print_by_kind(tasks: &[TaskResult], key: impl Fn(&TaskResult) -> String) {
-    let mut by_kind: std::collections::BTreeMap<String, (usize, usize, usize)> = Default::default();
+    #[derive(Default)]
+    struct Kind {
+        sim: usize,
+        rules: usize,
+        n: usize,
+        failed: usize,
+    }
+    let mut by_kind: std::collections::BTreeMap<String, Kind> = Default::default();
     for t in tasks {
         let e = by_kind.entry(key(t)).or_default();
-        e.0 += t.top1_success as usize;
-        e.1 += 1;
-        e.2 += t.error.is_some() as usize;
+        e.sim += t.top1_success as usize;
+        e.rules += t.rules_top1_success as usize;
+        e.n += 1;
+        e.failed += t.error.is_some() as usize;
     }
-    for (k, (ok, n, failed)) in by_kind {
-        println!("    {k:<22} top-1 {ok}/{n}  (no grasp: {failed})");
+    for (k, e) in by_kind {
+        println!(
+            "    {k:<22} top-1 {}/{n}, GraspNet rules {}/{n}  (no grasp: {})",
+            e.sim,
+            e.rules,
+            e.failed,
+            n = e.n
+        );
+    }
+}
+
+/// Lists the tasks whose top-1 grasp the two judges see differently, with each one's reason.
+pub fn print_disagreements(tasks: &[TaskResult]) {
+    let differ: Vec<&TaskResult> = tasks
+        .iter()
+        .filter(|t| t.error.is_none() && t.top1_success != t.rules_top1_success)
+        .collect();
+    if differ.is_empty() {
+        return;
+    }
+    println!("  top-1 verdicts that differ ({}):", differ.len());
+    for t in differ {
+        let frame = t.frame.map_or(String::new(), |f| format!(" frame {f}"));
+        let verdict = |ok: bool, why: &Option<String>| {
+            if ok {
+                "holds".to_string()
+            } else {
+                why.clone().unwrap_or_else(|| "fails".into())
+            }
+        };
+        println!(
+            "    scene {}{frame} {}: simulator {}; GraspNet rules {}",
+            t.scene,
+            t.task,
+            verdict(t.top1_success, &t.top1_failure),
+            verdict(t.rules_top1_success, &t.rules_top1_failure)
+        );
     }
 }
 

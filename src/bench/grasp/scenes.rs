@@ -23,8 +23,8 @@ use anyhow::Context;
 use gasflow_datasets::gas::spread;
 use gasflow_datasets::graspnet::{GraspNetRoot, LabelImage, read_label_png};
 use gasflow_datasets::synth::parts_path;
-use gasflow_grasp::{DepthImage, Intrinsics, Mask, PlannerConfig, plan_grasps};
-use gasflow_sim::TargetPart;
+use gasflow_grasp::{DepthImage, Intrinsics, Mask, PlannerConfig, PreparedFrame};
+use gasflow_sim::{GraspNetRules, TargetPart};
 use serde::{Deserialize, Serialize};
 
 use gasflow_execute::scene_geometry::{FrameGeometry, SceneGeometry};
@@ -40,8 +40,10 @@ pub struct SceneBenchOptions {
     pub max_targets: Option<usize>,
     /// Only targets of these parts (`object` = a whole object); all when `None`.
     pub parts: Option<Vec<String>>,
-    /// Targets with fewer true pixels are not visible and skipped (50).
-    pub min_target_px: usize,
+    /// Targets whose visible true area (each pixel's footprint at its depth, summed) is under
+    /// this are not visible and skipped, square centimetres (1.5: about 45 pixels at 640 x 360
+    /// at 0.6 m, 180 at 1280 x 720; the same targets at any resolution).
+    pub min_target_cm2: f32,
     /// Camera folder (`kinect`).
     pub camera: String,
     /// Grow (> 0) or shrink (< 0) the ground-truth masks (0; not applied to predicted masks).
@@ -55,7 +57,7 @@ impl Default for SceneBenchOptions {
             frames: None,
             max_targets: None,
             parts: None,
-            min_target_px: 50,
+            min_target_cm2: 1.5,
             camera: "kinect".into(),
             mask_change_px: 0,
         }
@@ -80,10 +82,13 @@ pub struct SceneBenchReport {
     pub options: SceneBenchOptions,
     pub summary: EvalSummary,
     pub tasks: Vec<TaskResult>,
-    /// Targets skipped because fewer than `min_target_px` of their pixels are visible.
+    /// Targets skipped because less than `min_target_cm2` of them is visible.
     pub not_visible: usize,
     /// Frames whose files could not be read.
     pub skipped_frames: Vec<FrameSkip>,
+    /// Width and height of the first frame read.
+    #[serde(default)]
+    pub image_size: Option<[u32; 2]>,
 }
 
 /// Finds the dataset root and scene numbers of `dir`: a root with `scenes/`, the output of
@@ -314,6 +319,7 @@ pub fn bench_scenes(
     let mut done = 0;
     let mut tasks = Vec::new();
     let mut not_visible = 0;
+    let mut image_size = None;
     for (s, frames) in plan {
         let g = geometries.get_mut(&s).expect("opened above");
         for (frame, work) in frames {
@@ -330,6 +336,7 @@ pub fn bench_scenes(
                     continue;
                 }
             };
+            image_size.get_or_insert([inputs.depth.width, inputs.depth.height]);
             let (results, hidden) = bench_frame(s, frame, &inputs, &work, masks, planner, opts);
             tasks.extend(results);
             not_visible += hidden;
@@ -349,6 +356,7 @@ pub fn bench_scenes(
         tasks,
         not_visible,
         skipped_frames,
+        image_size,
     })
 }
 
@@ -411,16 +419,28 @@ fn bench_frame(
     }
     let mut out = Vec::new();
     let mut hidden = 0;
+    let mut visible = Vec::new();
     for (t, mask) in jobs {
-        if opts.max_targets.is_some_and(|n| out.len() >= n) {
+        if opts.max_targets.is_some_and(|n| visible.len() >= n) {
             break;
         }
         let truth = truth_mask(&inputs.label, &inputs.parts, &t);
-        let target_pixels = truth.area();
-        if target_pixels < opts.min_target_px {
+        if visible_area_cm2(&truth, &inputs.depth, &inputs.intrinsics) < opts.min_target_cm2 {
             hidden += 1;
             continue;
         }
+        visible.push((t, mask, truth));
+    }
+    // The frame's own work (its unseen-space map) is done once and shared out evenly over its
+    // targets' planning times.
+    let cpu0 = process_cpu_seconds();
+    let t0 = std::time::Instant::now();
+    let prepared = PreparedFrame::new(&inputs.depth, &inputs.intrinsics, planner);
+    let share = |total: f64| total / visible.len().max(1) as f64;
+    let prepare_s = share(t0.elapsed().as_secs_f64());
+    let prepare_cpu = cpu0.zip(process_cpu_seconds()).map(|(a, b)| share(b - a));
+    for (t, mask, truth) in visible {
+        let target_pixels = truth.area();
         let mut r = TaskResult::new(scene as u64, t.name.clone());
         r.frame = Some(frame);
         r.object = Some(t.object_id);
@@ -438,13 +458,20 @@ fn bench_frame(
         r.mask_iou = Some(mask_iou(&mask, &truth));
         let cpu0 = process_cpu_seconds();
         let t0 = std::time::Instant::now();
-        let planned = plan_grasps(&inputs.depth, &mask, &inputs.intrinsics, planner);
-        r.planning_time_s = t0.elapsed().as_secs_f64();
-        r.planning_cpu_s = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
+        let planned = match &prepared {
+            Ok(f) => f.plan(&mask, planner),
+            Err(e) => Err(e.clone()),
+        };
+        r.planning_time_s = t0.elapsed().as_secs_f64() + prepare_s;
+        r.planning_cpu_s = cpu0
+            .zip(process_cpu_seconds())
+            .zip(prepare_cpu)
+            .map(|((a, b), p)| b - a + p);
         let target = TargetPart {
             object: t.annotation_index,
             part: t.part,
         };
+        let rules = GraspNetRules::new(&fg.scene, target);
         score_plan(
             &mut r,
             &planned,
@@ -452,11 +479,36 @@ fn bench_frame(
             &inputs.intrinsics,
             opts.success_mu,
             |g| fg.scene.simulate(g, &target, &planner.hand),
+            |g| rules.judge(g),
         );
         out.push(r);
     }
     out.extend(bad);
     (out, hidden)
+}
+
+/// The true area a mask covers, square centimetres: each masked pixel's footprint at its depth
+/// (pixels without a reading at the mask's median depth).
+pub fn visible_area_cm2(mask: &Mask, depth: &DepthImage, k: &Intrinsics) -> f32 {
+    let mut zs: Vec<f32> = Vec::new();
+    let mut holes = 0usize;
+    for (&m, &d) in mask.data.iter().zip(&depth.data) {
+        if m != 0 {
+            if d > 0 {
+                zs.push(d as f32 * 0.001);
+            } else {
+                holes += 1;
+            }
+        }
+    }
+    if zs.is_empty() {
+        return 0.0;
+    }
+    let per_z2 = 1e4 / (k.fx * k.fy) as f32;
+    let seen: f32 = zs.iter().map(|z| z * z).sum();
+    let mid = zs.len() / 2;
+    let median = *zs.select_nth_unstable_by(mid, f32::total_cmp).1;
+    (seen + holes as f32 * median * median) * per_z2
 }
 
 /// The target an index entry names in this frame, or why it names none.
@@ -498,43 +550,182 @@ pub fn run(args: &BenchGraspArgs, dir: &Path) -> anyhow::Result<()> {
         index.is_none() || args.mask_change_px == 0,
         "--mask-change-px changes ground-truth masks; it does not apply with --masks"
     );
+    anyhow::ensure!(
+        index.is_none() || args.compare.is_none(),
+        "--masks holds masks of one rendering; --compare benches another (bench each with its \
+         own masks instead)"
+    );
     let opts = SceneBenchOptions {
         success_mu: args.success_mu,
         frames: args.frames,
         max_targets: args.max_targets,
         parts: args.parts.clone(),
-        min_target_px: args.min_target_px,
+        min_target_cm2: args.min_target_cm2,
         camera: args.camera.clone(),
         mask_change_px: args.mask_change_px,
     };
-    let bar = super::progress_bar(0, "frames");
-    let report = bench_scenes(dir, index.as_ref(), &planner, &opts, |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    })?;
-    bar.finish_and_clear();
-    print_scene_report(&report);
+    let mut reports = Vec::new();
+    for dir in std::iter::once(dir).chain(args.compare.as_deref()) {
+        let bar = super::progress_bar(0, "frames");
+        let report = bench_scenes(dir, index.as_ref(), &planner, &opts, |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })?;
+        bar.finish_and_clear();
+        print_scene_report(&report);
+        reports.push(report);
+    }
+    let table = match &reports[..] {
+        [a, b] => {
+            let table = side_by_side(a, b);
+            print_side_by_side(&table, a, b);
+            Some(table)
+        }
+        _ => None,
+    };
     if let Some(out) = &args.json {
-        super::write_report(out, &report)?;
+        match table {
+            None => super::write_report(out, &reports[0])?,
+            Some(t) => super::write_report(
+                out,
+                &serde_json::json!({ "reports": reports, "side_by_side": t }),
+            )?,
+        }
     }
     Ok(())
+}
+
+/// A target's identity across renderings of one scene set: (scene, frame, task).
+fn target_key(t: &TaskResult) -> (u64, Option<u32>, String) {
+    (t.scene, t.frame, t.task.clone())
+}
+
+fn kind_of(t: &TaskResult) -> String {
+    let kind: String = t.task.split_whitespace().next().unwrap_or("?").to_string();
+    match &t.part {
+        Some(p) => format!("{kind} {p}"),
+        None => kind,
+    }
+}
+
+/// One kind's figures in two renderings (index 0 and 1) over the targets both benched.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct KindColumns {
+    pub kind: String,
+    pub targets: usize,
+    /// Top-1 success by the simulator and by GraspNet's rules, fractions.
+    pub top1: [f32; 2],
+    pub rules_top1: [f32; 2],
+    pub ap: [f32; 2],
+    pub rules_ap: [f32; 2],
+    /// CPU seconds per plan divided by the worker threads.
+    pub cpu_per_plan_s: [f64; 2],
+}
+
+/// Two renderings of the same scenes side by side: per kind, then `all`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SideBySide {
+    /// Targets both benched, and those only the first or only the second did.
+    pub paired: usize,
+    pub only_first: usize,
+    pub only_second: usize,
+    pub kinds: Vec<KindColumns>,
+}
+
+/// Pairs the targets of two reports of one scene set by (scene, frame, target) and sums each
+/// kind's figures in both.
+pub fn side_by_side(a: &SceneBenchReport, b: &SceneBenchReport) -> SideBySide {
+    let keys_b: BTreeMap<_, &TaskResult> = b.tasks.iter().map(|t| (target_key(t), t)).collect();
+    let pairs: Vec<[&TaskResult; 2]> = a
+        .tasks
+        .iter()
+        .filter_map(|t| keys_b.get(&target_key(t)).map(|u| [t, *u]))
+        .collect();
+    let threads = rayon::current_num_threads() as f64;
+    let mut by_kind: BTreeMap<String, KindColumns> = BTreeMap::new();
+    for pair in &pairs {
+        for key in [kind_of(pair[0]), "all".to_string()] {
+            let c = by_kind.entry(key.clone()).or_default();
+            c.kind = key;
+            c.targets += 1;
+            for (i, t) in pair.iter().enumerate() {
+                c.top1[i] += t.top1_success as u8 as f32;
+                c.rules_top1[i] += t.rules_top1_success as u8 as f32;
+                c.ap[i] += t.ap;
+                c.rules_ap[i] += t.rules_ap;
+                c.cpu_per_plan_s[i] += t.planning_cpu_s.unwrap_or(t.planning_time_s) / threads;
+            }
+        }
+    }
+    let all = by_kind.remove("all");
+    let kinds = by_kind
+        .into_values()
+        .chain(all)
+        .map(|mut c| {
+            let n = c.targets.max(1) as f32;
+            for v in [&mut c.top1, &mut c.rules_top1, &mut c.ap, &mut c.rules_ap] {
+                v.iter_mut().for_each(|x| *x /= n);
+            }
+            c.cpu_per_plan_s.iter_mut().for_each(|x| *x /= n as f64);
+            c
+        })
+        .collect();
+    SideBySide {
+        paired: pairs.len(),
+        only_first: a.tasks.len() - pairs.len(),
+        only_second: b.tasks.len() - pairs.len(),
+        kinds,
+    }
+}
+
+/// Prints `t`, the [`side_by_side`] of the renderings `a` and `b`.
+pub fn print_side_by_side(t: &SideBySide, a: &SceneBenchReport, b: &SceneBenchReport) {
+    let size = |r: &SceneBenchReport| match r.image_size {
+        Some([w, h]) => format!("{w}x{h}"),
+        None => r.root.display().to_string(),
+    };
+    println!(
+        "side by side: {} targets in both ({} only in {}, {} only in {})",
+        t.paired,
+        t.only_first,
+        size(a),
+        t.only_second,
+        size(b)
+    );
+    println!("  each column: {} | {}", size(a), size(b));
+    println!(
+        "    {:<22} {:>5}  {:>15}  {:>15}  {:>13}  {:>13}  {:>13}",
+        "kind", "n", "top-1 sim", "top-1 rules", "AP sim", "AP rules", "CPU/2 s"
+    );
+    for c in &t.kinds {
+        println!(
+            "    {:<22} {:>5}  {:>6.1} | {:>5.1}  {:>6.1} | {:>5.1}  {:>5.3} | {:>5.3}  {:>5.3} | {:>5.3}  {:>5.3} | {:>5.3}",
+            c.kind,
+            c.targets,
+            100.0 * c.top1[0],
+            100.0 * c.top1[1],
+            100.0 * c.rules_top1[0],
+            100.0 * c.rules_top1[1],
+            c.ap[0],
+            c.ap[1],
+            c.rules_ap[0],
+            c.rules_ap[1],
+            c.cpu_per_plan_s[0],
+            c.cpu_per_plan_s[1],
+        );
+    }
 }
 
 /// Prints a scene bench report.
 pub fn print_scene_report(r: &SceneBenchReport) {
     let s = &r.summary;
     println!(
-        "GraspNet-format scenes: {} ({} frames, {} targets; {} not visible, under {} px), {} masks, success at mu <= {}",
-        s.scenes, s.frames, s.tasks, r.not_visible, r.options.min_target_px, r.masks, s.success_mu
+        "GraspNet-format scenes: {} ({} frames, {} targets; {} not visible, under {} cm2), {} masks, success at mu <= {}",
+        s.scenes, s.frames, s.tasks, r.not_visible, r.options.min_target_cm2, r.masks, s.success_mu
     );
     super::print_summary(s);
-    super::print_by_kind(&r.tasks, |t| {
-        let kind: String = t.task.split_whitespace().next().unwrap_or("?").to_string();
-        match &t.part {
-            Some(p) => format!("{kind} {p}"),
-            None => kind,
-        }
-    });
+    super::print_by_kind(&r.tasks, kind_of);
+    super::print_disagreements(&r.tasks);
     for f in &r.skipped_frames {
         println!(
             "  skipped scene {} frame {}: {}",
