@@ -595,15 +595,21 @@ impl<'a> PreparedFrame<'a> {
     }
 }
 
+/// How far behind the target's median depth the hand can touch anything, metres (a hand is
+/// about 0.15 m long, and a target's far side lies behind its median).
+const OUTLINE_REACH: f32 = 0.25;
+
 impl PlannerConfig {
     /// How the cloud is built for a target at `target_depth` metres: the whole pixel stride
-    /// that puts back-projected pixels at most `cloud_spacing` apart there.
+    /// that puts back-projected pixels at most `cloud_spacing` apart there, and the objects'
+    /// outlines up to `OUTLINE_REACH` behind the target.
     pub fn cloud_params(&self, k: &Intrinsics, target_depth: f32) -> CloudParams {
         CloudParams {
             voxel_size: self.voxel_size,
             min_depth: self.min_depth,
             max_depth: self.max_depth,
             pixel_stride: (pixels_at(self.cloud_spacing, k, target_depth) as u32).max(1),
+            outline_max_depth: target_depth + OUTLINE_REACH,
         }
     }
 }
