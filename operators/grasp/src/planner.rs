@@ -626,7 +626,7 @@ pub fn scene_cloud_for(
 }
 
 /// Pixels that `metres` spans at depth `z` (the smaller focal length), in 0..=1000.
-fn pixels_at(metres: f32, k: &Intrinsics, z: f32) -> f32 {
+pub fn pixels_at(metres: f32, k: &Intrinsics, z: f32) -> f32 {
     let px = metres * k.fx.min(k.fy) / z.max(1e-3);
     if px.is_finite() {
         px.clamp(0.0, 1000.0)
@@ -637,7 +637,7 @@ fn pixels_at(metres: f32, k: &Intrinsics, z: f32) -> f32 {
 
 /// The median of the valid depth readings (metres; within `lo..=hi`) of the masked pixels, or
 /// of every `step`-th pixel of the image without a mask; `None` when there is none.
-fn median_depth(
+pub fn median_depth(
     depth: &DepthImage,
     mask: Option<&Mask>,
     lo: f32,

@@ -1,7 +1,8 @@
 //! Evaluation of the planner on scenes with ground truth: top-1 / top-10 success, in-area
 //! rate, GraspNet-style AP and planning time.
 
-use gasflow_grasp::{GraspSet, PlanError, PlannerConfig, plan_grasps};
+use gasflow_grasp::planner::{median_depth, pixels_at};
+use gasflow_grasp::{DepthImage, GraspSet, PlanError, PlannerConfig, plan_grasps};
 use gasflow_hand::friction::MU_LADDER;
 use gasflow_hand::{Grasp, Intrinsics, Mask};
 use gasflow_sim::synthetic_scene::{SceneParams, SyntheticScene, generate_scene};
@@ -154,23 +155,71 @@ pub struct EvalReport {
 pub struct EvalOptions {
     /// A simulated grasp succeeds at this friction coefficient (0.6).
     pub success_mu: f32,
-    /// Grow (> 0) or shrink (< 0) the ground-truth mask by this many pixels (square
-    /// neighbourhood) before planning: a stand-in for an imperfect predicted mask (0).
-    pub mask_change_px: i32,
+    /// How the ground-truth mask is changed before planning (none).
+    pub mask_change: MaskChange,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
         EvalOptions {
             success_mu: 0.6,
-            mask_change_px: 0,
+            mask_change: MaskChange::None,
         }
     }
 }
 
-/// Dilates (`px > 0`) or erodes (`px < 0`) a mask ([`Mask::grown`]).
-pub fn change_mask(mask: &Mask, px: i32) -> Mask {
-    mask.grown(px)
+/// Grows (> 0) or shrinks (< 0) ground-truth masks before planning (square neighbourhood), a
+/// stand-in for imperfect predicted masks: by pixels, or by millimetres at the target's median
+/// depth (the same change at any resolution).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaskChange {
+    #[default]
+    None,
+    Pixels(i32),
+    Millimetres(f32),
+}
+
+impl MaskChange {
+    /// From the CLI's `--mask-change-px` and `--mask-change-mm` (clap keeps them exclusive).
+    pub fn from_args(px: Option<i32>, mm: Option<f32>) -> Self {
+        match (px, mm) {
+            (Some(px), _) if px != 0 => MaskChange::Pixels(px),
+            (_, Some(mm)) if mm != 0.0 => MaskChange::Millimetres(mm),
+            _ => MaskChange::None,
+        }
+    }
+
+    /// The pixels this change is for a target at `z` metres (`k`'s smaller focal length).
+    pub fn pixels(&self, k: &Intrinsics, z: f32) -> i32 {
+        match *self {
+            MaskChange::None => 0,
+            MaskChange::Pixels(px) => px,
+            MaskChange::Millimetres(mm) => {
+                (mm.signum() * pixels_at(mm.abs() * 0.001, k, z)).round() as i32
+            }
+        }
+    }
+
+    /// `mask` changed; millimetres are converted at its median depth in `depth`.
+    pub fn apply(&self, mask: &Mask, depth: &DepthImage, k: &Intrinsics) -> Mask {
+        let z = match self {
+            MaskChange::Millimetres(_) => median_depth(depth, Some(mask), 0.05, 10.0, 1),
+            _ => None,
+        };
+        mask.grown(self.pixels(k, z.unwrap_or(1.0)))
+    }
+
+    /// "ground-truth masks", "... grown by 2 px", "... shrunk by 3 mm".
+    pub fn describe(&self) -> String {
+        let (by, unit) = match *self {
+            MaskChange::None => return "ground-truth masks".into(),
+            MaskChange::Pixels(px) => (px as f32, "px"),
+            MaskChange::Millimetres(mm) => (mm, "mm"),
+        };
+        let how = if by > 0.0 { "grown" } else { "shrunk" };
+        format!("ground-truth masks {how} by {} {unit}", by.abs())
+    }
 }
 
 /// Plans on every task of one scene with its ground-truth mask (changed as `opts` says) and
@@ -185,7 +234,9 @@ pub fn evaluate_scene(
     let mut out = Vec::new();
     for target in &scene.tasks {
         let truth = scene.mask(target);
-        let mask = change_mask(&truth, opts.mask_change_px);
+        let mask = opts
+            .mask_change
+            .apply(&truth, &scene.depth, &scene.intrinsics);
         let mut r = TaskResult::new(scene_id, scene.task_name(target));
         let rules = GraspNetRules::new(&scene.sim, *target);
         r.target_pixels = truth.area();
@@ -477,7 +528,7 @@ mod mask_tests {
     use super::*;
 
     #[test]
-    fn masks_grow_and_shrink_by_whole_pixels() {
+    fn masks_grow_and_shrink_by_pixels_or_millimetres() {
         let mut m = Mask {
             width: 9,
             height: 9,
@@ -488,9 +539,36 @@ mod mask_tests {
                 m.data[v * 9 + u] = 255;
             }
         }
-        assert_eq!(change_mask(&m, 1).area(), 25);
-        assert_eq!(change_mask(&m, -1).area(), 1);
-        assert_eq!(change_mask(&m, -2).area(), 0);
-        assert_eq!(change_mask(&m, 0), m);
+        // At 0.5 m a pixel of a 100 px focal length is 5 mm.
+        let depth = DepthImage {
+            width: 9,
+            height: 9,
+            data: vec![500; 81],
+        };
+        let k = Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 4.5,
+            cy: 4.5,
+        };
+        let area = |c: MaskChange| c.apply(&m, &depth, &k).area();
+        assert_eq!(area(MaskChange::Pixels(1)), 25);
+        assert_eq!(area(MaskChange::Pixels(-1)), 1);
+        assert_eq!(area(MaskChange::Pixels(-2)), 0);
+        assert_eq!(MaskChange::None.apply(&m, &depth, &k), m);
+        assert_eq!(area(MaskChange::Millimetres(5.0)), 25);
+        assert_eq!(area(MaskChange::Millimetres(-5.0)), 1);
+        // Twice the focal length (the same scene at twice the resolution): 10 mm is 4 pixels.
+        let fine = Intrinsics {
+            fx: 200.0,
+            fy: 200.0,
+            ..k
+        };
+        assert_eq!(MaskChange::Millimetres(10.0).pixels(&fine, 0.5), 4);
+        assert_eq!(MaskChange::Millimetres(-10.0).pixels(&k, 0.5), -2);
+        assert_eq!(
+            MaskChange::Millimetres(-3.0).describe(),
+            "ground-truth masks shrunk by 3 mm"
+        );
     }
 }

@@ -7,7 +7,9 @@ pub mod evaluation;
 pub mod scenes;
 
 use anyhow::Context;
-use evaluation::{EvalOptions, EvalSummary, TaskResult, evaluate_synthetic, process_cpu_seconds};
+use evaluation::{
+    EvalOptions, EvalSummary, MaskChange, TaskResult, evaluate_synthetic, process_cpu_seconds,
+};
 use gasflow_grasp::{DepthImage, Intrinsics, Mask, PlannerConfig, plan_grasps};
 use gasflow_sim::synthetic_scene::SceneParams;
 use std::path::PathBuf;
@@ -61,8 +63,12 @@ pub struct BenchGraspArgs {
     pub success_mu: f32,
     /// Grow (> 0) or shrink (< 0) the ground-truth masks by this many pixels before planning,
     /// to stand in for imperfect predicted masks.
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-    pub mask_change_px: i32,
+    #[arg(long, allow_negative_numbers = true, conflicts_with = "mask_change_mm")]
+    pub mask_change_px: Option<i32>,
+    /// Grow (> 0) or shrink (< 0) the ground-truth masks by this many millimetres at each
+    /// target's median depth (the same change at any resolution, where a pixel's size changes).
+    #[arg(long, allow_negative_numbers = true)]
+    pub mask_change_mm: Option<f32>,
     /// Predicted masks instead of the ground truth (`--scenes DIR` only): a directory with
     /// index.jsonl (see the crate README); success is still judged on the true part.
     #[arg(long)]
@@ -106,6 +112,13 @@ pub struct BenchGraspArgs {
     pub json: Option<PathBuf>,
 }
 
+impl BenchGraspArgs {
+    /// `--mask-change-px` or `--mask-change-mm`.
+    pub fn mask_change(&self) -> MaskChange {
+        MaskChange::from_args(self.mask_change_px, self.mask_change_mm)
+    }
+}
+
 /// Reads a JSON configuration file, or the defaults when none is given.
 pub fn read_json<T: serde::de::DeserializeOwned + Default>(
     path: &Option<PathBuf>,
@@ -141,7 +154,7 @@ fn run_synthetic(args: &BenchGraspArgs, scenes: usize) -> anyhow::Result<()> {
     let bar = progress_bar(scenes as u64, "scenes");
     let opts = EvalOptions {
         success_mu: args.success_mu,
-        mask_change_px: args.mask_change_px,
+        mask_change: args.mask_change(),
     };
     let report = evaluate_synthetic(scenes, args.seed, &scene, &planner, &opts, |i| {
         bar.set_position(i as u64)
@@ -151,11 +164,7 @@ fn run_synthetic(args: &BenchGraspArgs, scenes: usize) -> anyhow::Result<()> {
         "synthetic scenes: {} ({} tasks, {}), success at mu <= {}",
         report.summary.scenes,
         report.summary.tasks,
-        match args.mask_change_px {
-            0 => "ground-truth masks".to_string(),
-            px if px > 0 => format!("ground-truth masks grown by {px} px"),
-            px => format!("ground-truth masks shrunk by {} px", -px),
-        },
+        opts.mask_change.describe(),
         report.summary.success_mu
     );
     print_summary(&report.summary);

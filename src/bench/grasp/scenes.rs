@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use super::BenchGraspArgs;
 use super::evaluation::{
-    EvalSummary, TaskResult, mask_iou, process_cpu_seconds, score_plan, summarise,
+    EvalSummary, MaskChange, TaskResult, mask_iou, process_cpu_seconds, score_plan, summarise,
 };
 use crate::mask_index::{MaskEntry, MaskIndex, read_mask_index};
 use anyhow::Context;
@@ -46,8 +46,8 @@ pub struct SceneBenchOptions {
     pub min_target_cm2: f32,
     /// Camera folder (`kinect`).
     pub camera: String,
-    /// Grow (> 0) or shrink (< 0) the ground-truth masks (0; not applied to predicted masks).
-    pub mask_change_px: i32,
+    /// How the ground-truth masks are changed (none; not applied to predicted masks).
+    pub mask_change: MaskChange,
 }
 
 impl Default for SceneBenchOptions {
@@ -59,7 +59,7 @@ impl Default for SceneBenchOptions {
             parts: None,
             min_target_cm2: 1.5,
             camera: "kinect".into(),
-            mask_change_px: 0,
+            mask_change: MaskChange::None,
         }
     }
 }
@@ -379,7 +379,10 @@ fn bench_frame(
         FrameWork::Truth => {
             for t in default_targets(fg, opts.parts.as_deref()) {
                 let truth = truth_mask(&inputs.label, &inputs.parts, &t);
-                jobs.push((t, Ok(truth.grown(opts.mask_change_px))));
+                let mask = opts
+                    .mask_change
+                    .apply(&truth, &inputs.depth, &inputs.intrinsics);
+                jobs.push((t, Ok(mask)));
             }
         }
         FrameWork::Predicted(entries) => {
@@ -547,8 +550,9 @@ pub fn run(args: &BenchGraspArgs, dir: &Path) -> anyhow::Result<()> {
     let planner: PlannerConfig = super::read_json(&args.planner_config)?;
     let index = args.masks.as_deref().map(read_mask_index).transpose()?;
     anyhow::ensure!(
-        index.is_none() || args.mask_change_px == 0,
-        "--mask-change-px changes ground-truth masks; it does not apply with --masks"
+        index.is_none() || args.mask_change() == MaskChange::None,
+        "--mask-change-px and --mask-change-mm change ground-truth masks; they do not apply with \
+         --masks"
     );
     anyhow::ensure!(
         index.is_none() || args.compare.is_none(),
@@ -562,7 +566,7 @@ pub fn run(args: &BenchGraspArgs, dir: &Path) -> anyhow::Result<()> {
         parts: args.parts.clone(),
         min_target_cm2: args.min_target_cm2,
         camera: args.camera.clone(),
-        mask_change_px: args.mask_change_px,
+        mask_change: args.mask_change(),
     };
     let mut reports = Vec::new();
     for dir in std::iter::once(dir).chain(args.compare.as_deref()) {
