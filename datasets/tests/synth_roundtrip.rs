@@ -239,3 +239,53 @@ fn render_every_keeps_graspnet_frame_numbers() {
     let rgb = |c: &gasflow_datasets::graspnet::SceneCamera| std::fs::read(c.rgb_path(8)).unwrap();
     assert_eq!(rgb(&cam), rgb(&cam_all));
 }
+
+#[test]
+fn the_depth_is_read_as_its_meta_says() {
+    use gasflow_datasets::graspnet::{FrameMeta, read_meta, write_meta};
+    let dir = tempfile::tempdir().unwrap();
+    generate(&tiny_config(), dir.path(), &Silent).unwrap();
+    let scene = GraspNetRoot::new(dir.path())
+        .open_scene(0, "kinect")
+        .unwrap();
+    let cam = &scene.camera;
+    let mm = cam.read_depth(0).unwrap();
+    let path = cam.meta_path(0);
+    let meta = read_meta(&path).unwrap();
+
+    // Depth stored in tenths of a millimetre comes back in millimetres.
+    write_meta(
+        &path,
+        &FrameMeta {
+            factor_depth: 10000.0,
+            ..meta.clone()
+        },
+    )
+    .unwrap();
+    let converted = cam.read_depth(0).unwrap();
+    assert!(
+        mm.data
+            .iter()
+            .zip(&converted.data)
+            .all(|(&a, &b)| b == (a as f64 / 10.0).round() as u16)
+    );
+
+    // Intrinsics that disagree with camK.npy, then a corrupt file: errors that name the file.
+    let mut k = meta.intrinsic_matrix;
+    k[0] += 5.0;
+    write_meta(
+        &path,
+        &FrameMeta {
+            intrinsic_matrix: k,
+            ..meta.clone()
+        },
+    )
+    .unwrap();
+    let e = cam.read_depth(0).unwrap_err().to_string();
+    assert!(e.contains("0000.mat") && e.contains("camK.npy"), "{e}");
+    std::fs::write(&path, b"MATLAB 5.0 MAT-file, but cut short").unwrap();
+    let e = cam.read_depth(0).unwrap_err().to_string();
+    assert!(e.contains("0000.mat"), "{e}");
+    // The other frames still read.
+    assert_eq!(cam.read_depth(1).unwrap().data.len(), mm.data.len());
+}

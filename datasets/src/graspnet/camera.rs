@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use super::npy::read_float_array;
+use super::scene::read_meta;
 use crate::DatasetError;
 
 /// The two cameras of GraspNet-1Billion; a scene holds a folder per camera. The Kinect is the
@@ -147,8 +148,42 @@ impl SceneCamera {
         read_rgb_png(&self.rgb_path(frame))
     }
 
+    pub fn meta_path(&self, frame: u32) -> PathBuf {
+        self.dir.join("meta").join(format!("{frame:04}.mat"))
+    }
+
+    /// Reads `depth/NNNN.png` in millimetres. Where the scene has `meta/NNNN.mat` (GraspNet's
+    /// always do) it is read and checked first, since it says how to read the depth: its
+    /// `intrinsic_matrix` must agree with `camK.npy` within half a pixel, and depth in other
+    /// units (`factor_depth` other than 1000 per metre) is converted to millimetres.
     pub fn read_depth(&self, frame: u32) -> Result<DepthImage, DatasetError> {
-        read_depth_png(&self.depth_path(frame))
+        let mut depth = read_depth_png(&self.depth_path(frame))?;
+        let meta_path = self.meta_path(frame);
+        if !meta_path.exists() {
+            return Ok(depth);
+        }
+        let meta = read_meta(&meta_path)?;
+        if let Some(i) =
+            (0..9).find(|&i| (meta.intrinsic_matrix[i] - self.intrinsics[i]).abs() > 0.5)
+        {
+            return Err(DatasetError::invalid(
+                &meta_path,
+                format!(
+                    "its intrinsic_matrix {:?} disagrees with {} {:?} (entry {i}): the scene's \
+                     calibration is inconsistent; regenerate the scene or correct one of the two",
+                    meta.intrinsic_matrix,
+                    self.dir.join("camK.npy").display(),
+                    self.intrinsics
+                ),
+            ));
+        }
+        if meta.factor_depth != 1000.0 {
+            let to_mm = 1000.0 / meta.factor_depth;
+            for d in &mut depth.data {
+                *d = (*d as f64 * to_mm).round().min(u16::MAX as f64) as u16;
+            }
+        }
+        Ok(depth)
     }
 
     /// The camera pose of `frame` in the table frame (or relative to frame 0's camera when the

@@ -309,7 +309,7 @@ impl Scene {
             .join(format!("{frame:04}.png"))
     }
     pub fn meta_path(&self, frame: u32) -> PathBuf {
-        self.camera.dir.join("meta").join(format!("{frame:04}.mat"))
+        self.camera.meta_path(frame)
     }
     pub fn annotation_path(&self, frame: u32) -> PathBuf {
         self.camera
