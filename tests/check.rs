@@ -187,6 +187,37 @@ fn a_node_the_router_would_deny_is_refused_at_its_placement() {
 }
 
 #[test]
+fn a_meta_training_protocol_key_the_router_would_deny_is_refused() {
+    let dir = checkout(true);
+    let router =
+        std::fs::read_to_string(dir.path().join("deploy/cloud-edge/router.json5")).unwrap();
+    // The rule that lets workers declare their task endpoints and answer on them, removed.
+    let rule = "      { id: \"worker-tasks\", permission: \"allow\", flows: [\"ingress\"], messages: [\"declare_queryable\", \"reply\"],\n        key_exprs: [\"gasflow/metatrain/coordinator/workers/*/rpc/task\"] },\n";
+    assert!(router.contains(rule));
+    std::fs::write(dir.path().join("router.json5"), router.replace(rule, "")).unwrap();
+    let shipped =
+        std::fs::read_to_string(dir.path().join("dataflows/metatrain-cloud.yaml")).unwrap();
+    let flow = shipped.replace("deploy/cloud-edge/router.json5", "router.json5");
+    std::fs::write(dir.path().join("flow.yaml"), flow).unwrap();
+    let (ok, out) = check_in(dir.path(), &["flow.yaml".into()]);
+    assert!(!ok, "{out}");
+    let denies = |what: &str| {
+        format!(
+            "node `worker` on machine `worker` (certificate common name `worker`): the router's access control (router.json5) denies {what}, key `gasflow/metatrain/coordinator/workers/worker-1-0000/rpc/task`: no rule allows"
+        )
+    };
+    for what in ["declaring its task endpoint", "answering tasks"] {
+        assert!(
+            out.lines().any(|l| l.contains(&denies(what))),
+            "expected a line with\n  {}\ngot\n{out}",
+            denies(what)
+        );
+    }
+    // The coordinator's side of the protocol is still allowed.
+    assert!(!out.contains("node `coordinator`"), "{out}");
+}
+
+#[test]
 fn compression_of_an_unknown_output_or_with_an_unknown_codec() {
     let with = |c: &str| {
         VALID.replace(

@@ -2,8 +2,9 @@
 //! the router's) Zenoh configuration file loads; the TLS files it names can be read and hold
 //! PEM; the ones its endpoints need are named; and, when the dataflow names its router, the
 //! router's access control lets each node do what its placement asks of it (publish its
-//! outputs, subscribe to its inputs, declare its liveliness token), judged for the identity
-//! its machine presents: the common name of its client certificate.
+//! outputs, subscribe to its inputs, declare its liveliness token, and what its operator's
+//! protocol needs: endpoints, meta-training's queries, replies and tokens), judged for the
+//! identity its machine presents: the common name of its client certificate.
 //!
 //! The access-control rules are read as Zenoh 1.x applies them at the router (ingress): an
 //! explicit deny beats an explicit allow, which beats `default_permission`; a rule applies to a
@@ -140,6 +141,7 @@ pub fn check(d: &Dataflow, machine: Option<&str>) -> Vec<Diagnostic> {
             keys::liveliness_all(&d.name),
             "watching the dataflow's liveliness".into(),
         ));
+        asks.extend(protocol_asks(&d.name, node));
         for (message, key, what) in asks {
             if let Verdict::Deny(why) = acl.decide(message, identity.as_deref(), &key) {
                 out.push(Diagnostic {
@@ -153,6 +155,90 @@ pub fn check(d: &Dataflow, machine: Option<&str>) -> Vec<Diagnostic> {
         }
     }
     out
+}
+
+/// What an operator asks of the router beyond its ports and its node token: its endpoints,
+/// and meta-training's own protocol (the coordinator's lock, weights and task queries; a
+/// worker's token, task endpoint and weight queries; operators/metatrain/README.md). A worker
+/// instance's name is made at start (`<node>-<pid>-<random>`): one of that form is asked.
+fn protocol_asks(dataflow: &str, node: &super::model::NodeDecl) -> Vec<(Message, String, String)> {
+    let ask = |m: Message, key: String, what: &str| (m, key, what.to_string());
+    let me = node.id.as_str();
+    match node.operator.name {
+        "fewshot/segment" => vec![ask(
+            Message::DeclareQueryable,
+            keys::rpc(dataflow, me, "predict"),
+            "declaring its endpoint `rpc/predict`",
+        )],
+        "metatrain/coordinator" => {
+            let lock = format!("{}/lock", keys::liveliness(dataflow, me));
+            let weights = keys::rpc(dataflow, me, "weights");
+            vec![
+                ask(
+                    Message::LivelinessQuery,
+                    lock.clone(),
+                    "looking for another coordinator",
+                ),
+                ask(Message::LivelinessToken, lock, "declaring its lock"),
+                ask(
+                    Message::DeclareQueryable,
+                    weights.clone(),
+                    "serving the weights",
+                ),
+                ask(
+                    Message::Reply,
+                    weights,
+                    "answering the workers' weight requests",
+                ),
+                ask(
+                    Message::DeclareLivelinessSubscriber,
+                    keys::workers_all(dataflow, me),
+                    "watching its workers",
+                ),
+                ask(
+                    Message::Query,
+                    keys::worker_task(dataflow, me, "worker-1-0000"),
+                    "handing a task to a worker",
+                ),
+            ]
+        }
+        "metatrain/worker" => {
+            let Some(coordinator) = node
+                .inputs
+                .iter()
+                .find(|i| i.port == "progress")
+                .map(|i| i.upstream.as_str())
+            else {
+                return Vec::new();
+            };
+            let instance = format!("{me}-1-0000");
+            let task = keys::worker_task(dataflow, coordinator, &instance);
+            vec![
+                ask(
+                    Message::LivelinessToken,
+                    keys::worker(dataflow, coordinator, &instance),
+                    "announcing itself to its coordinator",
+                ),
+                ask(
+                    Message::DeclareQueryable,
+                    task.clone(),
+                    "declaring its task endpoint",
+                ),
+                ask(Message::Reply, task, "answering tasks"),
+                ask(
+                    Message::Query,
+                    keys::rpc(dataflow, coordinator, "weights"),
+                    "fetching the weights",
+                ),
+                ask(
+                    Message::LivelinessQuery,
+                    keys::liveliness(dataflow, coordinator),
+                    "checking that its coordinator is alive",
+                ),
+            ]
+        }
+        _ => Vec::new(),
+    }
 }
 
 /// The problems of one Zenoh configuration file (`gasflow router` checks its own with it).
@@ -417,7 +503,11 @@ fn issuer_problem(who: (&MachineTls, &str), trusting: &MachineTls, what: &str) -
 pub enum Message {
     Put,
     DeclareSubscriber,
+    Query,
+    Reply,
+    DeclareQueryable,
     LivelinessToken,
+    LivelinessQuery,
     DeclareLivelinessSubscriber,
 }
 
@@ -426,7 +516,11 @@ impl Message {
         match self {
             Message::Put => "put",
             Message::DeclareSubscriber => "declare_subscriber",
+            Message::Query => "query",
+            Message::Reply => "reply",
+            Message::DeclareQueryable => "declare_queryable",
             Message::LivelinessToken => "liveliness_token",
+            Message::LivelinessQuery => "liveliness_query",
             Message::DeclareLivelinessSubscriber => "declare_liveliness_subscriber",
         }
     }
