@@ -289,7 +289,7 @@ impl<'a> Search<'a> {
                 let q = cloud.points[j as usize];
                 fine.push((
                     [q[0] - p[0], q[1] - p[1], q[2] - p[2]],
-                    cloud.is_target[j as usize],
+                    cloud.contact_allowed[j as usize],
                     j,
                 ));
             });

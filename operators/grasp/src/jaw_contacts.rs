@@ -15,6 +15,7 @@ use gasflow_hand::panda_hand::PandaHand;
 #[derive(Clone, Copy, Debug)]
 pub struct LocalPoint {
     pub p: [f32; 3],
+    /// Whether a jaw may touch it: a target point, or one within the planner's mask tolerance.
     pub target: bool,
     /// Index into the scene cloud.
     pub index: u32,

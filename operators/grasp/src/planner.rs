@@ -120,8 +120,9 @@ pub struct PlannerConfig {
     /// The fingers are grown by this on every side for the collision test, metres (0.003).
     pub collision_margin: f32,
     /// Contacts may lie up to this far outside the mask, metres at the target's median depth
-    /// (the mask is grown by that many pixels, rounded), for masks (predicted ones) that stop short of
-    /// the object's outline where the jaws touch (0: strictly inside).
+    /// (on points inside the mask grown by that many pixels, rounded; grasps are still sampled
+    /// on the mask itself), for masks (predicted ones) that stop short of the object's outline
+    /// where the jaws touch (0: strictly inside).
     pub mask_tolerance: f32,
     /// Free space each finger needs beside the object, metres (0.005).
     pub clearance: f32,
@@ -527,16 +528,20 @@ impl<'a> PreparedFrame<'a> {
                 },
             );
         };
-        // The area contacts must lie in: the mask, grown by the tolerance.
+        let mut cloud = build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, target_depth));
+        // The area contacts must lie in: the mask, grown by the tolerance. The target (where
+        // grasps are sampled, what the support plane lies under) stays the mask itself.
         let grow = pixels_at(cfg.mask_tolerance, k, target_depth).round() as u32;
         let grown;
         let mask = if grow > 0 {
             grown = mask.grown(grow as i32);
+            for (allowed, p) in cloud.contact_allowed.iter_mut().zip(&cloud.points) {
+                *allowed = *allowed || k.projects_into(*p, &grown);
+            }
             &grown
         } else {
             mask
         };
-        let cloud = build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, target_depth));
         if cloud.is_empty() {
             return Err(PlanError::NoDepth {
                 min_depth: cfg.min_depth,

@@ -12,6 +12,9 @@ pub struct SceneCloud {
     pub points: Vec<[f32; 3]>,
     /// Whether the point comes from masked pixels.
     pub is_target: Vec<bool>,
+    /// Whether a jaw may touch the point: the target's points, and where the planner has a
+    /// `mask_tolerance`, the other points that project into the mask grown by it.
+    pub contact_allowed: Vec<bool>,
 }
 
 impl SceneCloud {
@@ -192,6 +195,7 @@ pub fn build_scene_cloud(
     let mut cloud = SceneCloud {
         points: Vec::with_capacity(accs.len()),
         is_target: Vec::with_capacity(accs.len()),
+        contact_allowed: Vec::new(),
     };
     for (_, target, a) in accs {
         let n = a.count as f64;
@@ -206,6 +210,7 @@ pub fn build_scene_cloud(
         cloud.points.push(p);
         cloud.is_target.push(target);
     }
+    cloud.contact_allowed = cloud.is_target.clone();
     cloud
 }
 

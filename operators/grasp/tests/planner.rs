@@ -358,6 +358,19 @@ fn a_part_lying_flat_is_pinched_from_straight_above_the_table() {
         plan_grasps(&scene.depth, &mask, &scene.k, &without),
         Err(PlanError::NoValidCandidate(_))
     ));
+    // A mask tolerance widens where the jaws may touch, not the target: the table beside the
+    // strip stays the support, and the best grasp still holds (a tolerance that grew the
+    // target took the table into it and left no grasp).
+    let tolerant = PlannerConfig {
+        mask_tolerance: 0.004,
+        ..PlannerConfig::default()
+    };
+    let set = plan_grasps(&scene.depth, &mask, &scene.k, &tolerant)
+        .expect("the strip is graspable within a tolerance");
+    let o = scene
+        .sim
+        .simulate(&set.grasps[0].camera, &target, &cfg.hand);
+    assert!(o.success_at(0.6), "{o:?}");
 }
 
 /// A UV sphere of `radius` resting on the table at the world origin (faces counter-clockwise
