@@ -32,6 +32,7 @@
 use crate::trial::{SceneHit, SimScene, TargetPart};
 use gasflow_hand::friction::{ladder_mu, required_friction};
 use gasflow_hand::grasp::Grasp;
+use gasflow_hand::vec3::{dot, norm, sub};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -162,7 +163,7 @@ impl<'a> GraspNetRules<'a> {
         let nearest = self
             .objects
             .iter()
-            .min_by(|a, b| dist2(a.0, t).total_cmp(&dist2(b.0, t)))
+            .min_by(|a, b| norm(sub(a.0, t)).total_cmp(&norm(sub(b.0, t))))
             .map(|&(_, o)| o);
         if let Some(o) = nearest.filter(|&o| o != self.target.object) {
             return fail(RulesFailure::OtherObject {
@@ -284,20 +285,6 @@ fn voxel_surface(
             s.map(|v| (v / n as f64) as f32)
         })
         .collect()
-}
-
-fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn norm(a: [f32; 3]) -> f32 {
-    dot(a, a).sqrt()
-}
-fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
-    let d = sub(a, b);
-    dot(d, d)
 }
 
 #[cfg(test)]
