@@ -528,20 +528,8 @@ impl<'a> PreparedFrame<'a> {
                 },
             );
         };
-        let mut cloud = build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, target_depth));
-        // The area contacts must lie in: the mask, grown by the tolerance. The target (where
-        // grasps are sampled, what the support plane lies under) stays the mask itself.
-        let grow = pixels_at(cfg.mask_tolerance, k, target_depth).round() as u32;
-        let grown;
-        let mask = if grow > 0 {
-            grown = mask.grown(grow as i32);
-            for (allowed, p) in cloud.contact_allowed.iter_mut().zip(&cloud.points) {
-                *allowed = *allowed || k.projects_into(*p, &grown);
-            }
-            &grown
-        } else {
-            mask
-        };
+        let (cloud, grown) = target_cloud(depth, mask, k, cfg, target_depth);
+        let mask = grown.as_ref().unwrap_or(mask);
         if cloud.is_empty() {
             return Err(PlanError::NoDepth {
                 min_depth: cfg.min_depth,
@@ -627,7 +615,29 @@ pub fn scene_cloud_for(
     cfg: &PlannerConfig,
 ) -> SceneCloud {
     let z = median_depth(depth, Some(mask), cfg.min_depth, cfg.max_depth, 1).unwrap_or(1.0);
-    build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, z))
+    target_cloud(depth, mask, k, cfg, z).0
+}
+
+/// The cloud for `mask`, its target at `target_depth` metres, and the area contacts must lie
+/// in when it is more than the mask: the mask grown by `mask_tolerance`. The target (where
+/// grasps are sampled, what the support plane lies under) stays the mask itself.
+fn target_cloud(
+    depth: &DepthImage,
+    mask: &Mask,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+    target_depth: f32,
+) -> (SceneCloud, Option<Mask>) {
+    let mut cloud = build_scene_cloud(depth, mask, k, &cfg.cloud_params(k, target_depth));
+    let grow = pixels_at(cfg.mask_tolerance, k, target_depth).round() as i32;
+    if grow == 0 {
+        return (cloud, None);
+    }
+    let grown = mask.grown(grow);
+    for (allowed, p) in cloud.contact_allowed.iter_mut().zip(&cloud.points) {
+        *allowed = *allowed || k.projects_into(*p, &grown);
+    }
+    (cloud, Some(grown))
 }
 
 /// Pixels that `metres` spans at depth `z` (the smaller focal length), in 0..=1000.
