@@ -100,7 +100,7 @@ fn custom_set_from_part_labels() {
 #[test]
 fn help_teaches_and_flags_parse() {
     let mut cmd = Cli::command();
-    for verb in ["synth", "gas", "custom", "inspect", "merge"] {
+    for verb in ["synth", "gas", "custom", "parts", "inspect", "merge"] {
         let sub = cmd.find_subcommand_mut(verb).unwrap();
         let help = sub.render_long_help().to_string();
         assert!(
@@ -171,4 +171,131 @@ fn help_teaches_and_flags_parse() {
     .unwrap();
     let e = format!("{:#}", run(c.cmd).unwrap_err());
     assert!(e.contains("/nonexistent/g"), "{e}");
+}
+
+/// Part tasks across scenes, through the verbs a user runs: scenes without grasp labels, then
+/// tasks whose images come from distinct scenes, support and query showing other instances.
+#[test]
+fn part_tasks_across_scenes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("graspnet");
+    let shards = dir.path().join("parts");
+    let (root_s, shards_s) = (root.to_str().unwrap(), shards.to_str().unwrap());
+    let synth = [
+        "dataset",
+        "synth",
+        "--out",
+        root_s,
+        "--scenes",
+        "16",
+        "--size",
+        "160x90",
+        "--frames",
+        "3",
+        "--models",
+        "22",
+        "--objects",
+        "6-8",
+        "--seed",
+        "4",
+        "--no-grasp-labels",
+        "--quiet",
+    ];
+    run(Cli::try_parse_from(synth).unwrap().cmd).unwrap();
+    assert!(
+        !root.join("grasp_label/000_labels.npz").exists(),
+        "--no-grasp-labels writes no labels"
+    );
+    let parts = [
+        "dataset",
+        "parts",
+        "--graspnet",
+        root_s,
+        "--out",
+        shards_s,
+        "--images-per-task",
+        "4",
+        "--quiet",
+    ];
+    run(Cli::try_parse_from(parts).unwrap().cmd).unwrap();
+    let manifest = gasflow_datasets::gas::shards::read_manifest(&shards).unwrap();
+    assert!(
+        manifest.shards.iter().all(|s| s.split == "train"),
+        "val and test hold 2 scenes each: too few for 4 images"
+    );
+    let mut names = std::collections::BTreeSet::new();
+    let mut tasks = 0;
+    for shard in &manifest.shards {
+        for_each_task(&shards.join(&shard.name), |t| {
+            tasks += 1;
+            assert_eq!(t.images.len(), 4);
+            let scenes: std::collections::BTreeSet<u32> =
+                t.images.iter().map(|i| i.scene).collect();
+            assert_eq!(
+                scenes.len(),
+                4,
+                "{}: every image from its own scene",
+                t.task_id
+            );
+            assert!(
+                t.images.iter().all(|i| i.scene < 12),
+                "train scenes are the first 80 %"
+            );
+            let object = |i: usize| t.images[i].object;
+            assert!(
+                [0, 2]
+                    .iter()
+                    .all(|&s| object(s) != object(1) && object(s) != object(3)),
+                "{}: query instances differ from the support's",
+                t.task_id
+            );
+            let (kind, part) = t.task_name.rsplit_once('_').unwrap();
+            for im in &t.images {
+                let parts_file = root.join(format!("models/{:03}/parts.json", im.object));
+                let pf = gasflow_datasets::synth::read_parts(&parts_file).unwrap();
+                assert_eq!(pf.kind.name(), kind, "{}", t.task_id);
+                let value = pf.parts.iter().position(|p| p == part).unwrap() as u8 + 1;
+                let cam = root.join(format!("scenes/scene_{:04}/kinect", im.scene));
+                let label =
+                    read_label_png(&cam.join(format!("label/{:04}.png", im.frame))).unwrap();
+                let part_img =
+                    read_label_png(&cam.join(format!("gasflow_parts/{:04}.png", im.frame)))
+                        .unwrap();
+                let mask = image::load_from_memory(&im.mask_png)
+                    .unwrap()
+                    .to_luma8()
+                    .into_raw();
+                let want: Vec<u8> = label
+                    .data
+                    .iter()
+                    .zip(&part_img.data)
+                    .map(|(&l, &p)| {
+                        if l as u32 == im.object + 1 && p == value {
+                            255
+                        } else {
+                            0
+                        }
+                    })
+                    .collect();
+                assert_eq!(mask, want, "{}", t.task_id);
+                assert!(im.mask_area > 0);
+            }
+            names.insert(t.task_name);
+            Ok(())
+        })
+        .unwrap();
+    }
+    assert!(tasks >= 10, "{tasks} tasks");
+    assert!(names.len() >= 5, "several kinds and parts: {names:?}");
+    assert!(names.iter().any(|n| n.ends_with("_grip")), "{names:?}");
+    // A root without part labels (not made by the generator) is refused, naming the fix.
+    std::fs::remove_dir_all(root.join("scenes/scene_0000/kinect/gasflow_parts")).unwrap();
+    let e = format!(
+        "{:#}",
+        run(Cli::try_parse_from(parts).unwrap().cmd).unwrap_err()
+    );
+    assert!(
+        e.contains("gasflow_parts") && e.contains("gasflow dataset synth"),
+        "{e}"
+    );
 }

@@ -5,6 +5,7 @@
 //! - [`synth`]: the synthetic GraspNet-format scene generator.
 //! - [`gas`]: the GAS recipe and its Parquet shards.
 //! - [`custom`]: the paper's five-task custom test set.
+//! - [`parts`]: part tasks across scenes and instances, a meta-training set like the custom set.
 //! - [`inspect`]: statistics and a contact sheet of shards.
 
 pub mod custom;
@@ -12,6 +13,7 @@ pub mod error;
 pub mod gas;
 pub mod graspnet;
 pub mod inspect;
+pub mod parts;
 pub mod progress;
 pub mod synth;
 

@@ -1,4 +1,4 @@
-//! `gasflow dataset synth|gas|custom|inspect`: the arguments of the dataset verbs and the
+//! `gasflow dataset synth|gas|custom|parts|merge|inspect`: the arguments of the dataset verbs and the
 //! calls into `gasflow-datasets` behind them.
 
 use std::path::PathBuf;
@@ -10,6 +10,7 @@ use super::progress::Bars;
 use gasflow_datasets::custom::CustomConfig;
 use gasflow_datasets::gas::mask::BlurVariant;
 use gasflow_datasets::gas::{GasConfig, Part, SplitRule};
+use gasflow_datasets::parts::PartsConfig;
 use gasflow_datasets::synth::SynthConfig;
 use gasflow_datasets::synth::label_cache::LabelCache;
 
@@ -58,6 +59,22 @@ Example:\n  gasflow dataset custom --out data/custom\n\n\
 Example (small, fast):\n  gasflow dataset custom --out data/custom-small --size 320x180"
     )]
     Custom(CustomArgs),
+    /// Build part tasks across scenes (a meta-training set like the custom set) from generated scenes.
+    #[command(
+        long_about = "Build part tasks across scenes from scenes made by `gasflow dataset synth`: a \
+meta-training set whose tasks look like the custom set's. A GAS task is one object in one scene \
+from 9 viewpoints; a part task is one part of one object kind (mug_handle, drill_grip, \
+hammer_head, ball_body, ...), each image from another scene, the support images (0, 2, 4, 6, 8) \
+showing some instances of the kind and the query images (1, 3, 5, 7) other instances. Ground \
+truth from the generator's part labels; grasp labels are not needed. Split by scene (80 / 10 / \
+10 % by default); `gasflow train` reads the shards as it reads GAS.\n\n\
+Example (about 300 scenes' worth of tasks):\n  \
+gasflow dataset synth --out data/parts-graspnet --scenes 300 --size 640x360 --frames 8 \\\n    \
+--models 66 --objects 6-11 --seed 3 --no-grasp-labels\n  \
+gasflow dataset parts --graspnet data/parts-graspnet --out data/parts\n\n\
+Re-running rebuilds every shard (it takes minutes, not hours)."
+    )]
+    Parts(PartsArgs),
     /// Join the parts of a job array (`gas --part I/N`) into one checked shard directory.
     #[command(
         long_about = "Join the parts of a GAS job array into one shard directory: reads every \
@@ -156,6 +173,10 @@ pub struct SynthArgs {
     /// Label every model afresh and keep no copy.
     #[arg(long)]
     pub no_label_cache: bool,
+    /// Write no grasp or collision labels: scenes for part-label tasks (`gasflow dataset
+    /// parts`) or looks only; many times faster than labelling.
+    #[arg(long, conflicts_with_all = ["label_cache", "no_label_cache", "grasp_points"])]
+    pub no_grasp_labels: bool,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
@@ -238,6 +259,33 @@ pub struct CustomArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct PartsArgs {
+    /// Root made by `gasflow dataset synth` (scenes with `kinect/gasflow_parts/`).
+    #[arg(long, value_name = "DIR")]
+    pub graspnet: PathBuf,
+    /// Directory for the shards and manifest.json.
+    #[arg(long, value_name = "SHARDS")]
+    pub out: PathBuf,
+    /// Images per task: even positions support, odd ones query.
+    #[arg(long, default_value_t = 9)]
+    pub images_per_task: usize,
+    /// Each kept view appears in this many tasks on average.
+    #[arg(long, default_value_t = 2)]
+    pub uses_per_view: usize,
+    /// A view is kept when its part covers at least this fraction of the image.
+    #[arg(long, default_value_t = 0.0005)]
+    pub min_area: f64,
+    /// Scene split rule (as for `gas`).
+    #[arg(long, default_value = "fractions", value_parser = serde_name::<SplitRule>)]
+    pub split: SplitRule,
+    /// Seed of the view and task draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct InspectArgs {
     /// A shard directory (with manifest.json) or one .parquet shard.
     #[arg(value_name = "SHARDS")]
@@ -287,6 +335,7 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 objects_min,
                 objects_max,
                 seed: a.seed,
+                grasp_labels: !a.no_grasp_labels,
                 label_cache: if a.no_label_cache {
                     None
                 } else {
@@ -308,9 +357,14 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
             let render: f64 = g.scenes.iter().map(|s| s.render_seconds).sum();
             let rendered: u64 = g.scenes.iter().map(|s| s.frames_rendered).sum();
             println!(
-                "wrote to {}: {} models (meshes + grasp labels) in {:.1} s; {} scenes in {:.1} s: collision labels {:.1} s, {} frames at {}x{} ({} rendered, the rest kept from an earlier run) in {:.1} s ({:.2} frames/s)",
+                "wrote to {}: {} models ({}) in {:.1} s; {} scenes in {:.1} s: collision labels {:.1} s, {} frames at {}x{} ({} rendered, the rest kept from an earlier run) in {:.1} s ({:.2} frames/s)",
                 a.out.display(),
                 cfg.models,
+                if cfg.grasp_labels {
+                    "meshes + grasp labels"
+                } else {
+                    "meshes, no grasp labels"
+                },
                 g.model_seconds,
                 g.scenes.len(),
                 g.scene_seconds,
@@ -394,6 +448,30 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
             for s in &m.shards {
                 println!("{}  {} tasks {} images", s.name, s.tasks, s.rows);
             }
+        }
+        DatasetCommand::Parts(a) => {
+            let cfg = PartsConfig {
+                images_per_task: a.images_per_task,
+                uses_per_view: a.uses_per_view,
+                min_area_fraction: a.min_area,
+                split: a.split,
+                seed: a.seed,
+                ..PartsConfig::default()
+            };
+            let m = gasflow_datasets::parts::build(&a.graspnet, &a.out, &cfg, &Bars::new(!a.quiet))
+                .with_context(|| format!("building part tasks from {}", a.graspnet.display()))?;
+            for s in &m.shards {
+                println!(
+                    "{}  {:>5} tasks {:>6} images  {}",
+                    s.name, s.tasks, s.rows, s.split
+                );
+            }
+            println!(
+                "manifest: {}",
+                a.out
+                    .join(gasflow_datasets::gas::shards::MANIFEST_NAME)
+                    .display()
+            );
         }
         DatasetCommand::Inspect(a) => {
             let sheet = a.sheet.clone().unwrap_or_else(|| {
