@@ -224,6 +224,7 @@ fn part_tasks_across_scenes() {
         "val and test hold 2 scenes each: too few for 4 images"
     );
     let mut names = std::collections::BTreeSet::new();
+    let mut order = Vec::new();
     let mut tasks = 0;
     for shard in &manifest.shards {
         for_each_task(&shards.join(&shard.name), |t| {
@@ -280,7 +281,8 @@ fn part_tasks_across_scenes() {
                 assert_eq!(mask, want, "{}", t.task_id);
                 assert!(im.mask_area > 0);
             }
-            names.insert(t.task_name);
+            names.insert(t.task_name.clone());
+            order.push(t.task_name);
             Ok(())
         })
         .unwrap();
@@ -288,6 +290,9 @@ fn part_tasks_across_scenes() {
     assert!(tasks >= 10, "{tasks} tasks");
     assert!(names.len() >= 5, "several kinds and parts: {names:?}");
     assert!(names.iter().any(|n| n.ends_with("_grip")), "{names:?}");
+    // The first tasks cover every part task (validation reads the first N).
+    let first: std::collections::BTreeSet<&String> = order[..names.len()].iter().collect();
+    assert_eq!(first.len(), names.len(), "{order:?}");
     // A root without part labels (not made by the generator) is refused, naming the fix.
     std::fs::remove_dir_all(root.join("scenes/scene_0000/kinect/gasflow_parts")).unwrap();
     let e = format!(

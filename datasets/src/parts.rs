@@ -121,14 +121,25 @@ pub fn build(
                 .push(v);
         }
     }
-    let mut tasks: Vec<(&str, String, Vec<View>)> = Vec::new();
+    // Each group's tasks, then interleaved: task 0 of every part task, task 1 of every part
+    // task, ..., so that the first tasks of a split (validation reads the first N) cover every
+    // part task.
+    let mut drawn: Vec<(&str, String, Vec<Vec<View>>)> = Vec::new();
     for ((split, name, _), views) in &groups {
         let mut rng =
             StdRng::seed_from_u64(cfg.seed ^ fnv(name.as_bytes()) ^ fnv(split.as_bytes()));
         let n = (views.len() * cfg.uses_per_view) / cfg.images_per_task;
-        for _ in 0..n {
-            if let Some(t) = draw_task(views, cfg.images_per_task, &mut rng) {
-                tasks.push((split, name.clone(), t));
+        let group: Vec<Vec<View>> = (0..n)
+            .filter_map(|_| draw_task(views, cfg.images_per_task, &mut rng))
+            .collect();
+        drawn.push((split, name.clone(), group));
+    }
+    let rounds = drawn.iter().map(|d| d.2.len()).max().unwrap_or(0);
+    let mut tasks: Vec<(&str, String, Vec<View>)> = Vec::new();
+    for r in 0..rounds {
+        for (split, name, group) in &drawn {
+            if let Some(t) = group.get(r) {
+                tasks.push((split, name.clone(), t.clone()));
             }
         }
     }
