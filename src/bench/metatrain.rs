@@ -235,6 +235,7 @@ pub fn run(args: &BenchMetatrainArgs) -> anyhow::Result<Report> {
         out: local.clone(),
         config: Some(config.clone()),
         resume: false,
+        init: None,
         until: None,
         device: gasflow_fewshot::Device::flex(),
     })?;

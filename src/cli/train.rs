@@ -29,6 +29,11 @@ pub struct TrainArgs {
     /// Continue the run in `--out` from its checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run from the meta-weights and inner Adam state of this run (or checkpoint
+    /// file) instead of a random initialisation: another task set, input scale or schedule on
+    /// top of what it has learnt. Iterations count from 0; `--resume` continues the new run.
+    #[arg(long, value_name = "RUN", conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Stop (with a checkpoint) at this iteration instead of the config's last; `--resume`
     /// continues from there. Ctrl-C also stops after the current iteration, with a checkpoint.
     #[arg(long, value_name = "ITERATION")]
@@ -76,6 +81,10 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
             }
             other => anyhow::Error::from(other),
         })?;
+    if let Some(init) = &args.init {
+        learner = checkpoint::start_from(learner.config.clone(), init, &device)
+            .with_context(|| format!("--init {}", init.display()))?;
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let train = ShardTasks::open(&args.shards, Some("train"))?;

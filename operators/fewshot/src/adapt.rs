@@ -17,7 +17,7 @@ use crate::loss::LossKind;
 use crate::model::UNet;
 use crate::outlier::{MIN_FRACTION_OF_LARGEST, eliminate_outliers, iou, threshold};
 use crate::reptile::{ReptileConfig, inner_loop};
-use crate::task::{Task, TensorSet, check_pair, images_tensor, resize_image};
+use crate::task::{Task, TensorSet, check_pair, images_tensor, scaled_crops, scaled_dims};
 use crate::tuning::StepsChoice;
 
 /// Adaptation settings; defaults are the paper's test time (60 steps, batch 5, 360 px input,
@@ -29,8 +29,14 @@ pub struct AdaptConfig {
     pub steps: usize,
     /// Support pairs per step, drawn with replacement.
     pub inner_batch: usize,
-    /// Side of the square model input, pixels.
+    /// Side of the square model input, pixels (with `input_scale`: the side of the crops
+    /// adapted on).
     pub image_size: u32,
+    /// The run's fixed-scale input (`ReptileConfig::input_scale`; 0: the paper's square
+    /// resize).
+    pub input_scale: f64,
+    /// Crops per support image when `input_scale` is on.
+    pub crops_per_image: usize,
     /// Loss of the adaptation.
     pub loss: LossKind,
     /// Foreground where the probability is at least this (the reference thresholds raw logits
@@ -46,6 +52,8 @@ impl Default for AdaptConfig {
             steps: 60,
             inner_batch: 5,
             image_size: 360,
+            input_scale: 0.0,
+            crops_per_image: 4,
             loss: LossKind::BceDice,
             threshold: 0.5,
             seed: 0,
@@ -60,6 +68,8 @@ impl AdaptConfig {
             steps: r.inner_steps_test,
             inner_batch: r.inner_batch,
             image_size: r.test_image_size,
+            input_scale: r.input_scale,
+            crops_per_image: r.crops_per_image,
             loss: r.loss,
             ..Self::default()
         }
@@ -89,8 +99,10 @@ pub struct Prediction {
 pub struct AdaptedModel {
     /// The adapted U-Net (on an autodiff device: BatchNorm uses batch statistics).
     pub model: UNet,
-    /// Model input side, pixels.
+    /// Model input side, pixels (unused with `input_scale`).
     pub image_size: u32,
+    /// Fixed-scale input: predict on the whole image scaled by this (0: square resize).
+    pub input_scale: f64,
     /// Probability threshold.
     pub threshold: f32,
     /// The inner Adam after adaptation (its state may seed a re-adaptation).
@@ -134,8 +146,21 @@ pub fn adapt(
         )));
     }
     let device = device.clone().autodiff();
-    let set = TensorSet::new(images, masks, config.image_size, &device);
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let set = if config.input_scale > 0.0 {
+        let (images, masks) = scaled_crops(
+            images,
+            masks,
+            config.input_scale,
+            config.image_size,
+            config.crops_per_image.max(1),
+            1 << meta.depth(),
+            &mut rng,
+        );
+        TensorSet::new(&images, &masks, config.image_size, &device)
+    } else {
+        TensorSet::new(images, masks, config.image_size, &device)
+    };
     let result = inner_loop(
         meta.clone(),
         &mut adam,
@@ -148,6 +173,7 @@ pub fn adapt(
     Ok(AdaptedModel {
         model: result.model,
         image_size: config.image_size,
+        input_scale: config.input_scale,
         threshold: config.threshold,
         adam,
         last_loss: result.last_loss,
@@ -223,7 +249,14 @@ impl AdaptedModel {
     /// Predict all `images` in one batch (BatchNorm normalises with the batch's statistics, as
     /// the reference predicts its query set); outputs have each input's size.
     pub fn predict(&self, images: &[RgbImage]) -> Result<Vec<Prediction>, FewshotError> {
-        predict(&self.model, images, self.image_size, self.threshold)
+        if self.input_scale > 0.0 {
+            let multiple = 1 << self.model.depth();
+            predict_at(&self.model, images, self.threshold, |w, h| {
+                scaled_dims(w, h, self.input_scale, multiple)
+            })
+        } else {
+            predict(&self.model, images, self.image_size, self.threshold)
+        }
     }
 
     /// Predict one image alone, as `fewshot/segment` predicts each frame; with
@@ -249,9 +282,18 @@ pub fn predict(
     image_size: u32,
     threshold_p: f32,
 ) -> Result<Vec<Prediction>, FewshotError> {
-    if images.is_empty() {
-        return Ok(Vec::new());
-    }
+    predict_at(model, images, threshold_p, |_, _| (image_size, image_size))
+}
+
+/// Predict `images` with `model`, each resized to `input(width, height)`; images that share
+/// an input size form one batch (BatchNorm normalises with the batch's statistics). Outputs
+/// have each image's own size.
+pub fn predict_at(
+    model: &UNet,
+    images: &[RgbImage],
+    threshold_p: f32,
+    input: impl Fn(u32, u32) -> (u32, u32),
+) -> Result<Vec<Prediction>, FewshotError> {
     if let Some(i) = images
         .iter()
         .position(|im| im.width() == 0 || im.height() == 0)
@@ -266,25 +308,38 @@ pub fn predict(
         });
     }
     let device = model_device(model).autodiff();
-    let resized: Vec<_> = images
+    let dims: Vec<(u32, u32)> = images
         .iter()
-        .map(|im| resize_image(im, image_size))
+        .map(|im| input(im.width(), im.height()))
         .collect();
-    let x = images_tensor(&resized, &device);
-    let p = sigmoid(model.forward(x)).without_autodiff();
-    let values: Vec<f32> = p.into_data().try_to_vec().expect("f32 probabilities");
-    let plane = (image_size * image_size) as usize;
-    Ok(images
-        .iter()
-        .enumerate()
-        .map(|(i, im)| {
-            let small: ImageBuffer<Luma<f32>, Vec<f32>> = ImageBuffer::from_raw(
-                image_size,
-                image_size,
-                values[i * plane..(i + 1) * plane].to_vec(),
-            )
-            .expect("plane size");
-            let probability = if im.dimensions() == (image_size, image_size) {
+    let mut out: Vec<Option<Prediction>> = vec![None; images.len()];
+    for i in 0..images.len() {
+        if out[i].is_some() {
+            continue;
+        }
+        let (w, h) = dims[i];
+        let batch: Vec<usize> = (i..images.len()).filter(|&j| dims[j] == (w, h)).collect();
+        let resized: Vec<RgbImage> = batch
+            .iter()
+            .map(|&j| {
+                let im = &images[j];
+                if im.dimensions() == (w, h) {
+                    im.clone()
+                } else {
+                    imageops::resize(im, w, h, FilterType::CatmullRom)
+                }
+            })
+            .collect();
+        let x = images_tensor(&resized, &device);
+        let p = sigmoid(model.forward(x)).without_autodiff();
+        let values: Vec<f32> = p.into_data().try_to_vec().expect("f32 probabilities");
+        let plane = (w * h) as usize;
+        for (k, &j) in batch.iter().enumerate() {
+            let im = &images[j];
+            let small: ImageBuffer<Luma<f32>, Vec<f32>> =
+                ImageBuffer::from_raw(w, h, values[k * plane..(k + 1) * plane].to_vec())
+                    .expect("plane size");
+            let probability = if im.dimensions() == (w, h) {
                 small.into_raw()
             } else {
                 imageops::resize(&small, im.width(), im.height(), FilterType::Triangle)
@@ -294,8 +349,12 @@ pub fn predict(
                     .collect()
             };
             let mask = threshold(im.width(), im.height(), &probability, threshold_p);
-            Prediction { probability, mask }
-        })
+            out[j] = Some(Prediction { probability, mask });
+        }
+    }
+    Ok(out
+        .into_iter()
+        .map(|p| p.expect("every image predicted"))
         .collect())
 }
 
@@ -419,6 +478,7 @@ mod tests {
     use crate::adam::AdamSettings;
     use crate::model::UNetConfig;
     use crate::synthetic::{SyntheticTasks, generate_tasks};
+    use image::Rgb;
 
     fn small() -> (UNet, Device) {
         let device = Device::flex().autodiff();
@@ -524,5 +584,48 @@ mod tests {
         assert_eq!(out[0].mask.dimensions(), (20, 20));
         assert_eq!(out[0].probability.len(), 400);
         assert!(out[0].probability.iter().all(|p| (0.0..=1.0).contains(p)));
+    }
+
+    #[test]
+    fn fixed_scale_predicts_the_whole_scaled_frame() {
+        let (model, device) = small();
+        // 40x24 frames at scale 0.5: 20x12 inputs (multiples of 4 for depth 2), 8 px crops.
+        let frames: Vec<RgbImage> = (0..3)
+            .map(|i| RgbImage::from_fn(40, 24, |x, y| Rgb([(x * 6) as u8, (y * 10) as u8, i * 80])))
+            .collect();
+        let masks: Vec<GrayImage> = (0..3)
+            .map(|_| {
+                GrayImage::from_fn(40, 24, |x, y| Luma([if x > 30 && y < 6 { 255 } else { 0 }]))
+            })
+            .collect();
+        let config = AdaptConfig {
+            steps: 2,
+            image_size: 8,
+            input_scale: 0.5,
+            crops_per_image: 2,
+            ..Default::default()
+        };
+        let adapted = adapt(
+            &model,
+            InnerAdam::new(AdamSettings::default()),
+            &frames,
+            &masks,
+            &config,
+            &device,
+        )
+        .unwrap();
+        assert_eq!(adapted.input_scale, 0.5);
+        // Two sizes in one call: each comes back at its own size.
+        let other = RgbImage::from_pixel(24, 40, Rgb([9, 9, 9]));
+        let out = adapted
+            .predict(&[frames[0].clone(), other, frames[1].clone()])
+            .unwrap();
+        assert_eq!(out[0].mask.dimensions(), (40, 24));
+        assert_eq!(out[1].mask.dimensions(), (24, 40));
+        assert_eq!(out[2].probability.len(), 40 * 24);
+        assert!(
+            out.iter()
+                .all(|p| p.probability.iter().all(|v| (0.0..=1.0).contains(v)))
+        );
     }
 }

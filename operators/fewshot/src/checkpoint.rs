@@ -436,6 +436,36 @@ pub fn open_run(
     Ok(MetaLearner::new(config, device)?)
 }
 
+/// A new run of `config` that starts from the meta-weights and inner Adam state of the run
+/// (or checkpoint file) `init` instead of a random initialisation: another task set, input
+/// scale or schedule on top of what a run has learnt. Iterations count from 0. The U-Net of
+/// `config` must be the one `init` holds.
+pub fn start_from(
+    config: TrainConfig,
+    init: &Path,
+    device: &Device,
+) -> Result<MetaLearner, FewshotError> {
+    let loaded = load(init, device)?;
+    if loaded.config.model != config.model {
+        return Err(FewshotError::IncompatibleCheckpoint {
+            path: checkpoint_path(init),
+            reason: format!(
+                "it holds a U-Net of base width {}, depth {}, {} input channels; the config asks for base width {}, depth {}, {} input channels",
+                loaded.config.model.base_width,
+                loaded.config.model.depth,
+                loaded.config.model.in_channels,
+                config.model.base_width,
+                config.model.depth,
+                config.model.in_channels
+            ),
+        });
+    }
+    let mut learner = MetaLearner::new(config, device)?;
+    learner.model = loaded.model;
+    learner.adam = loaded.adam;
+    Ok(learner)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -507,6 +537,49 @@ mod tests {
         assert_eq!(
             straight.adam.state["outc.weight"].step,
             resumed.adam.state["outc.weight"].step
+        );
+    }
+
+    /// `--init`: a new run (iteration 0, its own config) on another run's weights and Adam
+    /// state; another architecture is refused, naming both.
+    #[test]
+    fn a_run_starts_from_another_runs_weights() {
+        let tasks = generate_tasks(
+            &SyntheticTasks {
+                tasks: 4,
+                size: 32,
+                ..Default::default()
+            },
+            3,
+        );
+        let device = Device::flex();
+        let dir = tempfile::tempdir().unwrap();
+        let mut first = MetaLearner::new(tiny_config(), &device).unwrap();
+        first.meta_iteration(&tasks).unwrap();
+        save(&first, dir.path()).unwrap();
+        let mut config = tiny_config();
+        config.reptile.input_scale = 0.5;
+        config.reptile.seed = 99;
+        let started = start_from(config.clone(), dir.path(), &device).unwrap();
+        assert_eq!(started.iteration, 0);
+        assert_eq!(started.config, config);
+        let a = Weights::of(&first.model, Selection::Parameters);
+        let b = Weights::of(&started.model, Selection::Parameters);
+        assert_eq!(max_abs_diff(&a, &b), 0.0);
+        let fresh = MetaLearner::new(config.clone(), &device).unwrap();
+        assert!(max_abs_diff(&a, &Weights::of(&fresh.model, Selection::Parameters)) > 0.0);
+        assert_eq!(
+            started.adam.state["outc.weight"].step,
+            first.adam.state["outc.weight"].step
+        );
+        config.model = UNetConfig::new().with_base_width(8).with_depth(2);
+        let err = start_from(config, dir.path(), &device)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("base width 4") && err.contains("base width 8"),
+            "{err}"
         );
     }
 

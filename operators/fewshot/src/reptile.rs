@@ -22,7 +22,7 @@ use crate::augment::{AugmentConfig, augment_pair, zoom_task};
 use crate::error::FewshotError;
 use crate::loss::{LossKind, segmentation_loss};
 use crate::model::{UNet, UNetConfig};
-use crate::task::{Task, TensorSet, resize_image, resize_mask};
+use crate::task::{Task, TensorSet, resize_image, resize_mask, scaled_crops};
 use crate::weights::{Selection, Weight, Weights};
 
 /// Meta learning-rate schedule.
@@ -89,6 +89,16 @@ pub struct ReptileConfig {
     pub image_size: u32,
     /// Side of the square test input, pixels (paper: 360).
     pub test_image_size: u32,
+    /// Fixed-scale input instead of the paper's square resize (0: off, the paper). Images are
+    /// scaled by this factor with their aspect kept (640x360 at 0.4: 256x144); training and
+    /// adaptation take square crops of side `image_size` / `test_image_size` from the scaled
+    /// image (half of them around the part, see `task::scaled_crops`), and prediction runs on
+    /// the whole scaled image. A part gets the pixels of the scaled image, not of a squash of
+    /// the whole frame into `image_size`: 128 px crops at 0.4 see a 640x360 frame at twice
+    /// the linear resolution of a 128 px squash, for the same cost per training step.
+    pub input_scale: f64,
+    /// Crops per support image when `input_scale` is on.
+    pub crops_per_image: usize,
     /// Validate every this many iterations (paper: 1,000; 0: never).
     pub validate_every: u64,
     /// Validation tasks (paper: 50).
@@ -118,6 +128,8 @@ impl Default for ReptileConfig {
             augment: AugmentConfig::default(),
             image_size: 182,
             test_image_size: 360,
+            input_scale: 0.0,
+            crops_per_image: 4,
             validate_every: 1_000,
             validation_tasks: 50,
             checkpoint_every: 1_000,
@@ -158,6 +170,12 @@ impl ReptileConfig {
         }
         if self.image_size < 2 || self.test_image_size < 2 {
             return bad("reptile.image_size and test_image_size must be at least 2 pixels");
+        }
+        if !(self.input_scale.is_finite() && (0.0..=4.0).contains(&self.input_scale)) {
+            return bad("reptile.input_scale must be 0 (off) or a scale in (0, 4]");
+        }
+        if self.input_scale > 0.0 && self.crops_per_image == 0 {
+            return bad("reptile.crops_per_image must be at least 1 when input_scale is on");
         }
         if !(self.inner_adam.lr > 0.0 && self.inner_adam.eps > 0.0) {
             return bad("reptile.inner_adam.lr and eps must be positive");
@@ -539,18 +557,38 @@ pub fn adapt_task(
     let support = task.support_indices();
     let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
     let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
-    let (images, masks) = zoom_task(&images, &masks, &r.augment, &mut rng);
-    let (images, masks): (Vec<_>, Vec<_>) = images
-        .iter()
-        .zip(&masks)
-        .map(|(image, mask)| {
-            let (image, mask) = (
-                resize_image(image, r.image_size),
-                resize_mask(mask, r.image_size),
-            );
-            augment_pair(&image, &mask, &r.augment, &mut rng)
-        })
-        .unzip();
+    let (images, masks): (Vec<_>, Vec<_>) = if r.input_scale > 0.0 {
+        // Fixed scale: no zoom (it would change the scale); a scale jitter of +-19 % instead.
+        let scale = r.input_scale * 2f64.powf(rng.random_range(-0.25..=0.25));
+        let multiple = 1u32 << theta.depth();
+        let (images, masks) = scaled_crops(
+            &images,
+            &masks,
+            scale,
+            r.image_size,
+            r.crops_per_image,
+            multiple,
+            &mut rng,
+        );
+        images
+            .iter()
+            .zip(&masks)
+            .map(|(image, mask)| augment_pair(image, mask, &r.augment, &mut rng))
+            .unzip()
+    } else {
+        let (images, masks) = zoom_task(&images, &masks, &r.augment, &mut rng);
+        images
+            .iter()
+            .zip(&masks)
+            .map(|(image, mask)| {
+                let (image, mask) = (
+                    resize_image(image, r.image_size),
+                    resize_mask(mask, r.image_size),
+                );
+                augment_pair(&image, &mask, &r.augment, &mut rng)
+            })
+            .unzip()
+    };
     let set = TensorSet::new(&images, &masks, r.image_size, device);
     let result = inner_loop(
         theta.clone(),

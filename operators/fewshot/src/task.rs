@@ -6,6 +6,7 @@
 use burn::prelude::*;
 use image::imageops::{self, FilterType};
 use image::{GrayImage, RgbImage};
+use rand::Rng;
 
 use crate::error::FewshotError;
 
@@ -130,6 +131,70 @@ pub fn resize_mask(mask: &GrayImage, size: u32) -> GrayImage {
     }
 }
 
+/// The sides of a `width x height` image scaled by `scale` (aspect kept), each rounded to a
+/// multiple of `multiple` and at least one: the U-Net halves its input `depth` times.
+pub fn scaled_dims(width: u32, height: u32, scale: f64, multiple: u32) -> (u32, u32) {
+    let side = |v: u32| ((v as f64 * scale / multiple as f64).round() as u32).max(1) * multiple;
+    (side(width), side(height))
+}
+
+/// The training pairs of the fixed-scale input (`input_scale`): each pair scaled by `scale`
+/// (aspect kept, sides a multiple of `multiple`), then `per_image` square crops of side `size`
+/// (the scaled image's shorter side when that is less). Crops 0, 2, 4, ... are centred near a
+/// random pixel of the mask (within a quarter of the side), crops 1, 3, ... lie anywhere, so
+/// the model sees the part and the rest of the scene at the scale it will predict at.
+pub fn scaled_crops(
+    images: &[RgbImage],
+    masks: &[GrayImage],
+    scale: f64,
+    size: u32,
+    per_image: usize,
+    multiple: u32,
+    rng: &mut impl Rng,
+) -> (Vec<RgbImage>, Vec<GrayImage>) {
+    let mut out_images = Vec::with_capacity(images.len() * per_image);
+    let mut out_masks = Vec::with_capacity(images.len() * per_image);
+    for (image, mask) in images.iter().zip(masks) {
+        let (w, h) = scaled_dims(image.width(), image.height(), scale, multiple);
+        let image = imageops::resize(image, w, h, FilterType::CatmullRom);
+        // Where the part lies, from the full-size mask (a thin part may vanish when scaled).
+        let (fx, fy) = (
+            w as f64 / mask.width() as f64,
+            h as f64 / mask.height() as f64,
+        );
+        let part: Vec<(u32, u32)> = mask
+            .enumerate_pixels()
+            .filter(|p| p.2.0[0] > 0)
+            .map(|(x, y, _)| {
+                (
+                    ((x as f64 + 0.5) * fx) as u32,
+                    ((y as f64 + 0.5) * fy) as u32,
+                )
+            })
+            .collect();
+        let mask = imageops::resize(mask, w, h, FilterType::Nearest);
+        let side = size.min(w).min(h);
+        let origin = |centre: u32, extent: u32, rng: &mut dyn rand::RngCore| -> u32 {
+            let jitter = rng.random_range(-(side as i64) / 4..=(side as i64) / 4);
+            (centre as i64 + jitter - side as i64 / 2).clamp(0, (extent - side) as i64) as u32
+        };
+        for k in 0..per_image {
+            let (x0, y0) = if k % 2 == 0 && !part.is_empty() {
+                let (cx, cy) = part[rng.random_range(0..part.len())];
+                (origin(cx, w, rng), origin(cy, h, rng))
+            } else {
+                (
+                    rng.random_range(0..=w - side),
+                    rng.random_range(0..=h - side),
+                )
+            };
+            out_images.push(imageops::crop_imm(&image, x0, y0, side, side).to_image());
+            out_masks.push(imageops::crop_imm(&mask, x0, y0, side, side).to_image());
+        }
+    }
+    (out_images, out_masks)
+}
+
 /// Images (all `size x size`) as one tensor, RGB scaled to `[0, 1]`.
 ///
 /// # Shapes
@@ -229,6 +294,45 @@ mod tests {
             masks: vec![mask; n],
             split: Split::Paper,
         }
+    }
+
+    #[test]
+    fn scaled_crops_keep_the_scale_and_find_the_part() {
+        use rand::SeedableRng;
+        assert_eq!(scaled_dims(640, 360, 0.4, 16), (256, 144));
+        assert_eq!(
+            scaled_dims(10, 10, 0.01, 16),
+            (16, 16),
+            "at least one multiple"
+        );
+        // A 2x2 part in the corner of a 200x100 frame; at scale 0.5 the frame is 100x48 (x16).
+        let image = RgbImage::from_fn(200, 100, |x, y| Rgb([x as u8, y as u8, 0]));
+        let mut mask = GrayImage::new(200, 100);
+        for (x, y) in [(190, 4), (191, 4), (190, 5), (191, 5)] {
+            mask.put_pixel(x, y, Luma([255]));
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let (ims, ms) = scaled_crops(&[image.clone()], &[mask.clone()], 0.5, 32, 6, 16, &mut rng);
+        assert_eq!(ims.len(), 6);
+        assert!(
+            ims.iter()
+                .chain(std::iter::once(&ims[0]))
+                .all(|i| i.dimensions() == (32, 32))
+        );
+        for (k, m) in ms.iter().enumerate() {
+            assert_eq!(m.dimensions(), (32, 32));
+            if k % 2 == 0 {
+                // Crops around the part hold it, even where nearest-neighbour scaling keeps
+                // only one of its pixels.
+                assert!(
+                    m.as_raw().iter().any(|&v| v > 0),
+                    "crop {k} misses the part"
+                );
+            }
+        }
+        // The crop side shrinks to the scaled frame's shorter side.
+        let (ims, _) = scaled_crops(&[image], &[mask], 0.5, 64, 1, 16, &mut rng);
+        assert_eq!(ims[0].dimensions(), (48, 48));
     }
 
     #[test]
