@@ -29,13 +29,13 @@ pub struct AdaptConfig {
     pub steps: usize,
     /// Support pairs per step, drawn with replacement.
     pub inner_batch: usize,
-    /// Side of the square model input, pixels (with `input_scale`: the side of the crops
+    /// Side of the square model input, pixels (with `input_width`: the side of the crops
     /// adapted on).
     pub image_size: u32,
-    /// The run's fixed-scale input (`ReptileConfig::input_scale`; 0: the paper's square
+    /// The run's fixed-scale input (`ReptileConfig::input_width`; 0: the paper's square
     /// resize).
-    pub input_scale: f64,
-    /// Crops per support image when `input_scale` is on.
+    pub input_width: u32,
+    /// Crops per support image when `input_width` is on.
     pub crops_per_image: usize,
     /// Loss of the adaptation.
     pub loss: LossKind,
@@ -52,7 +52,7 @@ impl Default for AdaptConfig {
             steps: 60,
             inner_batch: 5,
             image_size: 360,
-            input_scale: 0.0,
+            input_width: 0,
             crops_per_image: 4,
             loss: LossKind::BceDice,
             threshold: 0.5,
@@ -68,7 +68,7 @@ impl AdaptConfig {
             steps: r.inner_steps_test,
             inner_batch: r.inner_batch,
             image_size: r.test_image_size,
-            input_scale: r.input_scale,
+            input_width: r.input_width,
             crops_per_image: r.crops_per_image,
             loss: r.loss,
             ..Self::default()
@@ -99,10 +99,10 @@ pub struct Prediction {
 pub struct AdaptedModel {
     /// The adapted U-Net (on an autodiff device: BatchNorm uses batch statistics).
     pub model: UNet,
-    /// Model input side, pixels (unused with `input_scale`).
+    /// Model input side, pixels (unused with `input_width`).
     pub image_size: u32,
-    /// Fixed-scale input: predict on the whole image scaled by this (0: square resize).
-    pub input_scale: f64,
+    /// Fixed-scale input: predict on the whole image resized to this width (0: square resize).
+    pub input_width: u32,
     /// Probability threshold.
     pub threshold: f32,
     /// The inner Adam after adaptation (its state may seed a re-adaptation).
@@ -147,11 +147,11 @@ pub fn adapt(
     }
     let device = device.clone().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let set = if config.input_scale > 0.0 {
+    let set = if config.input_width > 0 {
         let (images, masks) = scaled_crops(
             images,
             masks,
-            config.input_scale,
+            config.input_width as f64,
             config.image_size,
             config.crops_per_image.max(1),
             1 << meta.depth(),
@@ -173,7 +173,7 @@ pub fn adapt(
     Ok(AdaptedModel {
         model: result.model,
         image_size: config.image_size,
-        input_scale: config.input_scale,
+        input_width: config.input_width,
         threshold: config.threshold,
         adam,
         last_loss: result.last_loss,
@@ -249,10 +249,10 @@ impl AdaptedModel {
     /// Predict all `images` in one batch (BatchNorm normalises with the batch's statistics, as
     /// the reference predicts its query set); outputs have each input's size.
     pub fn predict(&self, images: &[RgbImage]) -> Result<Vec<Prediction>, FewshotError> {
-        if self.input_scale > 0.0 {
+        if self.input_width > 0 {
             let multiple = 1 << self.model.depth();
             predict_at(&self.model, images, self.threshold, |w, h| {
-                scaled_dims(w, h, self.input_scale, multiple)
+                scaled_dims(w, h, self.input_width as f64, multiple)
             })
         } else {
             predict(&self.model, images, self.image_size, self.threshold)
@@ -589,7 +589,7 @@ mod tests {
     #[test]
     fn fixed_scale_predicts_the_whole_scaled_frame() {
         let (model, device) = small();
-        // 40x24 frames at scale 0.5: 20x12 inputs (multiples of 4 for depth 2), 8 px crops.
+        // 40x24 frames at width 20: 20x12 inputs (multiples of 4 for depth 2), 8 px crops.
         let frames: Vec<RgbImage> = (0..3)
             .map(|i| RgbImage::from_fn(40, 24, |x, y| Rgb([(x * 6) as u8, (y * 10) as u8, i * 80])))
             .collect();
@@ -601,7 +601,7 @@ mod tests {
         let config = AdaptConfig {
             steps: 2,
             image_size: 8,
-            input_scale: 0.5,
+            input_width: 20,
             crops_per_image: 2,
             ..Default::default()
         };
@@ -614,7 +614,7 @@ mod tests {
             &device,
         )
         .unwrap();
-        assert_eq!(adapted.input_scale, 0.5);
+        assert_eq!(adapted.input_width, 20);
         // Two sizes in one call: each comes back at its own size.
         let other = RgbImage::from_pixel(24, 40, Rgb([9, 9, 9]));
         let out = adapted

@@ -558,7 +558,7 @@ mod tests {
         first.meta_iteration(&tasks).unwrap();
         save(&first, dir.path()).unwrap();
         let mut config = tiny_config();
-        config.reptile.input_scale = 0.5;
+        config.reptile.input_width = 64;
         config.reptile.seed = 99;
         let started = start_from(config.clone(), dir.path(), &device).unwrap();
         assert_eq!(started.iteration, 0);

@@ -89,15 +89,16 @@ pub struct ReptileConfig {
     pub image_size: u32,
     /// Side of the square test input, pixels (paper: 360).
     pub test_image_size: u32,
-    /// Fixed-scale input instead of the paper's square resize (0: off, the paper). Images are
-    /// scaled by this factor with their aspect kept (640x360 at 0.4: 256x144); training and
-    /// adaptation take square crops of side `image_size` / `test_image_size` from the scaled
-    /// image (half of them around the part, see `task::scaled_crops`), and prediction runs on
-    /// the whole scaled image. A part gets the pixels of the scaled image, not of a squash of
-    /// the whole frame into `image_size`: 128 px crops at 0.4 see a 640x360 frame at twice
-    /// the linear resolution of a 128 px squash, for the same cost per training step.
-    pub input_scale: f64,
-    /// Crops per support image when `input_scale` is on.
+    /// Fixed-scale input instead of the paper's square resize (0: off, the paper). Frames are
+    /// resized to this width with their aspect kept (256: 640x360 and 1280x720 frames alike
+    /// become 256x144, the same field of view at the same scale); training and adaptation
+    /// take square crops of side `image_size` / `test_image_size` from the resized frame (half
+    /// of them around the part, see `task::scaled_crops`), and prediction runs on the whole
+    /// resized frame. A part gets the pixels of the resized frame, not of a squash of the
+    /// whole frame into `image_size`: 128 px crops of a 256 px wide frame see it at twice the
+    /// linear resolution of a 128 px squash, for the same cost per training step.
+    pub input_width: u32,
+    /// Crops per support image when `input_width` is on.
     pub crops_per_image: usize,
     /// Validate every this many iterations (paper: 1,000; 0: never).
     pub validate_every: u64,
@@ -128,7 +129,7 @@ impl Default for ReptileConfig {
             augment: AugmentConfig::default(),
             image_size: 182,
             test_image_size: 360,
-            input_scale: 0.0,
+            input_width: 0,
             crops_per_image: 4,
             validate_every: 1_000,
             validation_tasks: 50,
@@ -171,11 +172,11 @@ impl ReptileConfig {
         if self.image_size < 2 || self.test_image_size < 2 {
             return bad("reptile.image_size and test_image_size must be at least 2 pixels");
         }
-        if !(self.input_scale.is_finite() && (0.0..=4.0).contains(&self.input_scale)) {
-            return bad("reptile.input_scale must be 0 (off) or a scale in (0, 4]");
+        if self.input_width > 8192 {
+            return bad("reptile.input_width must be 0 (off) or a width up to 8192 pixels");
         }
-        if self.input_scale > 0.0 && self.crops_per_image == 0 {
-            return bad("reptile.crops_per_image must be at least 1 when input_scale is on");
+        if self.input_width > 0 && self.crops_per_image == 0 {
+            return bad("reptile.crops_per_image must be at least 1 when input_width is on");
         }
         if !(self.inner_adam.lr > 0.0 && self.inner_adam.eps > 0.0) {
             return bad("reptile.inner_adam.lr and eps must be positive");
@@ -557,14 +558,14 @@ pub fn adapt_task(
     let support = task.support_indices();
     let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
     let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
-    let (images, masks): (Vec<_>, Vec<_>) = if r.input_scale > 0.0 {
+    let (images, masks): (Vec<_>, Vec<_>) = if r.input_width > 0 {
         // Fixed scale: no zoom (it would change the scale); a scale jitter of +-19 % instead.
-        let scale = r.input_scale * 2f64.powf(rng.random_range(-0.25..=0.25));
+        let width = r.input_width as f64 * 2f64.powf(rng.random_range(-0.25..=0.25));
         let multiple = 1u32 << theta.depth();
         let (images, masks) = scaled_crops(
             &images,
             &masks,
-            scale,
+            width,
             r.image_size,
             r.crops_per_image,
             multiple,

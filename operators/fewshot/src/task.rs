@@ -131,22 +131,23 @@ pub fn resize_mask(mask: &GrayImage, size: u32) -> GrayImage {
     }
 }
 
-/// The sides of a `width x height` image scaled by `scale` (aspect kept), each rounded to a
-/// multiple of `multiple` and at least one: the U-Net halves its input `depth` times.
-pub fn scaled_dims(width: u32, height: u32, scale: f64, multiple: u32) -> (u32, u32) {
+/// The sides of a `width x height` image resized to `target_width` (aspect kept), each rounded
+/// to a multiple of `multiple` and at least one: the U-Net halves its input `depth` times.
+pub fn scaled_dims(width: u32, height: u32, target_width: f64, multiple: u32) -> (u32, u32) {
+    let scale = target_width / width as f64;
     let side = |v: u32| ((v as f64 * scale / multiple as f64).round() as u32).max(1) * multiple;
     (side(width), side(height))
 }
 
-/// The training pairs of the fixed-scale input (`input_scale`): each pair scaled by `scale`
-/// (aspect kept, sides a multiple of `multiple`), then `per_image` square crops of side `size`
+/// The training pairs of the fixed-scale input (`input_width`): each pair resized to
+/// `target_width` (aspect kept, sides a multiple of `multiple`), then `per_image` square crops of side `size`
 /// (the scaled image's shorter side when that is less). Crops 0, 2, 4, ... are centred near a
 /// random pixel of the mask (within a quarter of the side), crops 1, 3, ... lie anywhere, so
 /// the model sees the part and the rest of the scene at the scale it will predict at.
 pub fn scaled_crops(
     images: &[RgbImage],
     masks: &[GrayImage],
-    scale: f64,
+    target_width: f64,
     size: u32,
     per_image: usize,
     multiple: u32,
@@ -155,7 +156,7 @@ pub fn scaled_crops(
     let mut out_images = Vec::with_capacity(images.len() * per_image);
     let mut out_masks = Vec::with_capacity(images.len() * per_image);
     for (image, mask) in images.iter().zip(masks) {
-        let (w, h) = scaled_dims(image.width(), image.height(), scale, multiple);
+        let (w, h) = scaled_dims(image.width(), image.height(), target_width, multiple);
         let image = imageops::resize(image, w, h, FilterType::CatmullRom);
         // Where the part lies, from the full-size mask (a thin part may vanish when scaled).
         let (fx, fy) = (
@@ -299,20 +300,29 @@ mod tests {
     #[test]
     fn scaled_crops_keep_the_scale_and_find_the_part() {
         use rand::SeedableRng;
-        assert_eq!(scaled_dims(640, 360, 0.4, 16), (256, 144));
+        assert_eq!(scaled_dims(640, 360, 256.0, 16), (256, 144));
+        assert_eq!(scaled_dims(1280, 720, 256.0, 16), (256, 144));
         assert_eq!(
-            scaled_dims(10, 10, 0.01, 16),
+            scaled_dims(10, 10, 0.1, 16),
             (16, 16),
             "at least one multiple"
         );
-        // A 2x2 part in the corner of a 200x100 frame; at scale 0.5 the frame is 100x48 (x16).
+        // A 2x2 part in the corner of a 200x100 frame; at width 100 the frame is 100x48 (x16).
         let image = RgbImage::from_fn(200, 100, |x, y| Rgb([x as u8, y as u8, 0]));
         let mut mask = GrayImage::new(200, 100);
         for (x, y) in [(190, 4), (191, 4), (190, 5), (191, 5)] {
             mask.put_pixel(x, y, Luma([255]));
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let (ims, ms) = scaled_crops(&[image.clone()], &[mask.clone()], 0.5, 32, 6, 16, &mut rng);
+        let (ims, ms) = scaled_crops(
+            &[image.clone()],
+            &[mask.clone()],
+            100.0,
+            32,
+            6,
+            16,
+            &mut rng,
+        );
         assert_eq!(ims.len(), 6);
         assert!(
             ims.iter()
@@ -331,7 +341,7 @@ mod tests {
             }
         }
         // The crop side shrinks to the scaled frame's shorter side.
-        let (ims, _) = scaled_crops(&[image], &[mask], 0.5, 64, 1, 16, &mut rng);
+        let (ims, _) = scaled_crops(&[image], &[mask], 100.0, 64, 1, 16, &mut rng);
         assert_eq!(ims[0].dimensions(), (48, 48));
     }
 
