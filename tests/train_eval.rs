@@ -35,6 +35,7 @@ fn train_resume_and_eval_on_shards() {
         out: run.clone(),
         config: Some(config.clone()),
         resume: false,
+        init: None,
         until: Some(1),
         device: gasflow_fewshot::Device::flex(),
     };
@@ -197,5 +198,95 @@ fn train_resume_and_eval_on_shards() {
         .unwrap_err()
         .to_string();
         assert!(e.contains("validation tasks"), "{e}");
+    }
+}
+
+/// A fixed-width run (`input_width`, crops) started with `--init` from another run's weights:
+/// it trains and validates through the crops, and eval predicts whole frames at that width,
+/// masks back at the image's size.
+#[test]
+fn fixed_width_run_from_another_runs_weights() {
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join("gas");
+    common::write_gas_shards(&data, 32, [4, 2, 2]);
+    let config = |extra: &str, name: &str| {
+        let path = root.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                r#"{{"model": {{"base_width": 2, "depth": 2, "in_channels": 3}},
+                    "reptile": {{"iterations": 2, "meta_batch": 2, "inner_steps": 2,
+                                 "inner_steps_val": 2, "inner_steps_test": 2, "image_size": 16,
+                                 "test_image_size": 16, "validate_every": 1, "validation_tasks": 1,
+                                 "checkpoint_every": 1{extra}}}}}"#
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let base = TrainArgs {
+        shards: data.clone(),
+        out: root.path().join("base"),
+        config: Some(config("", "base.json")),
+        resume: false,
+        init: None,
+        until: Some(1),
+        device: gasflow_fewshot::Device::flex(),
+    };
+    run_train(&base).unwrap();
+    let wide = TrainArgs {
+        out: root.path().join("wide"),
+        config: Some(config(
+            r#", "input_width": 24, "crops_per_image": 2"#,
+            "wide.json",
+        )),
+        init: Some(base.out.clone()),
+        until: None,
+        ..base.clone()
+    };
+    run_train(&wide).unwrap();
+    let log = std::fs::read_to_string(wide.out.join("train-log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 2, "a new run counts from 0: {log}");
+    assert!(log.contains("val_miou"), "{log}");
+    // --init names a run; another U-Net is refused with both widths named.
+    let other_config = root.path().join("other.json");
+    std::fs::write(
+        &other_config,
+        r#"{"model": {"base_width": 4, "depth": 2}, "reptile": {"iterations": 1}}"#,
+    )
+    .unwrap();
+    let other = TrainArgs {
+        out: root.path().join("other"),
+        config: Some(other_config),
+        ..wide.clone()
+    };
+    let e = format!("{:#}", run_train(&other).unwrap_err());
+    assert!(e.contains("--init") && e.contains("base width 2"), "{e}");
+
+    let masks = root.path().join("masks");
+    run_eval(&EvalArgs {
+        run: vec![wide.out.clone()],
+        shards: data,
+        shots: vec![5],
+        outlier_elim: false,
+        split: Some("test".into()),
+        steps: Some(2),
+        image_size: None,
+        support_first: None,
+        masks_out: Some(masks.clone()),
+        json: None,
+        quiet: true,
+        device: gasflow_fewshot::Device::flex(),
+    })
+    .unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(wide.out.join("eval-test.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["adaptation"]["input_width"], 24);
+    let index = std::fs::read_to_string(masks.join("index.jsonl")).unwrap();
+    for line in index.lines() {
+        let line: serde_json::Value = serde_json::from_str(line).unwrap();
+        let mask = image::open(masks.join(line["mask"].as_str().unwrap())).unwrap();
+        assert_eq!((mask.width(), mask.height()), (32, 32));
     }
 }
