@@ -1,23 +1,31 @@
-//! The shipped meta-checkpoint (`models/gas-small`) loads with this code, is the run its README
-//! describes, and adapts and predicts: a format change that would orphan it fails here.
+//! The shipped meta-checkpoints (`models/gas-small`, `models/parts-w256`) load with this code,
+//! are the runs their READMEs describe, and adapt and predict: a format change that would
+//! orphan them fails here.
 
 use gasflow_fewshot::adapt::{AdaptConfig, adapt};
+use gasflow_fewshot::checkpoint::Loaded;
 use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
 use gasflow_fewshot::{Device, checkpoint};
 
-#[test]
-fn the_shipped_checkpoint_loads_adapts_and_predicts() {
-    let run = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/gas-small");
+/// Loads `models/NAME`, checks its iteration, base width and log, adapts 2 steps on a small
+/// generated task and predicts masks of the input's size.
+fn loads_adapts_and_predicts(name: &str, iteration: u64, base_width: usize) -> Loaded {
+    let run = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models")
+        .join(name);
     let device = Device::flex();
-    let loaded = checkpoint::load(&run, &device).expect("models/gas-small loads");
-    assert_eq!(loaded.iteration, 150);
+    let loaded = checkpoint::load(&run, &device).unwrap_or_else(|e| panic!("{name} loads: {e}"));
+    assert_eq!(loaded.iteration, iteration);
     assert_eq!(
         (loaded.config.model.base_width, loaded.config.model.depth),
-        (8, 4)
+        (base_width, 4)
     );
-    assert_eq!(loaded.config.reptile.test_image_size, 96);
     let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
-    assert_eq!(log.lines().count(), 150, "one log line per iteration");
+    assert_eq!(
+        log.lines().count() as u64,
+        iteration,
+        "one log line per iteration"
+    );
 
     let task = &generate_tasks(
         &SyntheticTasks {
@@ -45,5 +53,22 @@ fn the_shipped_checkpoint_loads_adapts_and_predicts() {
             .probability
             .iter()
             .all(|p| (0.0..=1.0).contains(p))
+    );
+    loaded
+}
+
+#[test]
+fn the_shipped_checkpoint_loads_adapts_and_predicts() {
+    let loaded = loads_adapts_and_predicts("gas-small", 150, 8);
+    assert_eq!(loaded.config.reptile.test_image_size, 96);
+}
+
+#[test]
+fn the_part_task_checkpoint_at_a_fixed_width_loads_adapts_and_predicts() {
+    let loaded = loads_adapts_and_predicts("parts-w256", 412, 16);
+    let r = &loaded.config.reptile;
+    assert_eq!(
+        (r.input_width, r.image_size, r.test_image_size),
+        (256, 128, 128)
     );
 }
