@@ -41,7 +41,8 @@ pub struct EvalArgs {
     pub steps: Option<usize>,
     /// Side of the square input the support and query images are resized to for adaptation
     /// and prediction (default: the run's `test_image_size`; the paper trains at 182 px and
-    /// tests at 360 px, the U-Net being fully convolutional).
+    /// tests at 360 px, the U-Net being fully convolutional). A run with `input_width` adapts
+    /// on crops of this side and predicts whole frames at its width.
     #[arg(long, value_name = "PIXELS", value_parser = clap::value_parser!(u32).range(1..))]
     pub image_size: Option<u32>,
     /// Support = images 0..N, query = the rest, for every task. Default: the custom set's

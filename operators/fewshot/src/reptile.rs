@@ -559,7 +559,7 @@ pub fn adapt_task(
     let images: Vec<_> = support.iter().map(|&i| task.images[i].clone()).collect();
     let masks: Vec<_> = support.iter().map(|&i| task.masks[i].clone()).collect();
     let (images, masks): (Vec<_>, Vec<_>) = if r.input_width > 0 {
-        // Fixed scale: no zoom (it would change the scale); a scale jitter of +-19 % instead.
+        // Fixed scale: no zoom (it would change the scale); a width jitter of +-19 % instead.
         let width = r.input_width as f64 * 2f64.powf(rng.random_range(-0.25..=0.25));
         let multiple = 1u32 << theta.depth();
         let (images, masks) = scaled_crops(

@@ -140,10 +140,11 @@ pub fn scaled_dims(width: u32, height: u32, target_width: f64, multiple: u32) ->
 }
 
 /// The training pairs of the fixed-scale input (`input_width`): each pair resized to
-/// `target_width` (aspect kept, sides a multiple of `multiple`), then `per_image` square crops of side `size`
-/// (the scaled image's shorter side when that is less). Crops 0, 2, 4, ... are centred near a
-/// random pixel of the mask (within a quarter of the side), crops 1, 3, ... lie anywhere, so
-/// the model sees the part and the rest of the scene at the scale it will predict at.
+/// `target_width` (aspect kept, sides a multiple of `multiple`), then `per_image` square crops
+/// of side `size` (the scaled image's shorter side when that is less). Crops 0, 2, 4, ... are
+/// centred near a random pixel of the mask (within a quarter of the side), crops 1, 3, ... lie
+/// anywhere, so the model sees the part and the rest of the scene at the scale it will
+/// predict at.
 pub fn scaled_crops(
     images: &[RgbImage],
     masks: &[GrayImage],
