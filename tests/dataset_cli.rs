@@ -3,13 +3,41 @@
 use clap::{CommandFactory, Parser};
 use gasflow::cli::dataset::{DatasetCommand, run};
 use gasflow_datasets::custom::{CustomConfig, TASKS, build};
-use gasflow_datasets::gas::shards::for_each_task;
+use gasflow_datasets::gas::shards::{TaskImage, for_each_task};
 use gasflow_datasets::graspnet::read_label_png;
 
 #[derive(Parser)]
 struct Cli {
     #[command(subcommand)]
     cmd: DatasetCommand,
+}
+
+/// A shard image's mask, decoded.
+fn decoded_mask(im: &TaskImage) -> Vec<u8> {
+    image::load_from_memory(&im.mask_png)
+        .unwrap()
+        .to_luma8()
+        .into_raw()
+}
+
+/// The mask an image of generated root `root` should carry: 255 where the frame's label shows
+/// the image's object and its part label is `part` (part index + 1).
+fn expected_mask(root: &std::path::Path, im: &TaskImage, part: u8) -> Vec<u8> {
+    let cam = root.join(format!("scenes/scene_{:04}/kinect", im.scene));
+    let label = read_label_png(&cam.join(format!("label/{:04}.png", im.frame))).unwrap();
+    let parts = read_label_png(&cam.join(format!("gasflow_parts/{:04}.png", im.frame))).unwrap();
+    label
+        .data
+        .iter()
+        .zip(&parts.data)
+        .map(|(&l, &p)| {
+            if l as u32 == im.object + 1 && p == part {
+                255
+            } else {
+                0
+            }
+        })
+        .collect()
 }
 
 #[test]
@@ -33,8 +61,7 @@ fn custom_set_from_part_labels() {
         let kind = TASKS.iter().find(|(n, _)| *n == t.task_name).unwrap().1;
         let part = kind.grasp_part().unwrap() + 1;
         let (support, query) = t.images.split_at(10);
-        let set = |images: &[gasflow_datasets::gas::shards::TaskImage],
-                   of: fn(&gasflow_datasets::gas::shards::TaskImage) -> u32| {
+        let set = |images: &[TaskImage], of: fn(&TaskImage) -> u32| {
             images
                 .iter()
                 .map(of)
@@ -49,29 +76,10 @@ fn custom_set_from_part_labels() {
         assert!(set(query, |i| i.scene).is_disjoint(&set(support, |i| i.scene)));
         assert!(set(query, |i| i.object).is_disjoint(&set(support, |i| i.object)));
         for im in &t.images {
-            let cam = dir
-                .path()
-                .join(format!("graspnet/scenes/scene_{:04}/kinect", im.scene));
-            let label = read_label_png(&cam.join(format!("label/{:04}.png", im.frame))).unwrap();
-            let parts =
-                read_label_png(&cam.join(format!("gasflow_parts/{:04}.png", im.frame))).unwrap();
-            let mask = image::load_from_memory(&im.mask_png)
-                .unwrap()
-                .to_luma8()
-                .into_raw();
-            let want: Vec<u8> = label
-                .data
-                .iter()
-                .zip(&parts.data)
-                .map(|(&l, &p)| {
-                    if l as u32 == im.object + 1 && p == part {
-                        255
-                    } else {
-                        0
-                    }
-                })
-                .collect();
-            assert_eq!(mask, want);
+            assert_eq!(
+                decoded_mask(im),
+                expected_mask(&dir.path().join("graspnet"), im, part)
+            );
             assert!(im.mask_area > 0);
         }
         names.push(t.task_name);
@@ -256,29 +264,12 @@ fn part_tasks_across_scenes() {
                 let pf = gasflow_datasets::synth::read_parts(&parts_file).unwrap();
                 assert_eq!(pf.kind.name(), kind, "{}", t.task_id);
                 let value = pf.parts.iter().position(|p| p == part).unwrap() as u8 + 1;
-                let cam = root.join(format!("scenes/scene_{:04}/kinect", im.scene));
-                let label =
-                    read_label_png(&cam.join(format!("label/{:04}.png", im.frame))).unwrap();
-                let part_img =
-                    read_label_png(&cam.join(format!("gasflow_parts/{:04}.png", im.frame)))
-                        .unwrap();
-                let mask = image::load_from_memory(&im.mask_png)
-                    .unwrap()
-                    .to_luma8()
-                    .into_raw();
-                let want: Vec<u8> = label
-                    .data
-                    .iter()
-                    .zip(&part_img.data)
-                    .map(|(&l, &p)| {
-                        if l as u32 == im.object + 1 && p == value {
-                            255
-                        } else {
-                            0
-                        }
-                    })
-                    .collect();
-                assert_eq!(mask, want, "{}", t.task_id);
+                assert_eq!(
+                    decoded_mask(im),
+                    expected_mask(&root, im, value),
+                    "{}",
+                    t.task_id
+                );
                 assert!(im.mask_area > 0);
             }
             names.insert(t.task_name.clone());

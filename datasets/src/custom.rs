@@ -16,10 +16,11 @@ use crate::gas::shards::{
     MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
     sha256_file, write_manifest,
 };
-use crate::graspnet::{GraspNetRoot, SceneCamera, read_label_png};
+use crate::graspnet::{GraspNetRoot, SceneCamera};
 use crate::synth::objects::ObjectKind;
 use crate::synth::{
-    CAMERA, Model, SynthConfig, build_model, parts_path, write_models, write_scene,
+    CAMERA, Model, SynthConfig, build_model, part_mask, read_frame_labels, write_models,
+    write_scene,
 };
 use crate::{DatasetError, Progress, Silent};
 
@@ -305,26 +306,8 @@ impl SceneMaker<'_> {
         let cam = SceneCamera::open(&self.root.scene_dir(scene_no), CAMERA)?;
         let mut views = Vec::new();
         for &f in &cam.frames {
-            let label = read_label_png(&cam.dir.join("label").join(format!("{f:04}.png")))?;
-            let parts = read_label_png(&parts_path(&cam.dir, f))?;
-            if parts.data.len() != label.data.len() {
-                return Err(DatasetError::invalid(
-                    parts_path(&cam.dir, f),
-                    "part label size differs from the label image",
-                ));
-            }
-            let mask: Vec<u8> = label
-                .data
-                .iter()
-                .zip(&parts.data)
-                .map(|(&l, &p)| {
-                    if l as u32 == tool.id + 1 && p == grasp_part {
-                        255
-                    } else {
-                        0
-                    }
-                })
-                .collect();
+            let (label, parts) = read_frame_labels(&cam.dir, f)?;
+            let mask = part_mask(&label, &parts, tool.id, grasp_part);
             let area = mask.iter().filter(|&&v| v != 0).count();
             if (area as f64) >= self.cfg.min_area_fraction * label.data.len() as f64 {
                 views.push(View {
@@ -347,18 +330,40 @@ fn task_image(
     tool: u32,
     view: View,
 ) -> Result<TaskImage, DatasetError> {
-    let rgb_path = cam.rgb_path(view.frame);
+    part_task_image(
+        scene,
+        cam,
+        CAMERA,
+        tool,
+        view.frame,
+        (view.width, view.height),
+        &view.mask,
+    )
+}
+
+/// The shard row of frame `frame` of scene `scene` (seen by `cam`, folder `camera`) with the
+/// part mask `mask` (`width x height`, 0 / 255) of object `object`.
+pub(crate) fn part_task_image(
+    scene: u32,
+    cam: &SceneCamera,
+    camera: &str,
+    object: u32,
+    frame: u32,
+    (width, height): (u32, u32),
+    mask: &[u8],
+) -> Result<TaskImage, DatasetError> {
+    let rgb_path = cam.rgb_path(frame);
     Ok(TaskImage {
         scene,
-        frame: view.frame,
-        object: tool,
-        camera: CAMERA.into(),
-        width: view.width,
-        height: view.height,
+        frame,
+        object,
+        camera: camera.into(),
+        width,
+        height,
         intrinsics: cam.intrinsics,
-        camera_pose: cam.pose(view.frame)?,
+        camera_pose: cam.pose(frame)?,
         image_png: std::fs::read(&rgb_path).map_err(|e| DatasetError::io(&rgb_path, e))?,
-        mask_png: encode_gray_png(view.width, view.height, &view.mask),
-        mask_area: view.area as u32,
+        mask_png: encode_gray_png(width, height, mask),
+        mask_area: mask.iter().filter(|&&m| m != 0).count() as u32,
     })
 }

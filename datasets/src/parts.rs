@@ -18,15 +18,16 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::custom::part_task_image;
 use crate::gas::shards::{
-    MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, encode_gray_png,
-    sha256_file, write_manifest,
+    MANIFEST_FORMAT, Manifest, ShardEntry, ShardWriter, Task, TaskImage, sha256_file,
+    write_manifest,
 };
 use crate::gas::{SplitRule, assign_splits};
 use crate::graspnet::scene::read_object_id_list;
-use crate::graspnet::{GraspNetRoot, SceneCamera, read_label_png};
+use crate::graspnet::{GraspNetRoot, SceneCamera};
 use crate::synth::objects::ObjectKind;
-use crate::synth::{PARTS_DIR, parts_path, read_parts};
+use crate::synth::{PARTS_DIR, part_mask, read_frame_labels, read_parts};
 use crate::{DatasetError, Progress};
 
 /// Part-task settings.
@@ -249,20 +250,11 @@ fn scene_views(
     kinds: &BTreeMap<u32, ObjectKind>,
     cfg: &PartsConfig,
 ) -> Result<Vec<View>, DatasetError> {
-    let dir = root.scene_dir(scene);
-    let objects = read_object_id_list(&dir.join("object_id_list.txt"))?;
-    let cam = SceneCamera::open(&dir, &cfg.camera)?;
+    let cam = SceneCamera::open(&root.scene_dir(scene), &cfg.camera)?;
     // (object, part) -> (frame, area) of every frame that shows it.
     let mut areas: BTreeMap<(u32, u8), Vec<(u32, usize)>> = BTreeMap::new();
     for &f in &cam.frames {
-        let label = read_label_png(&cam.dir.join("label").join(format!("{f:04}.png")))?;
-        let parts = read_label_png(&parts_path(&cam.dir, f))?;
-        if parts.data.len() != label.data.len() {
-            return Err(DatasetError::invalid(
-                parts_path(&cam.dir, f),
-                "part label size differs from the label image",
-            ));
-        }
+        let (label, parts) = read_frame_labels(&cam.dir, f)?;
         let min = cfg.min_area_fraction * label.data.len() as f64;
         let mut counts: BTreeMap<(u32, u8), usize> = BTreeMap::new();
         for (&l, &p) in label.data.iter().zip(&parts.data) {
@@ -271,11 +263,7 @@ fn scene_views(
             }
         }
         for ((object, part), n) in counts {
-            let Some(kind) = objects
-                .contains(&object)
-                .then(|| kinds.get(&object))
-                .flatten()
-            else {
+            let Some(kind) = kinds.get(&object) else {
                 continue;
             };
             if (part as usize) <= kind.parts().len() && n as f64 >= min {
@@ -351,34 +339,17 @@ fn draw_task(views: &[View], n: usize, rng: &mut StdRng) -> Option<Vec<View>> {
 /// The shard row of one view: the frame's RGB and the object's part mask.
 fn task_image(root: &GraspNetRoot, camera: &str, v: &View) -> Result<TaskImage, DatasetError> {
     let cam = SceneCamera::open(&root.scene_dir(v.scene), camera)?;
-    let label = read_label_png(&cam.dir.join("label").join(format!("{:04}.png", v.frame)))?;
-    let parts = read_label_png(&parts_path(&cam.dir, v.frame))?;
-    let mask: Vec<u8> = label
-        .data
-        .iter()
-        .zip(&parts.data)
-        .map(|(&l, &p)| {
-            if l as u32 == v.object + 1 && p == v.part {
-                255
-            } else {
-                0
-            }
-        })
-        .collect();
-    let rgb_path = cam.rgb_path(v.frame);
-    Ok(TaskImage {
-        scene: v.scene,
-        frame: v.frame,
-        object: v.object,
-        camera: camera.into(),
-        width: label.width,
-        height: label.height,
-        intrinsics: cam.intrinsics,
-        camera_pose: cam.pose(v.frame)?,
-        image_png: std::fs::read(&rgb_path).map_err(|e| DatasetError::io(&rgb_path, e))?,
-        mask_area: mask.iter().filter(|&&m| m != 0).count() as u32,
-        mask_png: encode_gray_png(label.width, label.height, &mask),
-    })
+    let (label, parts) = read_frame_labels(&cam.dir, v.frame)?;
+    let mask = part_mask(&label, &parts, v.object, v.part);
+    part_task_image(
+        v.scene,
+        &cam,
+        camera,
+        v.object,
+        v.frame,
+        (label.width, label.height),
+        &mask,
+    )
 }
 
 /// FNV-1a, a stable seed from a name.

@@ -9,6 +9,7 @@ use super::progress::Bars;
 
 use gasflow_datasets::custom::CustomConfig;
 use gasflow_datasets::gas::mask::BlurVariant;
+use gasflow_datasets::gas::shards::ShardEntry;
 use gasflow_datasets::gas::{GasConfig, Part, SplitRule};
 use gasflow_datasets::parts::PartsConfig;
 use gasflow_datasets::synth::SynthConfig;
@@ -319,6 +320,17 @@ fn parse_range(s: &str) -> anyhow::Result<(u32, u32)> {
     Ok((a, b))
 }
 
+/// One line per shard written, then where the manifest is.
+fn print_shards(shards: &[ShardEntry], manifest: &std::path::Path) {
+    for s in shards {
+        println!(
+            "{}  {:>5} tasks {:>6} images  {}",
+            s.name, s.tasks, s.rows, s.split
+        );
+    }
+    println!("manifest: {}", manifest.display());
+}
+
 /// Runs one dataset verb.
 pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
     match cmd {
@@ -407,13 +419,7 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                     )
                 }
             };
-            for s in &shards {
-                println!(
-                    "{}  {:>5} tasks {:>6} images  {}",
-                    s.name, s.tasks, s.rows, s.split
-                );
-            }
-            println!("manifest: {}", a.out.join(manifest).display());
+            print_shards(&shards, &a.out.join(manifest));
         }
         DatasetCommand::Merge(a) => {
             let out = a.out.clone().unwrap_or_else(|| a.parts[0].clone());
@@ -460,17 +466,9 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
             };
             let m = gasflow_datasets::parts::build(&a.graspnet, &a.out, &cfg, &Bars::new(!a.quiet))
                 .with_context(|| format!("building part tasks from {}", a.graspnet.display()))?;
-            for s in &m.shards {
-                println!(
-                    "{}  {:>5} tasks {:>6} images  {}",
-                    s.name, s.tasks, s.rows, s.split
-                );
-            }
-            println!(
-                "manifest: {}",
-                a.out
-                    .join(gasflow_datasets::gas::shards::MANIFEST_NAME)
-                    .display()
+            print_shards(
+                &m.shards,
+                &a.out.join(gasflow_datasets::gas::shards::MANIFEST_NAME),
             );
         }
         DatasetCommand::Inspect(a) => {

@@ -82,7 +82,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
             other => anyhow::Error::from(other),
         })?;
     if let Some(init) = &args.init {
-        learner = checkpoint::start_from(learner.config.clone(), init, &device)
+        learner = checkpoint::start_from(learner, init, &device)
             .with_context(|| format!("--init {}", init.display()))?;
     }
     std::fs::create_dir_all(&args.out)

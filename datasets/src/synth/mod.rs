@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::graspnet::annotation::{ObjectAnnotation, matrix_to_quat, write_annotations};
 use crate::graspnet::grasp_label::{GraspLabels, write_collision_labels, write_grasp_labels};
 use crate::graspnet::npy::write_f64_array;
-use crate::graspnet::scene::{FrameMeta, write_meta};
+use crate::graspnet::scene::{FrameMeta, LabelImage, read_label_png, write_meta};
 use crate::graspnet::{GraspNetRoot, Mesh, read_ply, write_ply};
 use crate::{DatasetError, Progress};
 use grasps::{LabelConfig, label_model, sample_surface, scene_collision};
@@ -981,6 +981,43 @@ pub fn parts_path(scene_camera_dir: &Path, frame: u32) -> PathBuf {
     scene_camera_dir
         .join(PARTS_DIR)
         .join(format!("{frame:04}.png"))
+}
+
+/// A generated frame's object labels (`label/`, object id + 1) and part labels
+/// (`gasflow_parts/`, part index + 1), checked to be one size.
+pub fn read_frame_labels(
+    scene_camera_dir: &Path,
+    frame: u32,
+) -> Result<(LabelImage, LabelImage), DatasetError> {
+    let label = read_label_png(
+        &scene_camera_dir
+            .join("label")
+            .join(format!("{frame:04}.png")),
+    )?;
+    let parts = read_label_png(&parts_path(scene_camera_dir, frame))?;
+    if parts.data.len() != label.data.len() {
+        return Err(DatasetError::invalid(
+            parts_path(scene_camera_dir, frame),
+            "part label size differs from the label image",
+        ));
+    }
+    Ok((label, parts))
+}
+
+/// 255 where a pixel shows part label `part` (part index + 1) of object `object`, else 0.
+pub fn part_mask(label: &LabelImage, parts: &LabelImage, object: u32, part: u8) -> Vec<u8> {
+    label
+        .data
+        .iter()
+        .zip(&parts.data)
+        .map(|(&l, &p)| {
+            if l as u32 == object + 1 && p == part {
+                255
+            } else {
+                0
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -436,16 +436,17 @@ pub fn open_run(
     Ok(MetaLearner::new(config, device)?)
 }
 
-/// A new run of `config` that starts from the meta-weights and inner Adam state of the run
-/// (or checkpoint file) `init` instead of a random initialisation: another task set, input
-/// scale or schedule on top of what a run has learnt. Iterations count from 0. The U-Net of
-/// `config` must be the one `init` holds.
+/// The new run `learner` (iteration 0, its own config and random stream) with the meta-weights
+/// and inner Adam state of the run (or checkpoint file) `init` instead of its random
+/// initialisation: another task set, input width or schedule on top of what a run has learnt.
+/// The U-Net of its config must be the one `init` holds.
 pub fn start_from(
-    config: TrainConfig,
+    mut learner: MetaLearner,
     init: &Path,
     device: &Device,
 ) -> Result<MetaLearner, FewshotError> {
     let loaded = load(init, device)?;
+    let config = &learner.config;
     if loaded.config.model != config.model {
         return Err(FewshotError::IncompatibleCheckpoint {
             path: checkpoint_path(init),
@@ -460,7 +461,6 @@ pub fn start_from(
             ),
         });
     }
-    let mut learner = MetaLearner::new(config, device)?;
     learner.model = loaded.model;
     learner.adam = loaded.adam;
     Ok(learner)
@@ -560,7 +560,8 @@ mod tests {
         let mut config = tiny_config();
         config.reptile.input_width = 64;
         config.reptile.seed = 99;
-        let started = start_from(config.clone(), dir.path(), &device).unwrap();
+        let new = |config: &TrainConfig| MetaLearner::new(config.clone(), &device).unwrap();
+        let started = start_from(new(&config), dir.path(), &device).unwrap();
         assert_eq!(started.iteration, 0);
         assert_eq!(started.config, config);
         let a = Weights::of(&first.model, Selection::Parameters);
@@ -573,7 +574,7 @@ mod tests {
             first.adam.state["outc.weight"].step
         );
         config.model = UNetConfig::new().with_base_width(8).with_depth(2);
-        let err = start_from(config, dir.path(), &device)
+        let err = start_from(new(&config), dir.path(), &device)
             .err()
             .unwrap()
             .to_string();
