@@ -245,11 +245,8 @@ fn per_iteration_weights_do_not_depend_on_the_workers() {
     for workers in [1, 2, 3] {
         let run = root.path().join(format!("workers-{workers}"));
         let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
-        // Workers first: a worker whose process came up only after this short run ended
-        // would wait out its startup timeout for a coordinator that is gone (seen on a loaded
-        // machine). A worker started first waits for the coordinator instead.
-        let children: Vec<Child> = (0..workers).map(|_| spawn(&file, Some("worker"))).collect();
         let coordinator = spawn(&file, Some("coordinator"));
+        let children: Vec<Child> = (0..workers).map(|_| spawn(&file, Some("worker"))).collect();
         finish(coordinator);
         for child in children {
             finish(child);
