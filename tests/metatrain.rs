@@ -46,16 +46,25 @@ fn write_dataflow(
     config: &Path,
     port: u16,
     resume: bool,
+    min_workers: usize,
 ) -> PathBuf {
-    let text = shipped_dataflow("metatrain.yaml", shards, run, config, resume)
+    let text = shipped_dataflow("metatrain.yaml", shards, run, config, resume, min_workers)
         .replace("7460", &port.to_string());
     let path = dir.join(format!("metatrain-{port}-{resume}.yaml"));
     std::fs::write(&path, text).unwrap();
     path
 }
 
-/// Shipped dataflow `name` with its data paths replaced and `resume` set as given.
-fn shipped_dataflow(name: &str, shards: &Path, run: &Path, config: &Path, resume: bool) -> String {
+/// Shipped dataflow `name` with its data paths replaced, and `resume` and `min_workers` set as
+/// given (a run that waits for all its workers cannot end before a late one joins).
+fn shipped_dataflow(
+    name: &str,
+    shards: &Path,
+    run: &Path,
+    config: &Path,
+    resume: bool,
+    min_workers: usize,
+) -> String {
     let shipped = std::fs::read_to_string(repo().join("dataflows").join(name)).unwrap();
     let text = shipped
         .replace("shards: data/gas", &format!("shards: {}", shards.display()))
@@ -64,7 +73,10 @@ fn shipped_dataflow(name: &str, shards: &Path, run: &Path, config: &Path, resume
             "config: models/train-configs/b16-128px-per-iteration.json",
             &format!("config: {}", config.display()),
         )
-        .replace("resume: false", &format!("resume: {resume}"))
+        .replace(
+            "resume: false",
+            &format!("resume: {resume}\n      min_workers: {min_workers}"),
+        )
         // A worker that joins a run as it ends misses its end: it stops 10 s later.
         .replace(
             &format!("{{ shards: {} }}", shards.display()),
@@ -159,7 +171,7 @@ fn one_carried_worker_equals_gasflow_train() {
     train_locally(&shards, &local, &config);
 
     let run = root.path().join("distributed");
-    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 1);
     // All in one process: the coordinator and one worker.
     finish(spawn(&file, None));
     assert_same_weights(&local, &run);
@@ -198,7 +210,7 @@ fn two_workers_through_the_deployment_s_router_end_on_gasflow_train_s_weights() 
     let file = root.path().join("metatrain-cloud.yaml");
     std::fs::write(
         &file,
-        shipped_dataflow("metatrain-cloud.yaml", &shards, &run, &config, false),
+        shipped_dataflow("metatrain-cloud.yaml", &shards, &run, &config, false, 2),
     )
     .unwrap();
     let start = |args: &[&str]| {
@@ -212,12 +224,11 @@ fn two_workers_through_the_deployment_s_router_end_on_gasflow_train_s_weights() 
     };
     let f = file.to_str().unwrap();
     let mut router = start(&["router", "--config", "deploy/cloud-edge/router.json5"]);
-    // The workers first, so that both are up when the first iteration is handed out.
+    // `min_workers: 2`: both take tasks from the first iteration on.
+    let coordinator = start(&["run", f, "--machine", "coordinator"]);
     let workers: Vec<Child> = (0..2)
         .map(|_| start(&["run", f, "--machine", "worker"]))
         .collect();
-    std::thread::sleep(Duration::from_secs(3));
-    let coordinator = start(&["run", f, "--machine", "coordinator"]);
     finish(coordinator);
     for w in workers {
         finish(w);
@@ -244,7 +255,15 @@ fn per_iteration_weights_do_not_depend_on_the_workers() {
     // 1, 2 and 3 worker processes beside a coordinator process.
     for workers in [1, 2, 3] {
         let run = root.path().join(format!("workers-{workers}"));
-        let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+        let file = write_dataflow(
+            root.path(),
+            &shards,
+            &run,
+            &config,
+            free_port(),
+            false,
+            workers,
+        );
         let coordinator = spawn(&file, Some("coordinator"));
         let children: Vec<Child> = (0..workers).map(|_| spawn(&file, Some("worker"))).collect();
         finish(coordinator);
@@ -258,7 +277,7 @@ fn per_iteration_weights_do_not_depend_on_the_workers() {
     // joins after that. The weights are still the same.
     let run = root.path().join("faults");
     let port = free_port();
-    let file = write_dataflow(root.path(), &shards, &run, &config, port, false);
+    let file = write_dataflow(root.path(), &shards, &run, &config, port, false, 2);
     let mut coordinator = spawn(&file, Some("coordinator"));
     let mut a = spawn(&file, Some("worker"));
     let b = spawn(&file, Some("worker"));
@@ -273,7 +292,8 @@ fn per_iteration_weights_do_not_depend_on_the_workers() {
         before < 8,
         "the run ended before its coordinator was killed"
     );
-    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true);
+    // B waits for the restarted coordinator, which waits for B and C.
+    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true, 2);
     let coordinator = spawn(&resumed, Some("coordinator"));
     let c = spawn(&resumed, Some("worker"));
     let said = finish(coordinator);
@@ -302,7 +322,7 @@ fn a_worker_with_other_shards_is_refused_by_name() {
     write_gas_shards(&other, 32, [4, 1, 1]);
     let config = write_config(root.path(), "per_iteration", 2, 32, 2);
     let run = root.path().join("run");
-    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 1);
     // The worker's shards differ, and the coordinator gives up after 3 s without a usable one.
     let text = std::fs::read_to_string(&file).unwrap();
     let worker_shards = format!("{{ shards: {},", shards.display());
@@ -318,6 +338,29 @@ fn a_worker_with_other_shards_is_refused_by_name() {
         said.contains("holds other training shards") && said.contains("no usable worker"),
         "{said}"
     );
+}
+
+#[test]
+fn a_coordinator_short_of_its_min_workers_says_how_many_it_has() {
+    let root = tempfile::tempdir().unwrap();
+    let shards = root.path().join("gas");
+    write_gas_shards(&shards, 32, [3, 1, 1]);
+    let config = write_config(root.path(), "per_iteration", 2, 32, 2);
+    let run = root.path().join("run");
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 2);
+    let text = std::fs::read_to_string(&file)
+        .unwrap()
+        .replace("resume: false", "resume: false\n      worker_wait_s: 2");
+    std::fs::write(&file, text).unwrap();
+    // The all-in-one process has one worker; the coordinator asks for two.
+    let out = wait_with_limit(spawn(&file, None), LIMIT);
+    let said = common::text(&out);
+    assert!(!out.status.success(), "{said}");
+    assert!(
+        said.contains("1 of the 2 workers that `min_workers` asks for are live after 2 s"),
+        "{said}"
+    );
+    assert_eq!(logged(&run), 0, "no iteration ran: {said}");
 }
 
 #[test]
@@ -360,7 +403,7 @@ fn ctrl_c_saves_the_last_finished_iteration() {
 
     let run = root.path().join("run");
     let port = free_port();
-    let file = write_dataflow(root.path(), &shards, &run, &config, port, false);
+    let file = write_dataflow(root.path(), &shards, &run, &config, port, false, 1);
     let child = spawn(&file, None);
     wait_for("iteration 3", || logged(&run) >= 3);
     let killed = std::process::Command::new("kill")
@@ -375,7 +418,7 @@ fn ctrl_c_saves_the_last_finished_iteration() {
         "checkpoint at {iteration}:\n{said}"
     );
     assert!(said.contains("continue with `resume: true`"), "{said}");
-    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true);
+    let resumed = write_dataflow(root.path(), &shards, &run, &config, port, true, 1);
     finish(spawn(&resumed, None));
     assert_same_weights(&local, &run);
 }
@@ -387,7 +430,7 @@ fn a_worker_without_its_shards_names_them() {
     write_gas_shards(&shards, 32, [3, 1, 1]);
     let config = write_config(root.path(), "per_iteration", 2, 32, 2);
     let run = root.path().join("run");
-    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false);
+    let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 1);
     let text = std::fs::read_to_string(&file).unwrap().replace(
         &format!("{{ shards: {},", shards.display()),
         "{ shards: /nonexistent/gas,",

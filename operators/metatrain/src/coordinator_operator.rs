@@ -85,6 +85,11 @@ pub const SPEC: OperatorSpec = OperatorSpec {
             "how long the run may have no live worker before it stops with an error",
         ),
         ParamDoc::optional(
+            "min_workers",
+            "integer",
+            "workers that must be live before the first iteration starts (default 1); the start waits up to `worker_wait_s` for them, so that a fixed fleet shares the run from its first iteration",
+        ),
+        ParamDoc::optional(
             "wire",
             "f32 | f16 | bf16",
             "number format of weights between coordinator and workers (f32 is exact; the half formats halve the weights' bytes and send the workers' changes, not their weights)",
@@ -115,6 +120,8 @@ pub struct Params {
     pub task_timeout_s: f64,
     #[serde(default = "default_worker_wait")]
     pub worker_wait_s: f64,
+    #[serde(default = "default_min_workers")]
+    pub min_workers: usize,
     #[serde(default)]
     pub wire: BlobDtype,
     #[serde(default = "default_device")]
@@ -127,6 +134,10 @@ fn default_task_timeout() -> f64 {
 
 fn default_worker_wait() -> f64 {
     60.0
+}
+
+fn default_min_workers() -> usize {
+    1
 }
 
 fn default_device() -> String {
@@ -143,6 +154,12 @@ fn build(params: &marked_yaml::Node) -> Result<Box<dyn Operator>, ParamsError> {
             ("worker_wait_s", p.worker_wait_s),
         ],
     )?;
+    if p.min_workers == 0 {
+        return Err(ParamsError::at(
+            params.span(),
+            "params.min_workers: must be at least 1 (a run needs a worker)",
+        ));
+    }
     Ok(Box::new(Coordinator { params: p }))
 }
 
@@ -330,6 +347,7 @@ async fn run(params: Params, node: Node) -> anyhow::Result<()> {
         worker_wait: Duration::from_secs_f64(params.worker_wait_s),
         device: device.clone(),
     };
+    wait_for_workers(&live, params.min_workers, ctx.worker_wait).await?;
     let started = Instant::now();
     let train = Arc::new(train);
     let val = Arc::new(val);
@@ -432,6 +450,29 @@ async fn run(params: Params, node: Node) -> anyhow::Result<()> {
         s.learner.iteration
     );
     Ok(())
+}
+
+/// Waits until `min` workers are live, at most `wait`; says every 10 s how many it has.
+async fn wait_for_workers(live: &Live, min: usize, wait: Duration) -> anyhow::Result<()> {
+    let since = Instant::now();
+    let mut said = since;
+    loop {
+        let n = live.lock().expect("lock").len();
+        if n >= min {
+            return Ok(());
+        }
+        if since.elapsed() > wait {
+            bail!(
+                "{n} of the {min} workers that `min_workers` asks for are live after {:.0} s: start the missing ones with `gasflow run dataflows/metatrain.yaml --machine NAME`, or lower `min_workers`",
+                wait.as_secs_f64()
+            );
+        }
+        if said.elapsed() >= Duration::from_secs(10) {
+            tracing::info!("waiting for workers: {n} of {min} live");
+            said = Instant::now();
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }
 
 /// What one iteration's dispatch needs.
