@@ -23,7 +23,7 @@ nodes:
   - id: segment
     operator: fewshot/segment
     inputs: { frame: camera/frame, demonstration: teacher/demonstration }
-    params: { checkpoint: models/gas-small }
+    params: { checkpoint: models/parts-w256 }
   - id: planner
     operator: grasp/planner
     inputs: { frame: camera/frame, mask: segment/mask }

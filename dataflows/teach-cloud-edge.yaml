@@ -35,7 +35,7 @@ nodes:
     operator: fewshot/segment
     machine: compute
     inputs: { frame: camera/frame, demonstration: teach/demonstration }
-    params: { checkpoint: models/gas-small, shots: 10 }
+    params: { checkpoint: models/parts-w256, shots: 10 }
   - id: planner
     operator: grasp/planner
     machine: compute

@@ -20,7 +20,7 @@ nodes:
   - id: segment
     operator: fewshot/segment
     inputs: { frame: camera/frame, demonstration: teach/demonstration }
-    params: { checkpoint: models/gas-small, shots: 10 }
+    params: { checkpoint: models/parts-w256, shots: 10 }
   - id: planner
     operator: grasp/planner
     inputs: { frame: camera/frame, mask: segment/mask }

@@ -33,7 +33,7 @@ fn iou(a: &[u8], b: &[u8]) -> f64 {
 #[test]
 fn a_reduced_demo_reports_what_its_recorders_kept() {
     let dir = tempfile::tempdir().unwrap();
-    let checkpoint = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gas-small");
+    let checkpoint = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/parts-w256");
     let child = gasflow()
         .current_dir(dir.path())
         .args(["demo", "--tasks", TASK, "--shots", "2", "--held-out", "2"])
@@ -165,7 +165,7 @@ fn a_reduced_demo_reports_what_its_recorders_kept() {
 #[test]
 fn the_served_demo_teaches_a_person_s_demonstration_into_the_loop() {
     let dir = tempfile::tempdir().unwrap();
-    let checkpoint = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gas-small");
+    let checkpoint = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/parts-w256");
     let port = common::free_port();
     let mut child = gasflow()
         .current_dir(dir.path())

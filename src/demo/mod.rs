@@ -40,7 +40,7 @@ pub struct DemoArgs {
     #[arg(long, value_name = "N", default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=12))]
     pub held_out: u32,
     /// The meta-checkpoint to adapt (a file or a `gasflow train` run directory).
-    #[arg(long, value_name = "PATH", default_value = "models/gas-small")]
+    #[arg(long, value_name = "PATH", default_value = "models/parts-w256")]
     pub checkpoint: PathBuf,
     /// Image size of the generated scenes.
     #[arg(long, value_name = "WxH", default_value = "640x360")]

@@ -334,7 +334,7 @@ mod tests {
     fn the_dataflow_checks_and_replays_taught_then_held_out_frames() {
         let settings = FlowSettings {
             graspnet: "out/demo/custom/graspnet".into(),
-            checkpoint: "models/gas-small".into(),
+            checkpoint: "models/parts-w256".into(),
             shots: 3,
             recorded: "out/demo/recorded".into(),
         };

@@ -52,7 +52,7 @@ pub const SPEC: OperatorSpec = OperatorSpec {
         ParamDoc::required(
             "checkpoint",
             "path",
-            "models/gas-small",
+            "models/parts-w256",
             "a meta-checkpoint file or a `gasflow train` run directory",
         ),
         ParamDoc::optional(
