@@ -305,6 +305,53 @@ mod tests {
         assert_eq!(GripperCommand::from_cdr(&b), Ok(c));
     }
 
+    /// 2000 seeded corruptions of each message (flipped bytes, cuts, random lengths and
+    /// tails): decoding returns, never panics, and what decodes survives a round trip.
+    #[test]
+    fn seeded_corruptions_never_panic() {
+        let pose = PoseStamped {
+            stamp: Time { sec: 3, nanosec: 4 },
+            frame_id: "panda_link0".into(),
+            position: [0.1, 0.2, 0.3],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        }
+        .to_cdr();
+        let gripper = GripperCommand::for_width(0.05).to_cdr();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for good in [&pose, &gripper] {
+            for _ in 0..2000 {
+                let mut b = good.clone();
+                for _ in 0..1 + next() % 4 {
+                    let i = next() as usize % b.len();
+                    b[i] = next() as u8;
+                }
+                match next() % 3 {
+                    0 => b.truncate(next() as usize % (b.len() + 1)),
+                    1 => b.extend((0..next() % 64).map(|_| next() as u8)),
+                    _ => {}
+                }
+                // Bytes, not values, are compared: a corrupted float may be NaN.
+                if let Ok(p) = PoseStamped::from_cdr(&b) {
+                    let again = p.to_cdr();
+                    assert_eq!(PoseStamped::from_cdr(&again).map(|q| q.to_cdr()), Ok(again));
+                }
+                if let Ok(g) = GripperCommand::from_cdr(&b) {
+                    let again = g.to_cdr();
+                    assert_eq!(
+                        GripperCommand::from_cdr(&again).map(|q| q.to_cdr()),
+                        Ok(again)
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn bad_bytes_are_errors_not_panics() {
         let good = PoseStamped {
