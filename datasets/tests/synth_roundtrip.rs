@@ -289,3 +289,54 @@ fn the_depth_is_read_as_its_meta_says() {
     // The other frames still read.
     assert_eq!(cam.read_depth(1).unwrap().data.len(), mm.data.len());
 }
+
+#[test]
+fn annotations_are_refused_where_the_meta_disagrees() {
+    use gasflow_datasets::graspnet::{FrameMeta, read_meta, write_meta};
+    let dir = tempfile::tempdir().unwrap();
+    generate(&tiny_config(), dir.path(), &Silent).unwrap();
+    let scene = GraspNetRoot::new(dir.path())
+        .open_scene(0, "kinect")
+        .unwrap();
+    let path = scene.meta_path(0);
+    let meta = read_meta(&path).unwrap();
+    let annotations = scene.read_annotations(0).unwrap();
+    assert_eq!(annotations.len(), meta.cls_indexes.len());
+
+    // One object moved by 1 cm in the .mat.
+    let mut poses = meta.poses.clone();
+    poses[0][3] += 0.01;
+    write_meta(
+        &path,
+        &FrameMeta {
+            poses,
+            ..meta.clone()
+        },
+    )
+    .unwrap();
+    let e = scene.read_annotations(0).unwrap_err().to_string();
+    assert!(
+        e.contains("0000.mat") && e.contains("10.0 mm") && e.contains("0000.xml"),
+        "{e}"
+    );
+    // Another object's id.
+    let mut cls_indexes = meta.cls_indexes.clone();
+    cls_indexes[0] += 50;
+    write_meta(
+        &path,
+        &FrameMeta {
+            cls_indexes,
+            ..meta.clone()
+        },
+    )
+    .unwrap();
+    let e = scene.read_annotations(0).unwrap_err().to_string();
+    assert!(e.contains("lists objects") && e.contains("0000.xml"), "{e}");
+    // The frame's grasps are refused too; the other frames still read.
+    let e = scene
+        .for_each_grasp(0, 1.0, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("0000.mat"), "{e}");
+    assert!(scene.read_annotations(1).is_ok());
+}

@@ -147,6 +147,67 @@ pub fn read_meta(path: &Path) -> Result<FrameMeta, DatasetError> {
     })
 }
 
+/// How far an object's pose in `meta/NNNN.mat` may lie from its annotation: both come from
+/// one pose, the .mat in float32 and the XML as text.
+pub const META_POSITION_TOLERANCE_M: f64 = 0.002;
+pub const META_ROTATION_TOLERANCE_RAD: f64 = 0.01;
+
+/// The frame's `meta/NNNN.mat` and `annotations/NNNN.xml` describe the same objects (the same
+/// ids, `cls_indexes` being 1-based) at the same poses, within [`META_POSITION_TOLERANCE_M`]
+/// and [`META_ROTATION_TOLERANCE_RAD`]. A corrupt or mismatched file of either kind is refused
+/// here, naming both, before a grasp label or a mesh is posed by it.
+pub fn check_meta_agrees(
+    meta: &FrameMeta,
+    annotations: &[ObjectAnnotation],
+    meta_path: &Path,
+    annotation_path: &Path,
+) -> Result<(), DatasetError> {
+    let mut in_meta: Vec<u32> = meta.cls_indexes.iter().map(|c| c - 1).collect();
+    let mut annotated: Vec<u32> = annotations.iter().map(|a| a.obj_id).collect();
+    in_meta.sort_unstable();
+    annotated.sort_unstable();
+    if in_meta != annotated {
+        return Err(DatasetError::invalid(
+            meta_path,
+            format!(
+                "lists objects {in_meta:?} (cls_indexes - 1), but {} lists {annotated:?}: one of the two files is corrupt or from another frame",
+                annotation_path.display()
+            ),
+        ));
+    }
+    for a in annotations {
+        let k = meta
+            .cls_indexes
+            .iter()
+            .position(|&c| c - 1 == a.obj_id)
+            .expect("the same ids");
+        let (m, p) = (&meta.poses[k], a.pose());
+        let moved = (0..3)
+            .map(|r| (m[r * 4 + 3] - p[r * 4 + 3]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        // The angle of R_meta^T R_annotation: trace = 1 + 2 cos(angle).
+        let trace: f64 = (0..3)
+            .flat_map(|r| (0..3).map(move |c| (r, c)))
+            .map(|(r, c)| m[r * 4 + c] * p[r * 4 + c])
+            .sum();
+        let turned = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+        if !(moved <= META_POSITION_TOLERANCE_M && turned <= META_ROTATION_TOLERANCE_RAD) {
+            return Err(DatasetError::invalid(
+                meta_path,
+                format!(
+                    "object {}'s pose is {:.1} mm and {:.2} degrees from its pose in {}: one of the two files is corrupt or from another frame",
+                    a.obj_id,
+                    moved * 1000.0,
+                    turned.to_degrees(),
+                    annotation_path.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Writes `meta/NNNN.mat` with GraspNet's classes: poses single, cls_indexes int64,
 /// intrinsic_matrix and factor_depth double.
 pub fn write_meta(path: &Path, meta: &FrameMeta) -> Result<(), DatasetError> {
@@ -323,8 +384,14 @@ impl Scene {
     pub fn read_meta(&self, frame: u32) -> Result<FrameMeta, DatasetError> {
         read_meta(&self.meta_path(frame))
     }
+    /// The frame's annotations, checked against its `meta/NNNN.mat`: both must list the same
+    /// objects at the same poses ([`check_meta_agrees`]), or the frame is refused.
     pub fn read_annotations(&self, frame: u32) -> Result<Vec<ObjectAnnotation>, DatasetError> {
-        read_annotations(&self.annotation_path(frame))
+        let path = self.annotation_path(frame);
+        let annotations = read_annotations(&path)?;
+        let meta_path = self.meta_path(frame);
+        check_meta_agrees(&read_meta(&meta_path)?, &annotations, &meta_path, &path)?;
+        Ok(annotations)
     }
 
     /// Streams the 6-DOF grasps of one frame in its camera frame, as graspnetAPI's
@@ -337,7 +404,7 @@ impl Scene {
         mut emit: impl FnMut(Grasp),
     ) -> Result<(), DatasetError> {
         let ann_path = self.annotation_path(frame);
-        let anns = read_annotations(&ann_path)?;
+        let anns = self.read_annotations(frame)?;
         let coll = self.root.collision_label_path(self.scene);
         let coll = coll.is_file().then_some(coll);
         for a in &anns {
