@@ -101,12 +101,21 @@ fn convolution_and_its_gradients_equal_upstreams() {
         ([1, 8, 15, 9], [12, 8, 3, 3], 2, 1),
         ([5, 7, 10, 12], [5, 7, 2, 2], 2, 0),
     ];
-    for (x, w, stride, padding) in cases {
-        let (fork, upstream) = both(|| conv_case(x, w, stride, padding, false, FloatDType::F32));
-        assert_close(&format!("conv2d {x:?} * {w:?}"), &fork, &upstream);
+    // f32 takes the AVX2 kernels, and the AVX-512 ones where the CPU has AVX-512F (the only
+    // test that switches between them; the others run on the default).
+    for avx512 in [false, true] {
+        burn_flex::set_avx512_kernels(avx512);
+        if avx512 != burn_flex::avx512_kernels() {
+            continue;
+        }
+        for (x, w, stride, padding) in cases {
+            let (fork, upstream) =
+                both(|| conv_case(x, w, stride, padding, false, FloatDType::F32));
+            let what = format!("conv2d {x:?} * {w:?}, AVX-512 kernels {avx512}");
+            assert_close(&what, &fork, &upstream);
+        }
     }
-    // f32 takes the AVX2 kernels where the CPU has them; f64 always takes the `gemm` crate's
-    // path, the one that f32 takes on other CPUs.
+    // f64 always takes the `gemm` crate's path, the one that f32 takes on CPUs without AVX2.
     for (x, w, stride, padding) in &cases[..4] {
         let (x, w, stride, padding) = (*x, *w, *stride, *padding);
         let (fork, upstream) = both(|| conv_case(x, w, stride, padding, false, FloatDType::F64));
