@@ -151,12 +151,12 @@ images cannot tell them apart. JSON and overlay PNGs land in each run.
 
 Example (the custom set's five tasks, 1 / 5 / 10 shots, against the same U-Net not meta-trained):
   gasflow dataset custom --out data/custom --size 640x360
-  gasflow train --shards data/gas-train --out runs/gas-small-init \\
-    --config models/gas-small/train-config.json --until 0
-  gasflow eval --run models/gas-small --run runs/gas-small-init --shards data/custom --shots 1,5,10
+  gasflow train --shards data/parts --out runs/w256-init \\
+    --config models/parts-w256/train-config.json --until 0
+  gasflow eval --run models/parts-w256 --run runs/w256-init --shards data/custom --shots 1,5,10
 
 Example (predicted masks for the grasp bench):
-  gasflow eval --run models/gas-small --shards data/custom --shots 10 --masks-out out/pred
+  gasflow eval --run models/parts-w256 --shards data/custom --shots 10 --masks-out out/pred
   gasflow bench grasp --scenes data/custom/graspnet --masks out/pred")]
     Eval(gasflow::cli::eval::EvalArgs),
     /// Choose the adaptation steps per shot count on validation tasks (writes RUN/adaptation.json).
@@ -168,8 +168,8 @@ RUN/adaptation.json, which `gasflow eval` and `fewshot/segment` then use unless 
 not have chosen the settings.
 
 Example:
-  gasflow tune --run models/gas-small --shards data/gas --split val --shots 1,5,10 --steps 1,5,12,30,60
-  gasflow eval --run models/gas-small --shards data/custom --shots 1,5,10")]
+  gasflow tune --run models/parts-w256 --shards data/parts --split val --shots 1,5,10 --steps 1,5,12,30,60
+  gasflow eval --run models/parts-w256 --shards data/custom --shots 1,5,10")]
     Tune(gasflow::cli::tune::TuneArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
     /// custom test set, and a look inside shards.
