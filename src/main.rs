@@ -168,7 +168,7 @@ RUN/adaptation.json, which `gasflow eval` and `fewshot/segment` then use unless 
 not have chosen the settings.
 
 Example:
-  gasflow tune --run models/parts-w256 --shards data/parts --split val --shots 1,5,10 --steps 1,5,12,30,60
+  gasflow tune --run models/parts-w256 --shards data/parts --split val --shots 1,5 --steps 1,5,12,30,60
   gasflow eval --run models/parts-w256 --shards data/custom --shots 1,5,10")]
     Tune(gasflow::cli::tune::TuneArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the
