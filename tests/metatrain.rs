@@ -161,6 +161,17 @@ fn wait_for(what: &str, mut ready: impl FnMut() -> bool) {
     }
 }
 
+/// Edits the dataflow `file` with `edit`, runs it all in one process, and returns what the
+/// process said, which must be a failure.
+fn fails_after_edit(file: &Path, edit: impl FnOnce(String) -> String) -> String {
+    let text = edit(std::fs::read_to_string(file).unwrap());
+    std::fs::write(file, text).unwrap();
+    let out = wait_with_limit(spawn(file, None), LIMIT);
+    let said = common::text(&out);
+    assert!(!out.status.success(), "{said}");
+    said
+}
+
 #[test]
 fn one_carried_worker_equals_gasflow_train() {
     let root = tempfile::tempdir().unwrap();
@@ -324,16 +335,12 @@ fn a_worker_with_other_shards_is_refused_by_name() {
     let run = root.path().join("run");
     let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 1);
     // The worker's shards differ, and the coordinator gives up after 3 s without a usable one.
-    let text = std::fs::read_to_string(&file).unwrap();
     let worker_shards = format!("{{ shards: {},", shards.display());
-    assert!(text.contains(&worker_shards));
-    let text = text
-        .replace(&worker_shards, &format!("{{ shards: {},", other.display()))
-        .replace("resume: false", "resume: false\n      worker_wait_s: 3");
-    std::fs::write(&file, text).unwrap();
-    let out = wait_with_limit(spawn(&file, None), LIMIT);
-    let said = common::text(&out);
-    assert!(!out.status.success(), "{said}");
+    let said = fails_after_edit(&file, |text| {
+        assert!(text.contains(&worker_shards));
+        text.replace(&worker_shards, &format!("{{ shards: {},", other.display()))
+            .replace("resume: false", "resume: false\n      worker_wait_s: 3")
+    });
     assert!(
         said.contains("holds other training shards") && said.contains("no usable worker"),
         "{said}"
@@ -348,14 +355,10 @@ fn a_coordinator_short_of_its_min_workers_says_how_many_it_has() {
     let config = write_config(root.path(), "per_iteration", 2, 32, 2);
     let run = root.path().join("run");
     let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 2);
-    let text = std::fs::read_to_string(&file)
-        .unwrap()
-        .replace("resume: false", "resume: false\n      worker_wait_s: 2");
-    std::fs::write(&file, text).unwrap();
     // The all-in-one process has one worker; the coordinator asks for two.
-    let out = wait_with_limit(spawn(&file, None), LIMIT);
-    let said = common::text(&out);
-    assert!(!out.status.success(), "{said}");
+    let said = fails_after_edit(&file, |text| {
+        text.replace("resume: false", "resume: false\n      worker_wait_s: 2")
+    });
     assert!(
         said.contains("1 of the 2 workers that `min_workers` asks for are live after 2 s"),
         "{said}"
@@ -431,13 +434,11 @@ fn a_worker_without_its_shards_names_them() {
     let config = write_config(root.path(), "per_iteration", 2, 32, 2);
     let run = root.path().join("run");
     let file = write_dataflow(root.path(), &shards, &run, &config, free_port(), false, 1);
-    let text = std::fs::read_to_string(&file).unwrap().replace(
-        &format!("{{ shards: {},", shards.display()),
-        "{ shards: /nonexistent/gas,",
-    );
-    std::fs::write(&file, text).unwrap();
-    let out = wait_with_limit(spawn(&file, None), LIMIT);
-    let said = common::text(&out);
-    assert!(!out.status.success(), "{said}");
+    let said = fails_after_edit(&file, |text| {
+        text.replace(
+            &format!("{{ shards: {},", shards.display()),
+            "{ shards: /nonexistent/gas,",
+        )
+    });
     assert!(said.contains("/nonexistent/gas"), "{said}");
 }

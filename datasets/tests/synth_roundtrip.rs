@@ -2,7 +2,7 @@
 //! on the rendered surface, decoded grasp fingertips on the mesh.
 
 use gasflow_datasets::Silent;
-use gasflow_datasets::graspnet::{GraspNetRoot, read_ply};
+use gasflow_datasets::graspnet::{GraspNetRoot, Scene, read_ply};
 use gasflow_datasets::synth::objects::ObjectKind;
 use gasflow_datasets::synth::{SynthConfig, generate, pose_to_rows};
 use parry3d::math::{Mat3, Pose, Rot3, Vec3};
@@ -240,14 +240,20 @@ fn render_every_keeps_graspnet_frame_numbers() {
     assert_eq!(rgb(&cam), rgb(&cam_all));
 }
 
-#[test]
-fn the_depth_is_read_as_its_meta_says() {
-    use gasflow_datasets::graspnet::{FrameMeta, read_meta, write_meta};
+/// A generated tiny root (kept alive by the returned directory) and its scene 0.
+fn tiny_scene() -> (tempfile::TempDir, Scene) {
     let dir = tempfile::tempdir().unwrap();
     generate(&tiny_config(), dir.path(), &Silent).unwrap();
     let scene = GraspNetRoot::new(dir.path())
         .open_scene(0, "kinect")
         .unwrap();
+    (dir, scene)
+}
+
+#[test]
+fn the_depth_is_read_as_its_meta_says() {
+    use gasflow_datasets::graspnet::{FrameMeta, read_meta, write_meta};
+    let (_dir, scene) = tiny_scene();
     let cam = &scene.camera;
     let mm = cam.read_depth(0).unwrap();
     let path = cam.meta_path(0);
@@ -293,11 +299,7 @@ fn the_depth_is_read_as_its_meta_says() {
 #[test]
 fn annotations_are_refused_where_the_meta_disagrees() {
     use gasflow_datasets::graspnet::{FrameMeta, read_meta, write_meta};
-    let dir = tempfile::tempdir().unwrap();
-    generate(&tiny_config(), dir.path(), &Silent).unwrap();
-    let scene = GraspNetRoot::new(dir.path())
-        .open_scene(0, "kinect")
-        .unwrap();
+    let (_dir, scene) = tiny_scene();
     let path = scene.meta_path(0);
     let meta = read_meta(&path).unwrap();
     let annotations = scene.read_annotations(0).unwrap();
