@@ -142,6 +142,22 @@ Example (the shipped checkpoint, about an hour on 2 cores):
 Ctrl-C stops after the current iteration with a checkpoint; continue with:
   gasflow train --shards data/gas-train --out runs/gas-small --resume")]
     Train(gasflow::cli::train::TrainArgs),
+    /// Pre-train the U-Net as an ordinary segmenter on part tasks (one output per task name),
+    /// giving a meta-checkpoint to evaluate or to meta-train from (`train --init`).
+    #[command(after_help = "\
+Each batch mixes crops of every task's images at the config's input (it must set
+reptile.input_width); each crop's loss is taken on its own task's output channel. The run's
+checkpoint.safetensors is the trained body with the mean of those channels as its one output:
+gasflow eval reads it as it is, gasflow train --init meta-trains on top of it.
+
+Example (the part tasks of models/parts-w256/README.md, from parts-w256's meta-weights):
+  gasflow pretrain --shards data/parts --out runs/pre \\
+    --config models/parts-w256/train-config.json --init models/parts-w256 --steps 2000
+  gasflow eval --run runs/pre --run models/parts-w256 --shards data/custom --shots 1,5,10
+
+Ctrl-C stops after the current step with a checkpoint; continue with:
+  gasflow pretrain --shards data/parts --out runs/pre --resume")]
+    Pretrain(gasflow::cli::pretrain::PretrainArgs),
     /// Adapt a meta-checkpoint to k shots per task and report mIoU per task (and overlays).
     #[command(after_help = "\
 Prints the paper's tables: 1 (one row per --run: loss, augmentation), 2 (per task), 3 (per shot
@@ -336,6 +352,10 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Train(args) => {
             gasflow::cli::train::run_train(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Pretrain(args) => {
+            gasflow::cli::pretrain::run_pretrain(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Tune(args) => {

@@ -5,15 +5,15 @@
 mod common;
 
 use gasflow::cli::eval::{EvalArgs, run_eval};
+use gasflow::cli::pretrain::{PretrainArgs, run_pretrain};
 use gasflow::cli::train::{TrainArgs, run_train};
 use gasflow::cli::tune::{TuneArgs, run_tune};
 use gasflow_fewshot::tuning::StepsChoice;
+use gasflow_fewshot::weights::{Selection, Weights};
 
 #[test]
 fn train_resume_and_eval_on_shards() {
-    let root = tempfile::tempdir().unwrap();
-    let data = root.path().join("gas");
-    common::write_gas_shards(&data, 32, [4, 2, 2]);
+    let (root, data) = gas_shards();
     let config = root.path().join("config.json");
     let write_config = |iterations: u64| {
         std::fs::write(
@@ -77,23 +77,12 @@ fn train_resume_and_eval_on_shards() {
     );
 
     let eval = EvalArgs {
-        run: vec![run.clone()],
-        shards: data,
         shots: vec![1, 5],
         outlier_elim: true,
-        split: Some("test".into()),
-        steps: Some(2),
-        image_size: None,
-        support_first: None,
-        masks_out: None,
-        json: None,
-        quiet: true,
-        device: gasflow_fewshot::Device::flex(),
+        ..test_split_eval(&run, &data, 1, 2)
     };
     run_eval(&eval).unwrap();
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("eval-test.json")).unwrap())
-            .unwrap();
+    let report = test_split_report(&run);
     assert_eq!(report["tasks"].as_array().unwrap().len(), 4);
     assert_eq!(report["summary"].as_array().unwrap().len(), 2);
     // Every mIoU comes with a 95 % bootstrap interval that holds it.
@@ -206,9 +195,7 @@ fn train_resume_and_eval_on_shards() {
 /// masks back at the image's size.
 #[test]
 fn fixed_width_run_from_another_runs_weights() {
-    let root = tempfile::tempdir().unwrap();
-    let data = root.path().join("gas");
-    common::write_gas_shards(&data, 32, [4, 2, 2]);
+    let (root, data) = gas_shards();
     let config = |extra: &str, name: &str| {
         let path = root.path().join(name);
         std::fs::write(
@@ -265,23 +252,11 @@ fn fixed_width_run_from_another_runs_weights() {
 
     let masks = root.path().join("masks");
     run_eval(&EvalArgs {
-        run: vec![wide.out.clone()],
-        shards: data,
-        shots: vec![5],
-        outlier_elim: false,
-        split: Some("test".into()),
-        steps: Some(2),
-        image_size: None,
-        support_first: None,
         masks_out: Some(masks.clone()),
-        json: None,
-        quiet: true,
-        device: gasflow_fewshot::Device::flex(),
+        ..test_split_eval(&wide.out, &data, 5, 2)
     })
     .unwrap();
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(wide.out.join("eval-test.json")).unwrap())
-            .unwrap();
+    let report = test_split_report(&wide.out);
     assert_eq!(report["adaptation"]["input_width"], 24);
     let index = std::fs::read_to_string(masks.join("index.jsonl")).unwrap();
     for line in index.lines() {
@@ -289,4 +264,131 @@ fn fixed_width_run_from_another_runs_weights() {
         let mask = image::open(masks.join(line["mask"].as_str().unwrap())).unwrap();
         assert_eq!((mask.width(), mask.height()), (32, 32));
     }
+}
+
+/// `gasflow pretrain` on real shards: stops at `--until`, resumes to the end with its own
+/// settings and log, refuses to overwrite a run, and leaves a meta-checkpoint that `eval`
+/// adapts and `train --init` meta-trains from.
+#[test]
+fn pretrain_resume_then_eval_and_meta_train_from_it() {
+    let (root, data) = gas_shards();
+    let config = root.path().join("config.json");
+    std::fs::write(
+        &config,
+        r#"{"model": {"base_width": 2, "depth": 2},
+            "reptile": {"iterations": 1, "meta_batch": 2, "inner_steps": 1, "inner_steps_val": 1,
+                        "inner_steps_test": 2, "image_size": 16, "test_image_size": 16,
+                        "validation_tasks": 1, "input_width": 24, "crops_per_image": 2}}"#,
+    )
+    .unwrap();
+    let args = PretrainArgs {
+        shards: data.clone(),
+        out: root.path().join("pre"),
+        config: Some(config.clone()),
+        init: None,
+        resume: false,
+        steps: Some(4),
+        images: Some(2),
+        lr: None,
+        validate_every: 2,
+        until: Some(2),
+        device: gasflow_fewshot::Device::flex(),
+    };
+    run_pretrain(&args).unwrap();
+    let e = format!("{:#}", run_pretrain(&args).unwrap_err());
+    assert!(e.contains("--resume"), "{e}");
+    run_pretrain(&PretrainArgs {
+        resume: true,
+        config: None,
+        steps: None,
+        images: None,
+        until: None,
+        ..args.clone()
+    })
+    .unwrap();
+    let log = std::fs::read_to_string(args.out.join("pretrain-log.jsonl")).unwrap();
+    let steps: Vec<u64> = log
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(
+        steps,
+        [1, 2, 3, 4],
+        "resumed with the run's own 4 steps: {log}"
+    );
+    assert_eq!(log.matches("val_miou").count(), 2, "{log}");
+    // The body trained, not only the head: its first convolution left its initialisation.
+    let device = gasflow_fewshot::Device::flex();
+    let trained = gasflow_fewshot::checkpoint::load(&args.out, &device).unwrap();
+    let init = trained
+        .config
+        .model
+        .init_seeded(&device, trained.config.reptile.seed);
+    let first = |m: &gasflow_fewshot::UNet| {
+        let w = Weights::of(m, Selection::Parameters);
+        let v: Vec<f32> = w.entries["inc.conv1.weight"]
+            .value
+            .to_data()
+            .try_to_vec()
+            .unwrap();
+        v
+    };
+    assert_ne!(first(&trained.model), first(&init));
+
+    run_eval(&test_split_eval(&args.out, &data, 2, 1)).unwrap();
+    let report = test_split_report(&args.out);
+    assert!(report["summary"][0]["miou"].as_f64().unwrap().is_finite());
+
+    let meta = TrainArgs {
+        shards: data,
+        out: root.path().join("meta"),
+        config: Some(config),
+        resume: false,
+        init: Some(args.out.clone()),
+        until: None,
+        device: gasflow_fewshot::Device::flex(),
+    };
+    run_train(&meta).unwrap();
+    assert!(meta.out.join("checkpoint.safetensors").is_file());
+}
+
+/// `gasflow eval` of `run` on the test split of `shards`: `shots` shots, `steps` steps, quiet.
+fn test_split_eval(
+    run: &std::path::Path,
+    shards: &std::path::Path,
+    shots: usize,
+    steps: usize,
+) -> EvalArgs {
+    EvalArgs {
+        run: vec![run.to_path_buf()],
+        shards: shards.to_path_buf(),
+        shots: vec![shots],
+        outlier_elim: false,
+        split: Some("test".into()),
+        steps: Some(steps),
+        image_size: None,
+        support_first: None,
+        masks_out: None,
+        json: None,
+        quiet: true,
+        device: gasflow_fewshot::Device::flex(),
+    }
+}
+
+/// The `eval-test.json` report `gasflow eval` left in `run`.
+fn test_split_report(run: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("eval-test.json")).unwrap()).unwrap()
+}
+
+/// A temporary directory holding generated GAS shards (32 px; 4 train, 2 val, 2 test tasks)
+/// in `gas/`.
+fn gas_shards() -> (tempfile::TempDir, std::path::PathBuf) {
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join("gas");
+    common::write_gas_shards(&data, 32, [4, 2, 2]);
+    (root, data)
 }

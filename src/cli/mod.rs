@@ -3,12 +3,14 @@
 //!
 //! - [`train`], [`eval`], [`tune`]: meta-training, evaluation and the choice of adaptation
 //!   steps of the few-shot U-Net;
+//! - [`pretrain`]: supervised pre-training of the U-Net on part tasks before Reptile;
 //! - [`dataset`]: generating and inspecting datasets;
 //! - [`progress`]: the progress bars of long work;
 //! - [`router`]: the Zenoh router of a cloud-edge deployment.
 
 pub mod dataset;
 pub mod eval;
+pub mod pretrain;
 pub mod progress;
 pub mod router;
 pub mod train;

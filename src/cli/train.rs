@@ -46,7 +46,7 @@ pub struct TrainArgs {
 
 /// Set once Ctrl-C is pressed (a signal thread with its own small runtime: training is
 /// synchronous). The first Ctrl-C asks for a clean stop; the default handler is gone after it.
-fn interrupt_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+pub(super) fn interrupt_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let set = flag.clone();
     std::thread::spawn(move || {

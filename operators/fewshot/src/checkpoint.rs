@@ -98,7 +98,7 @@ pub fn save(learner: &MetaLearner, dir: &Path) -> Result<PathBuf, FewshotError> 
 
 /// Writes `bytes` to `path` so that a crash or power loss leaves either the old file or the
 /// new one: a temporary file, flushed to disk, renamed over `path`, then the directory flushed.
-fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), FewshotError> {
+pub fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), FewshotError> {
     use std::io::Write;
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
@@ -116,7 +116,7 @@ fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), FewshotError> {
 }
 
 /// sha256 of a tensor's bytes, hex.
-fn sha256_hex(bytes: &[u8]) -> String {
+pub fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
     Sha256::digest(bytes)
         .iter()

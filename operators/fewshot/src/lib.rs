@@ -16,6 +16,7 @@ pub mod loss;
 pub mod model;
 pub mod outlier;
 pub mod overlay;
+pub mod pretrain;
 pub mod reptile;
 pub mod run_log;
 pub mod shard_tasks;

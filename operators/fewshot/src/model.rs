@@ -219,6 +219,15 @@ impl UNet {
     /// - input `[batch, 3, h, w]`, RGB in `[0, 1]`; any `h, w >= 2^depth`
     /// - output `[batch, 1, h, w]` logits
     pub fn forward(&self, input: Tensor<4>) -> Tensor<4> {
+        self.outc.forward(self.features(input))
+    }
+
+    /// Everything but the 1x1 output convolution: `base_width` features per pixel (what a
+    /// head of other outputs, as supervised pre-training's, reads).
+    ///
+    /// # Shapes
+    /// - input `[batch, 3, h, w]` -> `[batch, base_width, h, w]`
+    pub fn features(&self, input: Tensor<4>) -> Tensor<4> {
         let mut x = self.inc.forward(input);
         let mut skips = Vec::with_capacity(self.downs.len());
         for down in &self.downs {
@@ -229,7 +238,7 @@ impl UNet {
             let skip = skips.pop().expect("one skip per up step");
             x = up.forward(x, skip);
         }
-        self.outc.forward(x)
+        x
     }
 
     /// Number of downsamplings.
