@@ -94,38 +94,26 @@ pub struct PretrainNet {
 }
 
 impl PretrainNet {
-    /// `unet` with a new head of `channels` outputs, initialised from `seed`: every channel
-    /// starts as the U-Net's own output convolution, so pre-training from a meta-trained run
-    /// starts from what it predicts.
+    /// `unet` with a head of `channels` outputs, each a copy of the U-Net's own output
+    /// convolution: pre-training from a meta-trained run starts from what it predicts.
     pub fn new(unet: UNet, channels: usize, device: &Device) -> Self {
         let weights = Weights::of(&unet, Selection::Parameters);
-        let base = weights.entries["outc.weight"].shape[1];
-        let head = Conv2dConfig::new([base, channels], [1, 1]).init(device);
-        let (w, b) = (
-            &weights.entries["outc.weight"],
-            &weights.entries["outc.bias"],
-        );
-        let repeat = |t: &Weight| t.value.clone().repeat_dim(0, channels);
         let mut own = Weights::default();
-        own.entries.insert(
-            "head.weight".into(),
-            Weight {
-                shape: vec![channels, base, 1, 1],
-                value: repeat(w),
-            },
-        );
-        own.entries.insert(
-            "head.bias".into(),
-            Weight {
-                shape: vec![channels],
-                value: repeat(b),
-            },
-        );
-        let net = Self { unet, head };
-        let mut all = Weights::of(&net, Selection::All);
-        all.entries.extend(own.entries);
-        all.apply_to(net, Selection::All)
-            .expect("the head's weights have its own shapes")
+        for name in ["weight", "bias"] {
+            let outc = &weights.entries[&format!("outc.{name}")];
+            let mut shape = outc.shape.clone();
+            shape[0] = channels;
+            let value = outc.value.clone().repeat_dim(0, channels);
+            own.entries.insert(name.into(), Weight { shape, value });
+        }
+        let base = weights.entries["outc.weight"].shape[1];
+        let head = own
+            .apply_to(
+                Conv2dConfig::new([base, channels], [1, 1]).init(device),
+                Selection::Parameters,
+            )
+            .expect("the head's weights have its own shapes");
+        Self { unet, head }
     }
 
     /// # Shapes
@@ -276,11 +264,6 @@ impl Pretrainer {
         }
     }
 
-    /// The autodiff device the run computes on.
-    pub fn device(&self) -> &Device {
-        &self.device
-    }
-
     /// One optimiser step on crops of `images_per_step` images drawn from `data`; the loss.
     pub fn step(&mut self, data: &PretrainData) -> Result<f32, FewshotError> {
         if data.pairs.is_empty() {
@@ -288,11 +271,17 @@ impl Pretrainer {
                 "pretrain: no training images".into(),
             ));
         }
+        let channels = data.names.len();
+        let outputs = self.net.head.weight.dims()[0];
+        if channels != outputs {
+            return Err(FewshotError::InvalidConfig(format!(
+                "pretrain: the images come under {channels} task names, the head has {outputs} outputs"
+            )));
+        }
         let r = &self.config.reptile;
         let mut rng = ChaCha8Rng::seed_from_u64(self.settings.seed);
         rng.set_stream(self.step);
         let multiple = 1u32 << self.net.unet.depth();
-        let channels = data.names.len();
         let (mut images, mut masks, mut kinds) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..self.settings.images_per_step {
             let (image, mask, kind) = &data.pairs[rng.random_range(0..data.pairs.len())];
