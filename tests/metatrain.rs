@@ -312,15 +312,7 @@ fn per_iteration_weights_do_not_depend_on_the_workers() {
     finish(c);
     assert_same_weights(&local, &run);
     // The log holds each iteration once.
-    let log = std::fs::read_to_string(run.join("train-log.jsonl")).unwrap();
-    let its: Vec<u64> = log
-        .lines()
-        .map(|l| {
-            serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"]
-                .as_u64()
-                .unwrap()
-        })
-        .collect();
+    let its = common::log_field(&run.join("train-log.jsonl"), "iteration");
     assert_eq!(its, (1..=8).collect::<Vec<_>>(), "{said}");
 }
 

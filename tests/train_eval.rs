@@ -307,14 +307,7 @@ fn pretrain_resume_then_eval_and_meta_train_from_it() {
     })
     .unwrap();
     let log = std::fs::read_to_string(args.out.join("pretrain-log.jsonl")).unwrap();
-    let steps: Vec<u64> = log
-        .lines()
-        .map(|l| {
-            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
-                .as_u64()
-                .unwrap()
-        })
-        .collect();
+    let steps = common::log_field(&args.out.join("pretrain-log.jsonl"), "step");
     assert_eq!(
         steps,
         [1, 2, 3, 4],

@@ -2,16 +2,15 @@
 //! (`gasflow_fewshot::pretrain`), with a progress bar, a JSON-lines log, validation on the
 //! shards' `val` tasks as `gasflow train` validates, resumable state and a clean stop on Ctrl-C.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use gasflow_fewshot::pretrain::{self, PretrainData, PretrainSettings, Pretrainer};
 use gasflow_fewshot::reptile::TaskSource;
-use gasflow_fewshot::run_log::validation_miou;
+use gasflow_fewshot::run_log::{RunLog, validation_miou};
 use gasflow_fewshot::shard_tasks::ShardTasks;
-use gasflow_fewshot::{Device, checkpoint};
+use gasflow_fewshot::{Device, MetaLearner, checkpoint};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -61,6 +60,9 @@ pub struct PretrainArgs {
     pub device: Device,
 }
 
+/// File name of the pre-training's log in its run directory.
+const LOG_FILE: &str = "pretrain-log.jsonl";
+
 /// One line of `pretrain-log.jsonl`.
 #[derive(Serialize)]
 struct LogLine {
@@ -89,27 +91,15 @@ pub fn run_pretrain(args: &PretrainArgs) -> anyhow::Result<()> {
                 args.out.display()
             );
         }
-        let config_path = args.config.as_deref().expect("clap requires --config");
-        let config = checkpoint::read_config(config_path)?;
-        let unet = match &args.init {
-            Some(init) => {
-                let learner = checkpoint::open_run(init, None, true, &device)
-                    .map_err(anyhow::Error::from)
-                    .with_context(|| format!("--init {}", init.display()))?;
-                if learner.config.model != config.model {
-                    bail!(
-                        "--init {}: its U-Net is not the one {} asks for",
-                        init.display(),
-                        config_path.display()
-                    );
-                }
-                learner.model
-            }
-            // On the autodiff device, as `gasflow train` initialises: trainable leaves.
-            None => config
-                .model
-                .init_seeded(&device.clone().autodiff(), config.reptile.seed),
-        };
+        let config = checkpoint::read_config(args.config.as_deref().expect("clap requires it"))?;
+        // A fresh initialisation on the autodiff device, as `gasflow train` starts, or the
+        // weights of `--init` (whose U-Net must be the config's).
+        let mut learner = MetaLearner::new(config.clone(), &device)?;
+        if let Some(init) = &args.init {
+            learner = checkpoint::start_from(learner, init, &device)
+                .with_context(|| format!("--init {}", init.display()))?;
+        }
+        let unet = learner.model;
         let default = PretrainSettings::default();
         let settings = PretrainSettings {
             steps: args.steps.unwrap_or(default.steps),
@@ -148,15 +138,8 @@ pub fn run_pretrain(args: &PretrainArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let log_path = args.out.join("pretrain-log.jsonl");
-    if args.resume {
-        keep_log_until(&log_path, run.step)?;
-    }
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .with_context(|| format!("opening {}", log_path.display()))?;
+    // Lines past the last save of an interrupted run are dropped: the resume repeats them.
+    let mut log = RunLog::open_file(&args.out.join(LOG_FILE), "step", run.step)?;
     let total = run.settings.steps;
     let stop_at = args.until.unwrap_or(total).min(total);
     let bar = ProgressBar::new(total).with_position(run.step);
@@ -167,6 +150,7 @@ pub fn run_pretrain(args: &PretrainArgs) -> anyhow::Result<()> {
     let interrupted = interrupt_flag();
     let started = Instant::now();
     let mut last_val = None;
+    let mut saved_at = None;
     while run.step < stop_at {
         if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
             bar.println(format!(
@@ -184,6 +168,7 @@ pub fn run_pretrain(args: &PretrainArgs) -> anyhow::Result<()> {
                 last_val = val_miou;
             }
             pretrain::save(&run, &names, &args.out)?;
+            saved_at = Some(done);
         }
         let line = LogLine {
             step: done,
@@ -191,15 +176,16 @@ pub fn run_pretrain(args: &PretrainArgs) -> anyhow::Result<()> {
             val_miou,
             seconds: started.elapsed().as_secs_f64(),
         };
-        writeln!(log, "{}", serde_json::to_string(&line).expect("log line"))
-            .with_context(|| format!("writing {}", log_path.display()))?;
+        log.append(&line)?;
         bar.set_position(done);
         bar.set_message(match last_val {
             Some(v) => format!("loss {loss:.4}  val mIoU {v:.3}"),
             None => format!("loss {loss:.4}"),
         });
     }
-    pretrain::save(&run, &names, &args.out)?;
+    if saved_at != Some(run.step) {
+        pretrain::save(&run, &names, &args.out)?;
+    }
     bar.finish();
     println!(
         "pre-training run {} at step {} of {total} ({} task names); evaluate or meta-train from it:\n  gasflow eval --run {} --shards <custom set> --shots 1,5,10\n  gasflow train --shards {} --out <run> --config <config> --init {}",
@@ -219,22 +205,4 @@ fn task_names(train: &ShardTasks) -> Vec<String> {
         .map(|i| train.entry(i).task_name.clone())
         .collect();
     names.into_iter().collect()
-}
-
-/// Drops the lines of the log past `step` (written after the last save of an interrupted run).
-fn keep_log_until(path: &std::path::Path, step: u64) -> anyhow::Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let kept: String = text
-        .lines()
-        .filter(|line| {
-            serde_json::from_str::<serde_json::Value>(line)
-                .ok()
-                .and_then(|v| v["step"].as_u64())
-                .is_some_and(|s| s <= step)
-        })
-        .map(|line| format!("{line}\n"))
-        .collect();
-    std::fs::write(path, kept).with_context(|| format!("rewriting {}", path.display()))
 }

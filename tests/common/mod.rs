@@ -295,3 +295,16 @@ pub fn poll<T>(
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// The integer field `key` of every line of a JSON-lines log (`train-log.jsonl`'s
+/// `iteration`, `pretrain-log.jsonl`'s `step`).
+pub fn log_field(path: &Path, key: &str) -> Vec<u64> {
+    let log = std::fs::read_to_string(path).unwrap();
+    log.lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()[key]
+                .as_u64()
+                .unwrap_or_else(|| panic!("{}: a line without `{key}`: {l}", path.display()))
+        })
+        .collect()
+}

@@ -49,15 +49,21 @@ impl RunLog {
     /// Opens `dir`'s log for appending, first dropping lines past `iteration` (a run killed
     /// after its last checkpoint logged iterations that a resume repeats).
     pub fn open(dir: &Path, iteration: u64) -> Result<Self, FewshotError> {
-        let path = dir.join(LOG_FILE);
+        Self::open_file(&dir.join(LOG_FILE), "iteration", iteration)
+    }
+
+    /// Opens the JSON-lines log `path` for appending, first dropping the lines whose field
+    /// `key` is past `upto` (or that do not parse): the log of any resumable loop.
+    pub fn open_file(path: &Path, key: &str, upto: u64) -> Result<Self, FewshotError> {
+        let path = path.to_path_buf();
         if let Ok(text) = std::fs::read_to_string(&path) {
             let kept: Vec<&str> = text
                 .lines()
                 .filter(|line| {
                     serde_json::from_str::<serde_json::Value>(line)
                         .ok()
-                        .and_then(|v| v["iteration"].as_u64())
-                        .is_some_and(|i| i <= iteration)
+                        .and_then(|v| v[key].as_u64())
+                        .is_some_and(|i| i <= upto)
                 })
                 .collect();
             if kept.len() != text.lines().count() {
@@ -77,7 +83,7 @@ impl RunLog {
     }
 
     /// Appends one line.
-    pub fn append(&mut self, line: &LogLine) -> Result<(), FewshotError> {
+    pub fn append(&mut self, line: &impl Serialize) -> Result<(), FewshotError> {
         let text = serde_json::to_string(line).expect("log line serialises");
         writeln!(self.file, "{text}").map_err(FewshotError::io(&self.path))
     }
