@@ -162,6 +162,26 @@ fn train_resume_and_eval_on_shards() {
     assert!(choice.chosen_on.contains("val"), "{}", choice.chosen_on);
     assert_eq!(choice.steps.keys().copied().collect::<Vec<_>>(), vec![1, 3]);
     assert!(choice.steps.values().all(|s| [1, 2].contains(s)));
+    // A second tune for another shot count keeps the first one's choices.
+    run_tune(&TuneArgs {
+        shots: vec![2],
+        ..tune.clone()
+    })
+    .unwrap();
+    let both = StepsChoice::load(&run).unwrap().expect("written");
+    assert_eq!(
+        both.steps.keys().copied().collect::<Vec<_>>(),
+        vec![1, 2, 3]
+    );
+    assert_eq!(
+        (both.steps[&1], both.steps[&3]),
+        (choice.steps[&1], choice.steps[&3])
+    );
+    assert!(
+        both.chosen_on.contains("for 1, 3 shots; "),
+        "{}",
+        both.chosen_on
+    );
     run_eval(&EvalArgs {
         shots: vec![1, 5],
         steps: None,

@@ -134,20 +134,31 @@ pub fn run_tune(args: &TuneArgs) -> anyhow::Result<()> {
         }
     }
     print!("{}", table(&args.shots, &steps, &summary, &chosen, count));
+    let shot_list = args
+        .shots
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>();
     let choice = StepsChoice {
         chosen_on: format!(
-            "{} split {} ({count} tasks)",
+            "{} split {} ({count} tasks) for {} shots",
             args.shards.display(),
-            args.split
+            args.split,
+            shot_list.join(", ")
         ),
         steps: chosen,
     };
     if args.dry_run {
         println!("(dry run: adaptation.json not written)");
-    } else {
-        let path = choice.save(&args.run)?;
-        println!("wrote {}", path.display());
+        return Ok(());
     }
+    // An earlier choice for other shot counts stays.
+    let choice = match StepsChoice::load(&args.run)? {
+        Some(earlier) => earlier.merged_with(choice),
+        None => choice,
+    };
+    let path = choice.save(&args.run)?;
+    println!("wrote {} (chosen on {})", path.display(), choice.chosen_on);
     Ok(())
 }
 

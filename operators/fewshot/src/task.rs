@@ -1,7 +1,9 @@
 //! Tasks as plain data, and their conversion to model tensors.
 //!
 //! A task is a few images of one object with the grasp-area mask of each (mask pixels > 0 are
-//! foreground). The paper's split: support = images 0, 2, 4, 6, 8; query = the others.
+//! foreground). The paper's split: support = images 0, 2, 4, 6, 8; query = the others (1, 3, 5,
+//! 7 of its 9); on longer tasks, such as `gasflow dataset parts --images-per-task 19`, every even
+//! image is support and every odd one query.
 
 use burn::prelude::*;
 use image::imageops::{self, FilterType};
@@ -10,13 +12,11 @@ use rand::Rng;
 
 use crate::error::FewshotError;
 
-/// Indices of the paper's support images (the even ones of the first ten).
-pub const SUPPORT_INDICES: [usize; 5] = [0, 2, 4, 6, 8];
-
 /// Which images of a task are support (adapted on) and which are query (predicted, scored).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Split {
-    /// The paper's: support 0, 2, 4, 6, 8; query the others (GAS tasks of 9 images: 1, 3, 5, 7).
+    /// The paper's: support the even images (0, 2, 4, 6, 8 of a GAS task's 9), query the odd
+    /// ones (1, 3, 5, 7).
     #[default]
     Paper,
     /// Support images 0..n, query the rest: the custom set (10 + 2), or GAS tasks at 8 shots
@@ -62,7 +62,7 @@ impl Task {
     pub fn support_indices(&self) -> Vec<usize> {
         let n = self.images.len();
         match self.split {
-            Split::Paper => SUPPORT_INDICES.iter().copied().filter(|&i| i < n).collect(),
+            Split::Paper => (0..n).step_by(2).collect(),
             Split::First(k) => (0..k.min(n)).collect(),
         }
     }
@@ -71,7 +71,7 @@ impl Task {
     pub fn query_indices(&self) -> Vec<usize> {
         let n = self.images.len();
         match self.split {
-            Split::Paper => (0..n).filter(|i| !SUPPORT_INDICES.contains(i)).collect(),
+            Split::Paper => (1..n).step_by(2).collect(),
             Split::First(k) => (k.min(n)..n).collect(),
         }
     }
@@ -347,11 +347,20 @@ mod tests {
     }
 
     #[test]
-    fn paper_split_of_nine_and_ten_images() {
+    fn paper_split_of_nine_ten_and_nineteen_images() {
         assert_eq!(task(9).support_indices(), vec![0, 2, 4, 6, 8]);
         assert_eq!(task(9).query_indices(), vec![1, 3, 5, 7]);
         assert_eq!(task(10).query_indices(), vec![1, 3, 5, 7, 9]);
         assert_eq!(task(3).support_indices(), vec![0, 2]);
+        // Longer tasks (part tasks of 19 images): every even image support, every odd one query.
+        assert_eq!(
+            task(19).support_indices(),
+            (0..19).step_by(2).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            task(19).query_indices(),
+            (1..19).step_by(2).collect::<Vec<_>>()
+        );
     }
 
     #[test]

@@ -63,6 +63,21 @@ impl StepsChoice {
         Ok(Some(choice))
     }
 
+    /// This choice with `newer`'s steps on top: the shot counts `newer` did not tune keep their
+    /// steps, and `chosen_on` then names both sources (a second `gasflow tune` for another shot
+    /// count, for example on tasks with more support images, loses nothing of the first).
+    pub fn merged_with(self, newer: Self) -> Self {
+        let kept = self.steps.keys().any(|k| !newer.steps.contains_key(k));
+        let mut steps = self.steps;
+        steps.extend(newer.steps);
+        let chosen_on = if kept {
+            format!("{}; {}", self.chosen_on, newer.chosen_on)
+        } else {
+            newer.chosen_on
+        };
+        Self { chosen_on, steps }
+    }
+
     pub fn save(&self, run: &Path) -> Result<PathBuf, FewshotError> {
         let path = Self::path(run);
         let text = serde_json::to_string_pretty(self).expect("serialisable") + "\n";
@@ -88,6 +103,27 @@ mod tests {
             steps: [(5, 12)].into_iter().collect(),
         };
         assert_eq!(only_five.steps_for(1), Some(12));
+    }
+
+    #[test]
+    fn a_newer_choice_replaces_its_shot_counts_and_keeps_the_others() {
+        let first = StepsChoice {
+            chosen_on: "a for 1, 5 shots".into(),
+            steps: [(1, 12), (5, 30)].into_iter().collect(),
+        };
+        let tenth = StepsChoice {
+            chosen_on: "b for 10 shots".into(),
+            steps: [(10, 60)].into_iter().collect(),
+        };
+        let merged = first.clone().merged_with(tenth.clone());
+        assert_eq!(merged.chosen_on, "a for 1, 5 shots; b for 10 shots");
+        let steps: Vec<_> = merged.steps.into_iter().collect();
+        assert_eq!(steps, vec![(1, 12), (5, 30), (10, 60)]);
+        let again = StepsChoice {
+            chosen_on: "c for 1, 5 shots".into(),
+            steps: [(1, 5), (5, 12)].into_iter().collect(),
+        };
+        assert_eq!(first.merged_with(again.clone()), again);
     }
 
     #[test]
