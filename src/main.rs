@@ -152,7 +152,7 @@ gasflow eval reads it as it is, gasflow train --init meta-trains on top of it.
 
 Example (the part tasks of models/parts-w256/README.md, from parts-w256's meta-weights):
   gasflow pretrain --shards data/parts --out runs/pre \\
-    --config models/parts-w256/train-config.json --init models/parts-w256 --steps 2000
+    --config models/train-configs/parts-w256-width256.json --init models/parts-w256 --steps 2000
   gasflow eval --run runs/pre --run models/parts-w256 --shards data/custom --shots 1,5,10
 
 Ctrl-C stops after the current step with a checkpoint; continue with:
@@ -168,7 +168,7 @@ images cannot tell them apart. JSON and overlay PNGs land in each run.
 Example (the custom set's five tasks, 1 / 5 / 10 shots, against the same U-Net not meta-trained):
   gasflow dataset custom --out data/custom --size 640x360
   gasflow train --shards data/parts --out runs/w256-init \\
-    --config models/parts-w256/train-config.json --until 0
+    --config models/train-configs/parts-w256-width256.json --until 0
   gasflow eval --run models/parts-w256 --run runs/w256-init --shards data/custom --shots 1,5,10
 
 Example (predicted masks for the grasp bench):
@@ -180,11 +180,15 @@ Example (predicted masks for the grasp bench):
 Adapts every validation task at each shot count with each candidate number of steps, prints
 mIoU with 95 % bootstrap intervals, and writes the best steps per shot count (fewer on a tie) to
 RUN/adaptation.json, which `gasflow eval` and `fewshot/segment` then use unless --steps / the
-`steps` param is given. Test and custom tasks are refused: the figures reported on them must
-not have chosen the settings.
+`steps` param is given; a shot count without a choice takes that of the largest tuned one
+below it. A choice already there for other shot counts is kept. Test and custom tasks are
+refused: the figures reported on them must not have chosen the settings.
 
-Example:
-  gasflow tune --run models/parts-w256 --shards data/parts --split val --shots 1,5 --steps 1,5,12,30,60
+Example (how models/parts-w256/adaptation.json was chosen: part tasks have 5 support images, so
+10 shots are tuned on tasks of 19 images built from the same scenes):
+  gasflow tune --run models/parts-w256 --shards data/parts --shots 1,5 --steps 5,12,30,60 --tasks 20
+  gasflow dataset parts --graspnet data/parts-graspnet --out data/parts19 --images-per-task 19 --uses-per-view 6
+  gasflow tune --run models/parts-w256 --shards data/parts19 --shots 10 --steps 12,30,60 --tasks 20
   gasflow eval --run models/parts-w256 --shards data/custom --shots 1,5,10")]
     Tune(gasflow::cli::tune::TuneArgs),
     /// Datasets: synthetic GraspNet-format scenes, the GAS dataset as Parquet shards, the

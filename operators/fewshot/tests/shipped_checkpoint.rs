@@ -5,14 +5,19 @@
 use gasflow_fewshot::adapt::{AdaptConfig, adapt};
 use gasflow_fewshot::checkpoint::Loaded;
 use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
+use gasflow_fewshot::tuning::StepsChoice;
 use gasflow_fewshot::{Device, checkpoint};
+
+fn model_dir(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models")
+        .join(name)
+}
 
 /// Loads `models/NAME`, checks its iteration, base width and log, adapts 2 steps on a small
 /// generated task and predicts masks of the input's size.
 fn loads_adapts_and_predicts(name: &str, iteration: u64, base_width: usize) -> Loaded {
-    let run = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../models")
-        .join(name);
+    let run = model_dir(name);
     let device = Device::flex();
     let loaded = checkpoint::load(&run, &device).unwrap_or_else(|e| panic!("{name} loads: {e}"));
     assert_eq!(loaded.iteration, iteration);
@@ -65,10 +70,22 @@ fn the_shipped_checkpoint_loads_adapts_and_predicts() {
 
 #[test]
 fn the_part_task_checkpoint_at_a_fixed_width_loads_adapts_and_predicts() {
-    let loaded = loads_adapts_and_predicts("parts-w256", 412, 16);
+    let loaded = loads_adapts_and_predicts("parts-w256", 200, 16);
     let r = &loaded.config.reptile;
     assert_eq!(
         (r.input_width, r.image_size, r.test_image_size),
         (256, 128, 128)
+    );
+    // The adaptation steps `gasflow tune` chose on validation tasks ship beside it.
+    let choice = StepsChoice::load(&model_dir("parts-w256"))
+        .unwrap()
+        .expect("models/parts-w256/adaptation.json");
+    assert_eq!(
+        (
+            choice.steps_for(1),
+            choice.steps_for(5),
+            choice.steps_for(10)
+        ),
+        (Some(12), Some(30), Some(60))
     );
 }
