@@ -326,8 +326,9 @@ fn pretrain_resume_then_eval_and_meta_train_from_it() {
         ..args.clone()
     })
     .unwrap();
-    let log = std::fs::read_to_string(args.out.join("pretrain-log.jsonl")).unwrap();
-    let steps = common::log_field(&args.out.join("pretrain-log.jsonl"), "step");
+    let log_path = args.out.join("pretrain-log.jsonl");
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    let steps = common::log_field(&log_path, "step");
     assert_eq!(
         steps,
         [1, 2, 3, 4],
