@@ -7,8 +7,10 @@
 use std::sync::Mutex;
 
 use burn::prelude::*;
-use burn::tensor::module::{batch_norm_train, conv_transpose2d, conv2d};
-use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+use burn::tensor::module::{
+    batch_norm_train, conv_transpose2d, conv2d, max_pool2d, max_pool2d_with_indices,
+};
+use burn::tensor::ops::{ConvOptions, ConvTransposeOptions, MaxPoolOptions};
 use burn::tensor::{Distribution, FloatDType};
 use gasflow_fewshot::synthetic::{SyntheticTasks, generate_tasks};
 use gasflow_fewshot::{MetaLearner, TrainConfig, UNetConfig};
@@ -91,8 +93,13 @@ fn conv_case(
 fn convolution_and_its_gradients_equal_upstreams() {
     // (input, weight, stride, padding): the U-Net's 3x3 and 1x1 convolutions at batch 1, 4 and
     // 5, odd sizes, 3 to 256 channels; a stride-2 one (the transposed convolution's gradient).
-    let cases: [([usize; 4], [usize; 4], usize, usize); 8] = [
+    // Widths 32 and 16 take the in-place path a row at a time (whole strips of the AVX-512 and
+    // AVX2 kernels), the others through the padded-width buffer; heights 40 and 70 make more
+    // than one band of rows per image.
+    let cases: [([usize; 4], [usize; 4], usize, usize); 10] = [
         ([1, 3, 13, 11], [16, 3, 3, 3], 1, 1),
+        ([2, 8, 40, 32], [8, 8, 3, 3], 1, 1),
+        ([1, 4, 70, 16], [6, 4, 3, 3], 1, 1),
         ([4, 16, 9, 7], [32, 16, 3, 3], 1, 1),
         ([5, 32, 17, 15], [16, 32, 3, 3], 1, 1),
         ([5, 256, 5, 3], [256, 256, 3, 3], 1, 1),
@@ -120,6 +127,48 @@ fn convolution_and_its_gradients_equal_upstreams() {
         let (x, w, stride, padding) = (*x, *w, *stride, *padding);
         let (fork, upstream) = both(|| conv_case(x, w, stride, padding, false, FloatDType::F64));
         assert_close(&format!("f64 conv2d {x:?} * {w:?}"), &fork, &upstream);
+    }
+}
+
+/// Bits of a tensor's values, so that NaNs compare equal.
+fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+    values(t).iter().map(|v| v.to_bits()).collect()
+}
+
+#[test]
+fn max_pooling_and_its_gradient_equal_upstreams() {
+    // The U-Net's 2x2 / stride 2 pooling, even and odd sides, batch 1, 4 and 5. Values are
+    // rounded to halves so that windows hold ties, and a NaN sits in one window: the fork must
+    // pick the same element (its index, its gradient) as upstream, bit for bit.
+    for shape in [[1, 3, 8, 8], [4, 16, 9, 7], [5, 32, 17, 15]] {
+        let case = || {
+            let device = Device::flex().autodiff();
+            let x = (random(shape, 5, &device) * 2.0).round() / 2.0;
+            let mut data = x.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+            data[shape[3] + 1] = f32::NAN;
+            let x = Tensor::<4>::from_data(TensorData::new(data, shape), &device).require_grad();
+            let options = MaxPoolOptions::new([2, 2]);
+            let (pooled, indices) = max_pool2d_with_indices(x.clone(), options.clone());
+            let out = max_pool2d(x.clone(), options);
+            let r = random(out.dims(), 6, &device);
+            let grads = (out.clone() * r).sum().backward();
+            let indices: Vec<i64> = indices
+                .into_data()
+                .convert::<i64>()
+                .try_to_vec::<i64>()
+                .unwrap();
+            (
+                bits(pooled),
+                bits(out),
+                indices,
+                bits(x.grad(&grads).unwrap()),
+            )
+        };
+        let (fork, upstream) = both(case);
+        assert!(
+            fork == upstream,
+            "max_pool2d {shape:?} differs from upstream's"
+        );
     }
 }
 
