@@ -308,6 +308,11 @@ pub fn predict_at(
         });
     }
     let device = model_device(model).autodiff();
+    // Parameters that require gradients would make every forward build an autodiff graph that
+    // holds each layer's activations and that nothing frees without a backward pass (about
+    // 220 MiB a 360 x 360 frame at base 16, kept for good). The input stays on the autodiff
+    // device, so BatchNorm still normalises with the batch's statistics.
+    let model = model.clone().no_grad();
     let dims: Vec<(u32, u32)> = images
         .iter()
         .map(|im| input(im.width(), im.height()))

@@ -1,0 +1,43 @@
+//! Seconds and resident memory of repeated predictions of one 640x360 frame at 360 x 360 (the
+//! paper's test size), as `fewshot/segment` predicts each frame, with a freshly initialised
+//! U-Net. A profiling aid: `cargo run -p gasflow-fewshot --example predict_frames [BASE [N]]`
+//! (16, 10).
+
+use std::time::Instant;
+
+use gasflow_fewshot::adapt::predict;
+use gasflow_fewshot::{Device, UNetConfig};
+
+/// Resident memory of this process, MiB (Linux).
+fn rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn main() {
+    let arg = |i: usize, default: usize| {
+        std::env::args()
+            .nth(i)
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(default)
+    };
+    let (base, n) = (arg(1, 16), arg(2, 10));
+    let device = Device::flex().autodiff();
+    let model = UNetConfig::new().with_base_width(base).init(&device);
+    let frame = image::RgbImage::from_fn(640, 360, |x, y| {
+        image::Rgb([(x % 256) as u8, (y % 256) as u8, 128])
+    });
+    for i in 0..n {
+        let t = Instant::now();
+        predict(&model, std::slice::from_ref(&frame), 360, 0.5).expect("prediction");
+        println!(
+            "prediction {i}: {:.3} s, resident {:.0} MiB",
+            t.elapsed().as_secs_f64(),
+            rss_mib()
+        );
+    }
+}
