@@ -19,13 +19,14 @@ fn rss_mib() -> f64 {
 }
 
 fn main() {
-    let arg = |i: usize, default: usize| {
-        std::env::args()
-            .nth(i)
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(default)
-    };
-    let (base, n) = (arg(1, 16), arg(2, 10));
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map_while(|s| s.parse().ok())
+        .collect();
+    let (base, n) = (
+        args.first().copied().unwrap_or(16),
+        args.get(1).copied().unwrap_or(10),
+    );
     let device = Device::flex().autodiff();
     let model = UNetConfig::new().with_base_width(base).init(&device);
     let frame = image::RgbImage::from_fn(640, 360, |x, y| {
