@@ -249,20 +249,10 @@ impl std::fmt::Display for BenchReport {
 /// Resets the resident-set high-water mark (Linux), runs `f`, and returns how far the resident
 /// set grew above its size before `f`, MiB.
 fn peak_growth<T>(f: impl FnOnce() -> T) -> (T, Option<f64>) {
-    let status_kib = |key: &str| -> Option<f64> {
-        let status = std::fs::read_to_string("/proc/self/status").ok()?;
-        let line = status.lines().find(|l| l.starts_with(key))?;
-        line[key.len()..]
-            .trim()
-            .trim_end_matches("kB")
-            .trim()
-            .parse()
-            .ok()
-    };
     let reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
-    let before = status_kib("VmRSS:");
+    let before = gasflow_fewshot::memory::status_kib("VmRSS:");
     let out = f();
-    let peak = status_kib("VmHWM:");
+    let peak = gasflow_fewshot::memory::status_kib("VmHWM:");
     let growth = match (reset, before, peak) {
         (true, Some(b), Some(p)) => Some((p - b).max(0.0) / 1024.0),
         _ => None,

@@ -13,6 +13,7 @@ pub mod device;
 pub mod error;
 pub mod interval;
 pub mod loss;
+pub mod memory;
 pub mod model;
 pub mod outlier;
 pub mod overlay;

@@ -4,17 +4,12 @@
 //! test's own.
 
 use gasflow_fewshot::adapt::predict;
+use gasflow_fewshot::memory::status_kib;
 use gasflow_fewshot::{Device, UNetConfig};
 
 /// Resident memory of this process, MiB.
 fn rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").expect("/proc/self/status");
-    let kb: f64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS in /proc/self/status");
-    kb / 1024.0
+    status_kib("VmRSS:").expect("VmRSS in /proc/self/status") / 1024.0
 }
 
 #[test]
@@ -31,7 +26,7 @@ fn repeated_predictions_do_not_accumulate_memory() {
     for _ in 0..30 {
         predict(&model, frame, 128, 0.5).expect("prediction");
     }
-    // Each kept graph would hold about 5 MiB at this size (150 MiB over 30 frames).
+    // Each kept graph held about 14 MiB at this size (430 MiB over 30 frames without the fix).
     let growth = rss_mib() - before;
     assert!(
         growth < 40.0,

@@ -6,17 +6,8 @@
 use std::time::Instant;
 
 use gasflow_fewshot::adapt::predict;
+use gasflow_fewshot::memory::status_kib;
 use gasflow_fewshot::{Device, UNetConfig};
-
-/// Resident memory of this process, MiB (Linux).
-fn rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 fn main() {
     let args: Vec<usize> = std::env::args()
@@ -38,7 +29,7 @@ fn main() {
         println!(
             "prediction {i}: {:.3} s, resident {:.0} MiB",
             t.elapsed().as_secs_f64(),
-            rss_mib()
+            status_kib("VmRSS:").map_or(f64::NAN, |kib| kib / 1024.0)
         );
     }
 }
